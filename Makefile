@@ -1,0 +1,30 @@
+# The two commands of the README. Both bootstrap .venv on a fresh machine and are fast once it exists.
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.windscope-installed
+DEMO_OUT ?= demo-out
+
+.PHONY: demo test lint bench setup
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml constraints.txt
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[dev]'
+	$(BIN)/rerun analytics disable >/dev/null
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/windscope demo --out $(DEMO_OUT)
+
+lint: $(STAMP)
+	$(BIN)/ruff check windscope tests benchmarks
+	$(BIN)/mypy
+
+test: lint
+	$(BIN)/pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/run.py $(BENCH_ARGS)

@@ -1,0 +1,1 @@
+"""Readers of every raw format, format detection and the campaign time base."""

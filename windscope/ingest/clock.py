@@ -1,0 +1,63 @@
+"""Clock models: how a device's own time stamps map to UTC.
+
+For a device stamp ``d`` (seconds on the device clock) and ``d0`` the device's first stamp in the
+flight, ``utc = d + offset_s + drift_ppm * 1e-6 * (d - d0)``. This is the convention of the
+simulator's ``truth/clocks.json`` and of ``windscope sync --json``. Arithmetic on stamps is done in
+integer nanoseconds so that a 1.6e9 s offset loses no precision.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["ClockModel"]
+
+
+@dataclass(frozen=True)
+class ClockModel:
+    """``utc_ns = device_ns + offset_ns + drift_ppm * 1e-6 * (device_ns - d0_ns)``.
+
+    ``method`` says how it was found (``"gps-week-ms"``, ``"gnss-epoch"``, ``"logger-stamp"``,
+    ``"rtc-start"``, ``"imu-vs-gnss-velocity"``, ``"thrust-vs-specific-force"``, ``"manual"``);
+    ``uncertainty_s`` is a one-sigma estimate of the offset error; ``confidence`` in [0, 1] says how
+    sharply the data constrained it (1 for a device with its own absolute time).
+    """
+
+    offset_ns: int
+    drift_ppm: float
+    d0_ns: int
+    uncertainty_s: float
+    method: str
+    confidence: float = 1.0
+    note: str = ""
+
+    @property
+    def offset_s(self) -> float:
+        return self.offset_ns / 1e9
+
+    def to_utc(self, device_ns: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+        """Map device stamps (ns) to UTC (ns)."""
+        d = np.asarray(device_ns, dtype=np.int64)
+        elapsed = (d - self.d0_ns).astype(np.float64)
+        correction = np.rint(elapsed * (self.drift_ppm * 1e-6)).astype(np.int64)
+        return d + np.int64(self.offset_ns) + correction
+
+    def to_device(self, utc_ns: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+        """The inverse of :meth:`to_utc` (to well under a nanosecond for |drift| < 1000 ppm)."""
+        u = np.asarray(utc_ns, dtype=np.int64)
+        elapsed = (u - self.offset_ns - self.d0_ns).astype(np.float64) / (1.0 + self.drift_ppm * 1e-6)
+        return self.d0_ns + np.rint(elapsed).astype(np.int64)
+
+    def shifted(self, delta_ns: int, **changes: Any) -> ClockModel:
+        """This model with its offset moved by ``delta_ns`` and any other field replaced."""
+        return replace(self, offset_ns=self.offset_ns + int(delta_ns), **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``windscope sync --json`` shape, plus the fields needed to rebuild the model."""
+        out = asdict(self)
+        out["offset_s"] = self.offset_s
+        return out

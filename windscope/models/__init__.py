@@ -1,0 +1,1 @@
+"""Wind observers: example building, models, training, metrics, registry and reports."""

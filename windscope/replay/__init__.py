@@ -1,0 +1,1 @@
+"""Replay of flights in rerun: blueprint and per-signal logging."""

@@ -1,0 +1,1 @@
+"""The campaign simulator: wind field, vehicle dynamics, sensors and native raw-format writers."""

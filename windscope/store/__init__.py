@@ -1,0 +1,1 @@
+"""The warehouse: layout, catalog, MCAP archive, Delta tables, views, export and integrity check."""
