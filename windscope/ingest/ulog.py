@@ -1,0 +1,497 @@
+"""PX4 ULog reader (``.ulg``), on top of pyulog.
+
+pyulog parses the file into one numpy array per topic field; this module maps the topics we use onto
+the canonical streams and converts PX4's NED/FRD frames to ENU/FLU:
+
+- ``imu`` from ``sensor_combined`` (one row per sample; FRD -> FLU: y and z change sign),
+- ``attitude`` from ``vehicle_attitude.q`` (the FRD-to-NED quaternion, converted to the ENU/FLU Euler
+  angles of :mod:`windscope.schemas.streams`),
+- ``gnss`` from ``vehicle_gps_position`` (or ``sensor_gps`` in newer PX4), every instance,
+- ``rotors`` from ``actuator_outputs`` instance 0 (``output[0..7]`` -> ``pwm_1..pwm_8``),
+- ``events`` from logged text messages (``kind="message"``, ``code`` = syslog level 0-7) and from
+  ``vehicle_status`` ``nav_state`` and ``arming_state`` changes (``"mode"`` and ``"arm"``),
+- ``params`` from the initial parameters (stamped with the file's start time) and every later change.
+
+``device_ns`` is the topic ``timestamp`` (microseconds since boot) times 1000. The clock comes from the
+GPS topic's ``time_utc_usec`` against its ``timestamp`` (least squares; method ``"gps-utc-usec"``).
+
+pyulog never raises on damage inside the data section: it flags ``file_corruption``, skips what it
+cannot parse and resynchronises, and stops quietly at a cut-off message. To say *where*, the file is
+read through a small tracking reader: every time pyulog marks the file corrupt, the byte range of the
+message being parsed is recorded, and a short final read means the file was truncated.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import struct
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pyarrow as pa
+from pyulog import ULog
+from pyulog.exceptions import ULogException
+
+from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
+from windscope.ingest.clock import ClockModel
+from windscope.ingest.report import IngestReport, ReadResult
+from windscope.schemas.streams import MAX_ROTORS, empty_table, reader_schema
+
+__all__ = ["enu_flu_euler_from_ned_frd_quaternion", "read"]
+
+FORMAT = "ulog"
+
+# PX4 ``vehicle_status.nav_state`` names (stable since PX4 1.6; later additions get their number only).
+_NAV_STATES = {
+    0: "MANUAL",
+    1: "ALTCTL",
+    2: "POSCTL",
+    3: "AUTO_MISSION",
+    4: "AUTO_LOITER",
+    5: "AUTO_RTL",
+    8: "AUTO_LANDENGFAIL",
+    9: "AUTO_LANDGPSFAIL",
+    10: "ACRO",
+    12: "DESCEND",
+    13: "TERMINATION",
+    14: "OFFBOARD",
+    15: "STAB",
+    17: "AUTO_TAKEOFF",
+    18: "AUTO_LAND",
+    19: "AUTO_FOLLOW_TARGET",
+    20: "AUTO_PRECLAND",
+    21: "ORBIT",
+}
+_ARMING_STATES = {0: "INIT", 1: "STANDBY", 2: "ARMED", 3: "STANDBY_ERROR", 4: "SHUTDOWN", 5: "IN_AIR_RESTORE"}
+
+# PX4 fix_type follows MAVLink GPS_FIX_TYPE: 0 no GPS, 1 no fix, 2 2D, 3 3D, 4 DGPS, 5 RTK float,
+# 6 RTK fixed, 7 static (a 3-D fix held fixed), 8 PPP (a corrected solution, closest to DGNSS).
+_FIX_TYPE_TO_CANONICAL = np.array([0, 0, 2, 3, 4, 5, 6, 3, 4], dtype=np.uint8)
+
+_GPS_TOPICS = ("vehicle_gps_position", "sensor_gps")
+_SIMPLE_GPS_FIELDS = {"eph": "h_acc", "epv": "v_acc", "s_variance_m_s": "s_acc"}
+
+
+class _TrackingReader(io.BufferedReader):
+    """A file reader that remembers the position of the last message header and whether the last read was short."""
+
+    def __init__(self, raw: io.RawIOBase) -> None:
+        super().__init__(raw, buffer_size=1 << 16)
+        self.header_start = 0
+        self.last_read_short: tuple[int, int] | None = None
+
+    def read(self, size: int | None = -1, /) -> bytes:
+        start = self.tell()
+        data = super().read(size)
+        if size == 3:
+            # pyulog reads every message header as exactly three bytes.
+            self.header_start = start
+        wanted = -1 if size is None else size
+        self.last_read_short = (start, len(data)) if 0 <= len(data) < wanted else None
+        return data
+
+
+class _TrackedULog(ULog):  # type: ignore[misc]
+    """pyulog's parser, recording the byte range of the message being parsed whenever it flags corruption."""
+
+    def __init__(self, handle: _TrackingReader) -> None:
+        self._tracker = handle
+        self.damage: list[tuple[int, int]] = []
+        self.topics: list[_Topic] = []
+        super().__init__(handle)
+
+    @property
+    def _file_corrupt(self) -> bool:
+        return bool(self.__dict__.get("_corrupt_flag", False))
+
+    @_file_corrupt.setter
+    def _file_corrupt(self, value: bool) -> None:
+        if value and "_file_handle" in self.__dict__:
+            self.damage.append((self._tracker.header_start, self._tracker.tell()))
+        self.__dict__["_corrupt_flag"] = value
+
+
+def _merge_ranges(ranges: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    merged: list[tuple[int, int]] = []
+    for start, end in sorted(ranges):
+        if merged and start <= merged[-1][1]:
+            merged[-1] = (merged[-1][0], max(merged[-1][1], end))
+        else:
+            merged.append((start, max(start + 1, end)))
+    return merged
+
+
+def _parse(path: Path, report: IngestReport) -> _TrackedULog:
+    pyulog_output = io.StringIO()
+    try:
+        with (
+            open(path, "rb", buffering=0) as raw,
+            _TrackingReader(raw) as handle,
+            contextlib.redirect_stdout(pyulog_output),
+        ):
+            ulog = _TrackedULog(handle)
+            last_short_read = handle.last_read_short
+    except ULogException as err:
+        raise FormatError(
+            path, f"not a readable ULog file: {err}", offset=0, hint="check that this is a PX4 .ulg log"
+        ) from err
+    except (ValueError, IndexError, KeyError, OverflowError, TypeError, struct.error, MemoryError) as err:
+        raise CorruptFileError(
+            path,
+            f"pyulog could not parse the file ({type(err).__name__}: {err})",
+            hint="the message definitions are damaged; re-download or re-export the log from the vehicle",
+        ) from err
+    report.warnings.extend(
+        f"pyulog: {line}" for line in dict.fromkeys(pyulog_output.getvalue().splitlines()) if line.strip()
+    )
+    # A clean file ends with an empty header read at its very end; any other short read ends inside a message.
+    if last_short_read is not None and not (
+        last_short_read == (report.size_bytes, 0) and ulog._tracker.header_start == report.size_bytes
+    ):
+        report.truncated = True
+        report.drop("truncated message")
+        report.warnings.append(f"file ends inside a message starting at byte {ulog._tracker.header_start}")
+    return ulog
+
+
+def _wrap_angle(angle: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    wrapped: npt.NDArray[np.float64] = np.pi - np.mod(np.pi - angle, 2 * np.pi)
+    return wrapped
+
+
+def enu_flu_euler_from_ned_frd_quaternion(
+    q: npt.NDArray[np.float64],
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Roll, pitch and yaw (rad, ENU/FLU convention) from PX4 quaternions rotating FRD body vectors to NED.
+
+    ``R_enu_flu = A R_ned_frd B`` with ``A`` swapping x/y and negating z and ``B = diag(1, -1, -1)``,
+    then the Z-Y-X Euler angles of ``R_enu_flu``. For a pure heading ``h`` (clockwise from North) the
+    yaw is ``pi/2 - h``; roll equals the FRD roll and pitch is the FRD pitch negated.
+
+    Args:
+        q: array of shape (n, 4) holding w, x, y, z.
+
+    Returns:
+        roll, pitch, yaw arrays, yaw wrapped to (-pi, pi].
+    """
+    q = np.asarray(q, dtype=np.float64)
+    norm = np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = (q / np.where(norm > 0, norm, 1.0)).T
+    r00 = 1 - 2 * (y * y + z * z)
+    r10 = 2 * (x * y + w * z)
+    r20 = 2 * (x * z - w * y)
+    r21 = 2 * (y * z + w * x)
+    r22 = 1 - 2 * (x * x + y * y)
+    # Entries of A R B: row 0 = (r10, -r11, -r12), row 1 = (r00, -r01, -r02), row 2 = (-r20, r21, r22).
+    yaw = np.arctan2(r00, r10)
+    pitch = np.arcsin(np.clip(r20, -1.0, 1.0))
+    roll = np.arctan2(r21, r22)
+    return roll, pitch, _wrap_angle(yaw)
+
+
+def _table(
+    stream: str, device_ns: npt.NDArray[np.int64], clock: ClockModel | None, columns: dict[str, Any]
+) -> pa.Table:
+    schema = reader_schema(stream)
+    order = np.argsort(device_ns, kind="stable")
+    utc_ns = device_ns if clock is None else clock.to_utc(device_ns)
+    arrays: list[pa.Array] = []
+    for field in schema:
+        if field.name == "utc_ns":
+            arrays.append(pa.array(utc_ns[order], type=pa.int64()))
+        elif field.name == "device_ns":
+            arrays.append(pa.array(device_ns[order], type=pa.int64()))
+        else:
+            value = columns.get(field.name)
+            if value is None:
+                arrays.append(pa.nulls(len(device_ns), type=field.type))
+            elif isinstance(value, np.ndarray):
+                arrays.append(pa.array(value[order], type=field.type))
+            else:
+                arrays.append(pa.array([value[i] for i in order], type=field.type))
+    return pa.Table.from_arrays(arrays, schema=schema)
+
+
+# Microsecond stamps beyond this do not fit int64 nanoseconds: only damaged bytes produce them.
+_MAX_STAMP_US = np.iinfo(np.int64).max // 1000
+
+
+def _device_ns(data: dict[str, npt.NDArray[Any]]) -> npt.NDArray[np.int64]:
+    stamps: npt.NDArray[np.int64] = data["timestamp"].astype(np.int64) * 1000
+    return stamps
+
+
+class _Topic:
+    """One topic instance with the rows whose timestamp cannot be a nanosecond stamp removed."""
+
+    def __init__(self, name: str, multi_id: int, data: dict[str, npt.NDArray[Any]], report: IngestReport) -> None:
+        valid = data["timestamp"] <= _MAX_STAMP_US
+        bad = int(np.count_nonzero(~valid))
+        if bad:
+            report.drop(f"timestamp out of range in {name}", bad)
+            data = {key: column[valid] for key, column in data.items()}
+        self.name = name
+        self.multi_id = multi_id
+        self.data = data
+
+
+def _topics(ulog: _TrackedULog, name: str) -> list[_Topic]:
+    return [t for t in ulog.topics if t.name == name]
+
+
+def _gps_topics(ulog: _TrackedULog) -> list[_Topic]:
+    for name in _GPS_TOPICS:
+        found = _topics(ulog, name)
+        if found:
+            return found
+    return []
+
+
+def _gnss_columns(data: dict[str, npt.NDArray[Any]], instance: int) -> dict[str, Any]:
+    n = len(data["timestamp"])
+    if "latitude_deg" in data:  # sensor_gps since PX4 1.14: degrees and metres as doubles
+        lat = data["latitude_deg"].astype(np.float64)
+        lon = data["longitude_deg"].astype(np.float64)
+        alt = data["altitude_msl_m"].astype(np.float64)
+    else:  # older vehicle_gps_position: 1e-7 degrees and millimetres as integers
+        lat = data["lat"].astype(np.float64) * 1e-7
+        lon = data["lon"].astype(np.float64) * 1e-7
+        alt = data["alt"].astype(np.float64) * 1e-3
+    fix = data["fix_type"].astype(np.int64)
+    fix_type = _FIX_TYPE_TO_CANONICAL[np.clip(fix, 0, len(_FIX_TYPE_TO_CANONICAL) - 1)]
+    columns: dict[str, Any] = {
+        "instance": np.full(n, instance, dtype=np.uint8),
+        "lat": lat,
+        "lon": lon,
+        "alt": alt,
+        "vel_e": data["vel_e_m_s"].astype(np.float64) if "vel_e_m_s" in data else None,
+        "vel_n": data["vel_n_m_s"].astype(np.float64) if "vel_n_m_s" in data else None,
+        "vel_u": -data["vel_d_m_s"].astype(np.float64) if "vel_d_m_s" in data else None,
+        "fix_type": fix_type,
+        "num_sv": data["satellites_used"].astype(np.uint8) if "satellites_used" in data else None,
+    }
+    for source, target in _SIMPLE_GPS_FIELDS.items():
+        columns[target] = data[source].astype(np.float64) if source in data else None
+    return columns
+
+
+def _concat(parts: list[dict[str, Any]], n_rows: list[int]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key in parts[0]:
+        if all(p[key] is None for p in parts):
+            out[key] = None
+        else:
+            out[key] = np.concatenate(
+                [p[key] if p[key] is not None else np.full(n, np.nan) for p, n in zip(parts, n_rows, strict=True)]
+            )
+    return out
+
+
+def _fit_gps_clock(ulog: _TrackedULog, report: IngestReport) -> ClockModel | None:
+    device: list[npt.NDArray[np.int64]] = []
+    utc: list[npt.NDArray[np.int64]] = []
+    for topic in _gps_topics(ulog):
+        if "time_utc_usec" not in topic.data:
+            continue
+        stamp_us = topic.data["time_utc_usec"].astype(np.int64)
+        # Before the receiver knows the time it reports 0; anything before 2000-01-01 is not a real date.
+        valid = stamp_us > 946_684_800_000_000
+        device.append(_device_ns(topic.data)[valid])
+        utc.append(stamp_us[valid] * 1000)
+    d = np.concatenate(device) if device else np.empty(0, np.int64)
+    if d.size == 0:
+        report.warnings.append(
+            "no GPS time (time_utc_usec) in this log: utc_ns equals the boot-time device_ns; "
+            "set a clock override for this device in campaign.toml"
+        )
+        return None
+    u = np.concatenate(utc)
+    d0 = int(ulog.start_timestamp) * 1000
+    difference = u - d
+    reference = int(np.median(difference))
+    y = (difference - reference).astype(np.float64)
+    elapsed = (d - d0).astype(np.float64)
+    if d.size >= 3 and np.ptp(elapsed) > 1e9:
+        slope, intercept = np.polyfit(elapsed, y, 1)
+        drift_ppm = float(slope) * 1e6
+    else:
+        drift_ppm, intercept = 0.0, float(np.mean(y))
+    residuals = y - (intercept + drift_ppm * 1e-6 * elapsed)
+    dof = max(d.size - 2, 1)
+    uncertainty_s = max(float(np.sqrt(np.sum(residuals**2) / dof)) / 1e9, 1e-3)
+    return ClockModel(
+        offset_ns=reference + round(float(intercept)),
+        drift_ppm=drift_ppm,
+        d0_ns=d0,
+        uncertainty_s=uncertainty_s,
+        method="gps-utc-usec",
+        confidence=1.0,
+        note=f"fit to {d.size} GPS epochs; GPS messages are logged after the fix epoch, which biases the offset",
+    )
+
+
+def _events(ulog: _TrackedULog, clock: ClockModel | None, report: IngestReport) -> pa.Table:
+    stamps: list[int] = []
+    kinds: list[str] = []
+    texts: list[str] = []
+    codes: list[int | None] = []
+    tagged = [m for messages in ulog.logged_messages_tagged.values() for m in messages]
+    for message in [*ulog.logged_messages, *tagged]:
+        if message.timestamp > _MAX_STAMP_US:
+            report.drop("timestamp out of range in logged message")
+            continue
+        level = int(message.log_level)
+        stamps.append(int(message.timestamp) * 1000)
+        kinds.append("message")
+        texts.append(str(message.message))
+        # ULog levels are the ASCII digits '0' (emergency) to '7' (debug), as in syslog.
+        codes.append(level - 48 if 48 <= level <= 55 else level)
+    for status in _topics(ulog, "vehicle_status")[:1]:
+        device_ns = _device_ns(status.data)
+        for field, kind, names in (("nav_state", "mode", _NAV_STATES), ("arming_state", "arm", _ARMING_STATES)):
+            if field not in status.data:
+                continue
+            values = status.data[field].astype(np.int64)
+            changed = np.flatnonzero(np.concatenate([[True], values[1:] != values[:-1]]))
+            for i in changed:
+                stamps.append(int(device_ns[i]))
+                kinds.append(kind)
+                texts.append(names.get(int(values[i]), f"{field} {int(values[i])}"))
+                codes.append(int(values[i]))
+    return _table("events", np.array(stamps, dtype=np.int64), clock, {"kind": kinds, "text": texts, "code": codes})
+
+
+def _params(ulog: _TrackedULog, clock: ClockModel | None, report: IngestReport) -> pa.Table:
+    start_ns = int(ulog.start_timestamp) * 1000
+    names = list(ulog.initial_parameters)
+    values = [float(ulog.initial_parameters[n]) for n in names]
+    stamps = [start_ns] * len(names)
+    for timestamp, name, value in ulog.changed_parameters:
+        if timestamp > _MAX_STAMP_US:
+            report.drop("timestamp out of range in parameter change")
+            continue
+        stamps.append(int(timestamp) * 1000)
+        names.append(str(name))
+        values.append(float(value))
+    return _table(
+        "params", np.array(stamps, dtype=np.int64), clock, {"name": names, "value": np.array(values, np.float64)}
+    )
+
+
+def _imu(ulog: _TrackedULog, clock: ClockModel | None) -> pa.Table:
+    parts, device, counts = [], [], []
+    for topic in _topics(ulog, "sensor_combined"):
+        data = topic.data
+        n = len(data["timestamp"])
+        acc = [data[f"accelerometer_m_s2[{i}]"].astype(np.float64) for i in range(3)]
+        gyr = [data[f"gyro_rad[{i}]"].astype(np.float64) for i in range(3)]
+        parts.append(
+            {
+                "instance": np.full(n, topic.multi_id, dtype=np.uint8),
+                "acc_x": acc[0],
+                "acc_y": -acc[1],
+                "acc_z": -acc[2],
+                "gyr_x": gyr[0],
+                "gyr_y": -gyr[1],
+                "gyr_z": -gyr[2],
+            }
+        )
+        device.append(_device_ns(data))
+        counts.append(n)
+    if not parts:
+        return empty_table("imu")
+    return _table("imu", np.concatenate(device), clock, _concat(parts, counts))
+
+
+def _attitude(ulog: _TrackedULog, clock: ClockModel | None) -> pa.Table:
+    topics = _topics(ulog, "vehicle_attitude")[:1]
+    if not topics:
+        return empty_table("attitude")
+    data = topics[0].data
+    q = np.column_stack([data[f"q[{i}]"].astype(np.float64) for i in range(4)])
+    roll, pitch, yaw = enu_flu_euler_from_ned_frd_quaternion(q)
+    return _table("attitude", _device_ns(data), clock, {"roll": roll, "pitch": pitch, "yaw": yaw})
+
+
+def _gnss(ulog: _TrackedULog, clock: ClockModel | None) -> pa.Table:
+    topics = _gps_topics(ulog)
+    if not topics:
+        return empty_table("gnss")
+    parts = [_gnss_columns(t.data, t.multi_id) for t in topics]
+    counts = [len(t.data["timestamp"]) for t in topics]
+    device = np.concatenate([_device_ns(t.data) for t in topics])
+    return _table("gnss", device, clock, _concat(parts, counts))
+
+
+def _rotors(ulog: _TrackedULog, clock: ClockModel | None) -> pa.Table:
+    topics = [t for t in _topics(ulog, "actuator_outputs") if t.multi_id == 0]
+    if not topics:
+        return empty_table("rotors")
+    data = topics[0].data
+    columns = {
+        f"pwm_{i + 1}": data[f"output[{i}]"].astype(np.float64) for i in range(MAX_ROTORS) if f"output[{i}]" in data
+    }
+    return _table("rotors", _device_ns(data), clock, columns)
+
+
+def read(path: str | Path, *, strict: bool = False) -> ReadResult:
+    """Read a PX4 ULog file into canonical streams.
+
+    Args:
+        path: the ``.ulg`` file.
+        strict: raise on the first damage instead of keeping every intact message and reporting.
+
+    Returns:
+        Streams ``imu``, ``attitude``, ``gnss``, ``rotors``, ``events`` and ``params``, the ingest
+        report (``records`` holds the row count of every topic, mapped or not), and the GPS clock
+        model, or ``None`` when the log has no GPS time.
+
+    Raises:
+        FormatError: the file is not a ULog file or its definitions cannot be parsed.
+        CorruptFileError: strict mode, pyulog found damaged messages.
+        TruncatedFileError: strict mode, the file ends inside a message.
+    """
+    path = Path(path)
+    report = IngestReport(path=str(path), format=FORMAT, size_bytes=path.stat().st_size)
+    ulog = _parse(path, report)
+    damage = _merge_ranges(ulog.damage)
+    if ulog.file_corruption and not damage:
+        damage = [(0, report.size_bytes)]
+    if strict and damage:
+        start, end = damage[0]
+        raise CorruptFileError(
+            path,
+            f"damaged ULog messages in bytes {start}-{end}",
+            offset=start,
+            hint="read without strict to keep the intact messages",
+        )
+    if strict and report.truncated:
+        raise TruncatedFileError(
+            path,
+            "the file ends inside a message",
+            offset=ulog._tracker.header_start,
+            hint="the log was cut off; read without strict to keep every complete message",
+        )
+    report.corrupt_ranges.extend(damage)
+    if damage:
+        report.drop("damaged message", len(ulog.damage))
+    for topic in ulog.data_list:
+        key = topic.name if topic.multi_id == 0 else f"{topic.name}[{topic.multi_id}]"
+        report.count(key, len(topic.data["timestamp"]))
+    ulog.topics = [_Topic(t.name, t.multi_id, t.data, report) for t in ulog.data_list]
+    report.count("logged_message", len(ulog.logged_messages))
+    report.count("parameter", len(ulog.initial_parameters) + len(ulog.changed_parameters))
+
+    clock = _fit_gps_clock(ulog, report)
+    streams = {
+        "imu": _imu(ulog, clock),
+        "attitude": _attitude(ulog, clock),
+        "gnss": _gnss(ulog, clock),
+        "rotors": _rotors(ulog, clock),
+        "events": _events(ulog, clock, report),
+        "params": _params(ulog, clock, report),
+    }
+    return ReadResult(streams=streams, report=report, clock=clock)
