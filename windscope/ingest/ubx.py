@@ -119,7 +119,7 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
     scan = _scan_frames(buf)
     starts, ends = _accept_non_overlapping(scan.starts[scan.good], scan.ends[scan.good])
     nmea = _scan_nmea(buf, starts, ends)
-    _account_damage(path, buf, scan, starts, ends, nmea, report, strict)
+    _account_damage(path, buf, scan=scan, starts=starts, ends=ends, nmea=nmea, report=report, strict=strict)
 
     classes, ids = buf[starts + 2].astype(np.int64), buf[starts + 3].astype(np.int64)
     keys, counts = np.unique(classes << 8 | ids, return_counts=True)
@@ -254,6 +254,7 @@ def _hex_table() -> _Int:
 def _account_damage(
     path: Path,
     buf: npt.NDArray[np.uint8],
+    *,
     scan: _Scan,
     starts: _Int,
     ends: _Int,
@@ -383,19 +384,21 @@ def _gnss_table(pvt: npt.NDArray[np.void], report: IngestReport) -> tuple[pa.Tab
     canonical = np.where(positioned & (carrier == 2), 6, canonical)
     canonical = np.where(flags & 1 == 1, canonical, 0)
 
+    # Dividing by the power of ten (not multiplying by its inverse) gives the double nearest the decimal value
+    # the receiver means, the same value pyubx2 reports.
     columns = {
         "utc_ns": utc_ns,
         "device_ns": device_ns,
         "instance": np.zeros(device_ns.size, dtype=np.uint8),
-        "lat": pvt["lat"] * 1e-7,
-        "lon": pvt["lon"] * 1e-7,
-        "alt": pvt["hMSL"] * 1e-3,
-        "vel_e": pvt["velE"] * 1e-3,
-        "vel_n": pvt["velN"] * 1e-3,
-        "vel_u": pvt["velD"] * -1e-3,
-        "h_acc": pvt["hAcc"] * 1e-3,
-        "v_acc": pvt["vAcc"] * 1e-3,
-        "s_acc": pvt["sAcc"] * 1e-3,
+        "lat": pvt["lat"] / 1e7,
+        "lon": pvt["lon"] / 1e7,
+        "alt": pvt["hMSL"] / 1e3,
+        "vel_e": pvt["velE"] / 1e3,
+        "vel_n": pvt["velN"] / 1e3,
+        "vel_u": -(pvt["velD"] / 1e3),
+        "h_acc": pvt["hAcc"] / 1e3,
+        "v_acc": pvt["vAcc"] / 1e3,
+        "s_acc": pvt["sAcc"] / 1e3,
         "fix_type": canonical.astype(np.uint8),
         "num_sv": pvt["numSV"],
     }

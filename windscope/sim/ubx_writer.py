@@ -17,6 +17,7 @@ import operator
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -138,10 +139,7 @@ def write_nav_pvt(
     frames["ck_a"] = ck_a
     frames["ck_b"] = ck_b
 
-    if nmea_every and n:
-        data = _interleave_gga(frames, times, values, nmea_every)
-    else:
-        data = frames.tobytes()
+    data = _interleave_gga(frames, times, values, nmea_every) if nmea_every and n else frames.tobytes()
     _atomic_write(Path(path), data)
 
 
@@ -204,7 +202,7 @@ def _fill_payload(
 
 
 def _checked(
-    field: str, source: str, value: npt.NDArray[np.float64] | npt.NDArray[np.int64], dtype: np.dtype[np.generic]
+    field: str, source: str, value: npt.NDArray[np.float64] | npt.NDArray[np.int64], dtype: np.dtype[np.integer[Any]]
 ) -> npt.NDArray[np.int64]:
     rounded = np.rint(value)
     info = np.iinfo(dtype)
