@@ -1,0 +1,720 @@
+"""ArduPilot DataFlash (``.bin``) logs: an exact, columnar decoder and the canonical streams.
+
+:func:`read_messages` returns one Arrow table per message type keyed like pymavlink's ``DFReader`` (the name, or
+``NAME[i]`` when FMTU marks an instance field with ``#``), with pymavlink's values: c/C/e/E divided by 100, L by
+1e7, nothing else; strings decoded as pymavlink does (UTF-8, else ISO-8859-1, cut at the first NUL).
+
+How records are found, without decoding message by message:
+
+1. Every ``A3 95`` pair is a header candidate (one vectorised scan). FMT candidates (id 128) are parsed and
+   validated; as in pymavlink, which indexes every FMT before streaming, all of them are known from the start.
+2. Each candidate of a known id points at its successor ``offset + Length``. The record chain from the start
+   of the file follows those pointers; long stretches where the successor is simply the next candidate are
+   taken at once, so Python only steps at the rare false candidates inside payloads and at damage.
+3. Where a successor is missing the bytes are corrupt: like pymavlink, reading resumes at the first header of
+   a known id at or after the expected position. A record running past the end of the file ends the read.
+4. Each type's records are gathered through a sliding-window view and reinterpreted with one packed
+   structured dtype, giving whole columns.
+"""
+
+from __future__ import annotations
+
+import bisect
+import itertools
+import re
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pyarrow as pa
+
+from windscope.errors import CorruptFileError, TruncatedFileError
+from windscope.ingest.clock import ClockModel
+from windscope.ingest.gpstime import gps_to_utc_ns
+from windscope.ingest.report import IngestReport, ReadResult
+from windscope.schemas.streams import MAX_ROTORS, reader_schema
+
+__all__ = ["COPTER_MODE_NAMES", "read", "read_messages", "read_messages_with_report"]
+
+HEAD1, HEAD2 = 0xA3, 0x95
+FMT_ID = 128
+FMT_LENGTH = 89
+_SCAN_BLOCK = 1 << 24
+
+# pymavlink divides by 1/mult rather than multiplying by mult; the quotient must be bit-identical to its own.
+_DIV_100 = 1 / 0.01
+_DIV_1E7 = 1 / 1.0e-7
+
+# Format character -> (numpy dtype of the raw field, divisor applied by pymavlink or None).
+_CHARS: dict[str, tuple[str, float | None]] = {
+    "a": ("(32,)<i2", None),
+    "b": ("i1", None),
+    "B": ("u1", None),
+    "g": ("<f2", None),
+    "h": ("<i2", None),
+    "H": ("<u2", None),
+    "i": ("<i4", None),
+    "I": ("<u4", None),
+    "f": ("<f4", None),
+    "d": ("<f8", None),
+    "n": ("S4", None),
+    "N": ("S16", None),
+    "Z": ("S64", None),
+    "c": ("<i2", _DIV_100),
+    "C": ("<u2", _DIV_100),
+    "e": ("<i4", _DIV_100),
+    "E": ("<u4", _DIV_100),
+    "L": ("<i4", _DIV_1E7),
+    "M": ("i1", None),
+    "q": ("<i8", None),
+    "Q": ("<u8", None),
+}
+
+COPTER_MODE_NAMES: dict[int, str] = {
+    0: "STABILIZE",
+    1: "ACRO",
+    2: "ALT_HOLD",
+    3: "AUTO",
+    4: "GUIDED",
+    5: "LOITER",
+    6: "RTL",
+    7: "CIRCLE",
+    9: "LAND",
+    11: "DRIFT",
+    13: "SPORT",
+    14: "FLIP",
+    15: "AUTOTUNE",
+    16: "POSHOLD",
+    17: "BRAKE",
+    18: "THROW",
+    19: "AVOID_ADSB",
+    20: "GUIDED_NOGPS",
+    21: "SMART_RTL",
+    22: "FLOWHOLD",
+    23: "FOLLOW",
+    24: "ZIGZAG",
+    25: "SYSTEMID",
+    26: "AUTOROTATE",
+    27: "AUTO_RTL",
+    28: "TURTLE",
+}
+
+
+@dataclass(frozen=True)
+class _Format:
+    type_id: int
+    name: str
+    format: str
+    columns: tuple[str, ...]
+    length: int
+
+    @property
+    def record_dtype(self) -> np.dtype[np.void]:
+        fields = [("_hdr", "S3"), *((f"f{i}", _CHARS[c][0]) for i, c in enumerate(self.format))]
+        return np.dtype(fields)
+
+
+_FMT_FORMAT = _Format(FMT_ID, "FMT", "BBnNZ", ("Type", "Length", "Name", "Format", "Columns"), FMT_LENGTH)
+
+
+def _text(raw: bytes) -> str:
+    """pymavlink's string rule: UTF-8, else ISO-8859-1, then cut at the first NUL."""
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        text = raw.decode("ISO-8859-1")
+    nul = text.find("\0")
+    return text if nul < 0 else text[:nul]
+
+
+def _struct_size(format: str) -> int | None:
+    if any(c not in _CHARS for c in format):
+        return None
+    return sum(np.dtype(_CHARS[c][0]).itemsize for c in format)
+
+
+@dataclass
+class _Scan:
+    """Record offsets and ids in file order, plus what was skipped."""
+
+    offsets: npt.NDArray[np.int64]
+    ids: npt.NDArray[np.uint8]
+    formats: dict[int, _Format]
+
+
+def _header_candidates(buf: npt.NDArray[np.uint8]) -> npt.NDArray[np.int64]:
+    """Offsets of every A3 95 pair with a third byte after it, scanned in blocks to bound temporaries."""
+    n = len(buf)
+    found: list[npt.NDArray[np.int64]] = []
+    for lo in range(0, max(n - 2, 0), _SCAN_BLOCK):
+        hi = min(lo + _SCAN_BLOCK, n - 2)
+        first = np.flatnonzero(buf[lo:hi] == HEAD1) + lo
+        found.append(first[buf[first + 1] == HEAD2])
+    return np.concatenate(found) if found else np.zeros(0, dtype=np.int64)
+
+
+def _formats_from_candidates(
+    path: Path, data: bytes, candidates: npt.NDArray[np.int64], ids: npt.NDArray[np.uint8], report: IngestReport
+) -> dict[int, _Format]:
+    formats = {FMT_ID: _FMT_FORMAT}
+    seen: dict[int, _Format] = {}
+    for offset in candidates[ids == FMT_ID].tolist():
+        body = data[offset + 3 : offset + FMT_LENGTH]
+        if len(body) < FMT_LENGTH - 3:
+            continue
+        type_id, length, name, format, labels = struct.unpack("<BB4s16s64s", body)
+        fmt_text, name_text = _text(format), _text(name)
+        size = _struct_size(fmt_text)
+        if size is None or size + 3 != length:
+            # Candidates inside payloads rarely look like FMT; a real FMT with a bad length is reported.
+            if size is not None:
+                report.warnings.append(
+                    f"{path} at byte {offset}: FMT for {name_text!r} (id {type_id}) says {length} bytes but its "
+                    f"format {fmt_text!r} packs to {size + 3}; its records are skipped"
+                )
+            continue
+        labels_text = _text(labels)
+        fmt = _Format(type_id, name_text, fmt_text, tuple(labels_text.split(",")) if labels_text else (), length)
+        previous = seen.get(type_id)
+        if previous is not None and previous != fmt:
+            report.warnings.append(
+                f"{path} at byte {offset}: message id {type_id} redefined from {previous.name} "
+                f"{previous.format!r} to {fmt.name} {fmt.format!r}; all its records use the last definition"
+            )
+        seen[type_id] = fmt
+    formats.update(seen)
+    return formats
+
+
+def _scan(path: Path, data: bytes, strict: bool, report: IngestReport) -> _Scan:
+    buf = np.frombuffer(data, dtype=np.uint8)
+    n = len(buf)
+    candidates = _header_candidates(buf)
+    cand_ids = buf[candidates + 2]
+    formats = _formats_from_candidates(path, data, candidates, cand_ids, report)
+    lengths = np.zeros(256, dtype=np.int64)
+    for type_id, fmt in formats.items():
+        lengths[type_id] = fmt.length
+    known = lengths[cand_ids] > 0
+    starts = candidates[known]
+    ids = cand_ids[known]
+    ends = starts + lengths[ids]
+    successor = np.searchsorted(starts, ends)
+    inside = successor < len(starts)
+    linked = np.zeros(len(starts), dtype=bool)
+    linked[inside] = starts[successor[inside]] == ends[inside]
+    # Chain breaks: candidates whose successor is not simply the next candidate.
+    breaks = np.flatnonzero(~linked | (successor != np.arange(1, len(starts) + 1))).tolist()
+
+    segments: list[tuple[int, int]] = []
+    position = 0
+    k = int(np.searchsorted(starts, 0))
+    while True:
+        if k >= len(starts):
+            _tail(path, data, position, strict, report)
+            break
+        if int(starts[k]) > position:
+            _corrupt(path, position, int(starts[k]), strict, report)
+        last = breaks[bisect.bisect_left(breaks, k)]
+        if int(ends[last]) > n:
+            if last > k:
+                segments.append((k, last - 1))
+            report.truncated = True
+            report.drop("truncated record")
+            if strict:
+                raise TruncatedFileError(
+                    path,
+                    f"the file ends inside a {formats[int(ids[last])].name} record "
+                    f"({int(ends[last]) - n} bytes missing)",
+                    offset=int(starts[last]),
+                    hint="read leniently to keep every complete record",
+                )
+            break
+        segments.append((k, last))
+        if linked[last]:
+            k = int(successor[last])
+            position = int(starts[k])
+            continue
+        position = int(ends[last])
+        k = int(np.searchsorted(starts, position))
+    on_chain = np.zeros(len(starts) + 1, dtype=np.int32)
+    if segments:
+        bounds = np.array(segments, dtype=np.int64)
+        np.add.at(on_chain, bounds[:, 0], 1)
+        np.add.at(on_chain, bounds[:, 1] + 1, -1)
+    mask = np.cumsum(on_chain[:-1]) > 0
+    return _Scan(starts[mask], ids[mask], formats)
+
+
+def _corrupt(path: Path, start: int, end: int, strict: bool, report: IngestReport) -> None:
+    if strict:
+        raise CorruptFileError(
+            path,
+            f"{end - start} bytes that are not DataFlash records (no header of a known message id)",
+            offset=start,
+            hint="read leniently to skip them and keep every intact record",
+        )
+    report.corrupt_ranges.append((start, end))
+    report.drop("corrupt range")
+
+
+def _tail(path: Path, data: bytes, position: int, strict: bool, report: IngestReport) -> None:
+    rest = data[position:]
+    if not rest:
+        return
+    if len(rest) < 3 and rest == bytes([HEAD1, HEAD2])[: len(rest)]:
+        report.truncated = True
+        report.drop("truncated record")
+        if strict:
+            raise TruncatedFileError(
+                path,
+                f"the file ends inside a record header ({len(rest)} of 3 bytes)",
+                offset=position,
+                hint="read leniently to keep every complete record",
+            )
+        return
+    _corrupt(path, position, len(data), strict, report)
+
+
+def _column(fmt: _Format, index: int, raw: npt.NDArray[Any]) -> pa.Array:
+    char = fmt.format[index]
+    divisor = _CHARS[char][1]
+    if char in "nNZ":
+        if fmt.name == "FILE" and char == "Z":
+            return pa.array(raw.tolist(), type=pa.binary())
+        unique, inverse = np.unique(raw, return_inverse=True)
+        texts = pa.array([_text(b) for b in unique.tolist()], type=pa.string())
+        return texts.take(pa.array(inverse.reshape(-1).astype(np.int64)))
+    if char == "a":
+        flat = np.ascontiguousarray(raw).reshape(-1)
+        return pa.FixedSizeListArray.from_arrays(pa.array(flat), 32)
+    if divisor is not None:
+        return pa.array(raw.astype(np.float64) / divisor)
+    if char == "g":
+        return pa.array(raw.astype(np.float32))
+    return pa.array(np.ascontiguousarray(raw))
+
+
+def _instance_fields(tables: dict[int, pa.Table], formats: dict[int, _Format]) -> dict[int, int]:
+    """Format id -> index of its instance field, from FMTU UnitIds '#' (pymavlink never clears one)."""
+    fmtu_ids = [t for t, f in formats.items() if f.name == "FMTU"]
+    result: dict[int, int] = {}
+    for fmtu_id in fmtu_ids:
+        table = tables.get(fmtu_id)
+        if table is None or "FmtType" not in table.column_names or "UnitIds" not in table.column_names:
+            continue
+        for type_id, unit_ids in zip(
+            table.column("FmtType").to_pylist(), table.column("UnitIds").to_pylist(), strict=True
+        ):
+            index = unit_ids.find("#")
+            target = formats.get(int(type_id))
+            if index >= 0 and target is not None and index < len(target.columns):
+                result[int(type_id)] = index
+    return result
+
+
+def _type_table(fmt: _Format, records: npt.NDArray[np.void]) -> pa.Table:
+    # pymavlink's to_dict: each label once, in first-seen order, valued from the label's last field.
+    last_index = {label: i for i, label in enumerate(fmt.columns[: len(fmt.format)])}
+    arrays = [_column(fmt, i, records[f"f{i}"]) for i in last_index.values()]
+    return pa.Table.from_arrays(arrays, names=list(last_index))
+
+
+def read_messages_with_report(path: str | Path, *, strict: bool = False) -> tuple[dict[str, pa.Table], IngestReport]:
+    """Decode every message of a DataFlash log to columns, with what was read and skipped.
+
+    Args:
+        path: the ``.bin`` file.
+        strict: raise on the first damaged or missing byte instead of skipping and reporting it.
+
+    Returns:
+        Tables keyed like pymavlink (``"GPS"``, ``"IMU[0]"``), rows in file order, and the report
+        (``records`` per key, ``corrupt_ranges``, ``truncated``, ``dropped`` by reason).
+
+    Raises:
+        CorruptFileError: strict, bytes between records that are no record of a known id.
+        TruncatedFileError: strict, the file ends inside a record.
+    """
+    path = Path(path)
+    data = path.read_bytes()
+    report = IngestReport(path=str(path), format="dataflash", size_bytes=len(data))
+    scan = _scan(path, data, strict, report)
+    buf = np.frombuffer(data, dtype=np.uint8)
+    order = np.argsort(scan.ids, kind="stable")
+    sorted_ids = scan.ids[order]
+    present = np.flatnonzero(np.diff(sorted_ids, prepend=-1) != 0).tolist()
+    bounds = [*present, len(order)]
+    by_id: dict[int, pa.Table] = {}
+    for lo, hi in itertools.pairwise(bounds):
+        type_id = int(sorted_ids[lo])
+        fmt = scan.formats[type_id]
+        offsets = scan.offsets[order[lo:hi]]
+        windows = np.lib.stride_tricks.sliding_window_view(buf, fmt.length)
+        records = windows[offsets].view(fmt.record_dtype).reshape(-1)
+        by_id[type_id] = _type_table(fmt, records)
+        del records
+    instance_of = _instance_fields(by_id, scan.formats)
+    tables: dict[str, pa.Table] = {}
+    for type_id, table in by_id.items():
+        fmt = scan.formats[type_id]
+        for key, part in _split_instances(fmt, table, instance_of.get(type_id)):
+            if key in tables:
+                if tables[key].schema != part.schema:
+                    report.warnings.append(
+                        f"{path}: two message ids are named {key} with different formats; kept the first only"
+                    )
+                    report.drop(f"duplicate name {key}", part.num_rows)
+                    continue
+                tables[key] = pa.concat_tables([tables[key], part])
+            else:
+                tables[key] = part
+    for key, table in tables.items():
+        report.count(key, table.num_rows)
+    return tables, report
+
+
+def _split_instances(fmt: _Format, table: pa.Table, instance_index: int | None) -> list[tuple[str, pa.Table]]:
+    if instance_index is None:
+        return [(fmt.name, table)]
+    column = table.column(fmt.columns[instance_index])
+    values = column.to_numpy(zero_copy_only=False)
+    unique, inverse = np.unique(values, return_inverse=True)
+    parts = []
+    for j, value in enumerate(unique.tolist()):
+        rows = np.flatnonzero(inverse.reshape(-1) == j)
+        parts.append((f"{fmt.name}[{value}]", table.take(pa.array(rows))))
+    return parts
+
+
+def read_messages(path: str | Path, *, strict: bool = False) -> dict[str, pa.Table]:
+    """Decode every message of a DataFlash log to one Arrow table per pymavlink message key.
+
+    Args:
+        path: the ``.bin`` file.
+        strict: raise on the first damaged or missing byte instead of skipping it.
+
+    Returns:
+        Message key (``"ATT"``, ``"IMU[1]"``) -> table of the format's labels with pymavlink's values.
+
+    Raises:
+        CorruptFileError: strict, bytes between records that are no record of a known id.
+        TruncatedFileError: strict, the file ends inside a record.
+    """
+    return read_messages_with_report(path, strict=strict)[0]
+
+
+_STREAM_NOTE = (
+    "GPS rows are logged after their fix epoch by the receiver's latency (tens to ~200 ms); this model does not "
+    "correct it (the time base does)"
+)
+# Below this span of GPS rows the receiver's latency jitter swamps any drift; fit the offset only.
+_MIN_DRIFT_SPAN_NS = 60e9
+_OLD_STYLE_INSTANCE = re.compile(r"^(?P<name>[A-Z]+?)(?P<number>[2-9])?(\[(?P<instance>\d+)\])?$")
+
+
+def _instances(tables: dict[str, pa.Table], name: str) -> list[tuple[int, pa.Table]]:
+    """Tables of one message as (instance, table): ``NAME[i]``, or old-style ``NAME``, ``NAME2``, ``NAME3``."""
+    found = []
+    for key, table in tables.items():
+        match = _OLD_STYLE_INSTANCE.match(key)
+        if match is None or match["name"] != name or table.num_rows == 0:
+            continue
+        if match["instance"] is not None:
+            instance = int(match["instance"])
+        else:
+            instance = int(match["number"]) - 1 if match["number"] else 0
+        found.append((instance, table))
+    return sorted(found, key=lambda item: item[0])
+
+
+def _f64(table: pa.Table, column: str) -> npt.NDArray[np.float64]:
+    return np.asarray(table.column(column).to_numpy(), dtype=np.float64)
+
+
+def _device_ns(table: pa.Table, boot_ms_column: str = "TimeMS", untimed_ns: int = 0) -> npt.NDArray[np.int64]:
+    """The logging time of each row in ns: TimeUS (ArduPilot >= 3.3 style) or boot milliseconds (older logs)."""
+    if "TimeUS" in table.column_names:
+        return np.asarray(table.column("TimeUS").to_numpy(), dtype=np.int64) * 1000
+    if boot_ms_column in table.column_names:
+        return np.asarray(table.column(boot_ms_column).to_numpy(), dtype=np.int64) * 1_000_000
+    return np.full(table.num_rows, untimed_ns, dtype=np.int64)
+
+
+def _gps_columns(table: pa.Table) -> tuple[npt.NDArray[np.int64], str, str]:
+    """(device_ns, week column, ms-of-week column) for new (GWk/GMS) and old (Week/TimeMS/T) GPS rows."""
+    if "GWk" in table.column_names:
+        return _device_ns(table), "GWk", "GMS"
+    return _device_ns(table, "T"), "Week", "TimeMS"
+
+
+def _fit_clock(tables: dict[str, pa.Table], d0_ns: int) -> ClockModel | None:
+    device: list[npt.NDArray[np.int64]] = []
+    utc: list[npt.NDArray[np.int64]] = []
+    for _, table in _instances(tables, "GPS"):
+        device_ns, week, ms = _gps_columns(table)
+        if week not in table.column_names or "Status" not in table.column_names:
+            continue
+        weeks = table.column(week).to_numpy().astype(np.int64)
+        good = (weeks > 0) & (table.column("Status").to_numpy() >= 3)
+        if good.any():
+            device.append(device_ns[good])
+            utc.append(gps_to_utc_ns(weeks[good], table.column(ms).to_numpy()[good]))
+    if not device:
+        return None
+    d = np.concatenate(device)
+    lag = np.concatenate(utc) - d
+    base = int(np.median(lag))
+    # Fit in float around integer anchors so the 1.6e18 ns magnitudes lose no precision.
+    x = (d - d0_ns).astype(np.float64)
+    y = (lag - base).astype(np.float64)
+    if np.ptp(x) >= _MIN_DRIFT_SPAN_NS:
+        slope, intercept = np.polyfit(x, y, 1)
+    else:
+        slope, intercept = 0.0, float(np.mean(y))
+    return ClockModel(
+        offset_ns=base + round(float(intercept)),
+        drift_ppm=float(slope) * 1e6,
+        d0_ns=d0_ns,
+        uncertainty_s=0.2,
+        method="gps-week-ms",
+        note=_STREAM_NOTE,
+    )
+
+
+def _stream(stream: str, columns: dict[str, Any], clock: ClockModel | None) -> pa.Table:
+    device_ns = np.asarray(columns["device_ns"], dtype=np.int64)
+    order = np.argsort(device_ns, kind="stable")
+    utc_ns = clock.to_utc(device_ns) if clock is not None else device_ns
+    schema = reader_schema(stream)
+    arrays = []
+    for field in schema:
+        if field.name == "utc_ns":
+            values: Any = utc_ns
+        else:
+            values = columns.get(field.name)
+        if values is None:
+            arrays.append(pa.nulls(len(order), type=field.type))
+            continue
+        array = pa.array(values) if not isinstance(values, pa.Array | pa.ChunkedArray) else values
+        arrays.append(array.take(pa.array(order)).cast(field.type))
+    return pa.Table.from_arrays(arrays, schema=schema)
+
+
+def _concat(parts: list[dict[str, Any]], stream: str) -> dict[str, Any]:
+    """Column-wise concatenation of per-instance column dicts (absent columns become nulls)."""
+    names = reader_schema(stream).names
+    out: dict[str, Any] = {}
+    for name in names:
+        if name == "utc_ns":
+            continue
+        pieces = []
+        for part in parts:
+            count = len(part["device_ns"])
+            value = part.get(name)
+            field_type = reader_schema(stream).field(name).type
+            pieces.append(pa.nulls(count, field_type) if value is None else pa.array(value).cast(field_type))
+        out[name] = pa.concat_arrays(pieces) if pieces else pa.array([], reader_schema(stream).field(name).type)
+    if not parts:
+        out["device_ns"] = np.zeros(0, dtype=np.int64)
+    else:
+        out["device_ns"] = np.concatenate([np.asarray(p["device_ns"], dtype=np.int64) for p in parts])
+    return out
+
+
+def _imu(tables: dict[str, pa.Table]) -> list[dict[str, Any]]:
+    parts = []
+    for instance, table in _instances(tables, "IMU"):
+        temperature = next((c for c in ("T", "Temp") if c in table.column_names), None)
+        parts.append(
+            {
+                "device_ns": _device_ns(table),
+                "instance": np.full(table.num_rows, instance, dtype=np.uint8),
+                # FRD body to FLU: x stays, y and z change sign.
+                "acc_x": _f64(table, "AccX"),
+                "acc_y": -_f64(table, "AccY"),
+                "acc_z": -_f64(table, "AccZ"),
+                "gyr_x": _f64(table, "GyrX"),
+                "gyr_y": -_f64(table, "GyrY"),
+                "gyr_z": -_f64(table, "GyrZ"),
+                "temperature": _f64(table, temperature) if temperature else None,
+            }
+        )
+    return parts
+
+
+def _attitude(tables: dict[str, pa.Table]) -> list[dict[str, Any]]:
+    table = tables.get("ATT")
+    if table is None:
+        return []
+    yaw_enu = np.pi / 2 - np.radians(_f64(table, "Yaw"))
+    # Wrap to (-pi, pi]: the lower bound is open.
+    yaw_enu = np.pi - np.mod(np.pi - yaw_enu, 2 * np.pi)
+    return [
+        {
+            "device_ns": _device_ns(table),
+            "roll": np.radians(_f64(table, "Roll")),
+            "pitch": -np.radians(_f64(table, "Pitch")),
+            "yaw": yaw_enu,
+        }
+    ]
+
+
+def _gnss(tables: dict[str, pa.Table]) -> list[dict[str, Any]]:
+    accuracy = dict(_instances(tables, "GPA"))
+    parts = []
+    for instance, table in _instances(tables, "GPS"):
+        device_ns, _, _ = _gps_columns(table)
+        speed, course = _f64(table, "Spd"), np.radians(_f64(table, "GCrs"))
+        status = table.column("Status").to_numpy().astype(np.uint8)
+        part: dict[str, Any] = {
+            "device_ns": device_ns,
+            "instance": np.full(table.num_rows, instance, dtype=np.uint8),
+            "lat": _f64(table, "Lat"),
+            "lon": _f64(table, "Lng"),
+            "alt": _f64(table, "Alt"),
+            "vel_e": speed * np.sin(course),
+            "vel_n": speed * np.cos(course),
+            "vel_u": -_f64(table, "VZ"),
+            # ArduPilot 0 (no GPS) and 1 (no fix) both mean no fix; 2.. are the canonical codes already.
+            "fix_type": np.where(status <= 1, 0, status).astype(np.uint8),
+            "num_sv": table.column("NSats").to_numpy().astype(np.uint8) if "NSats" in table.column_names else None,
+        }
+        gpa = accuracy.get(instance)
+        if gpa is not None and "TimeUS" in gpa.column_names and "TimeUS" in table.column_names:
+            gps_time = table.column("TimeUS").to_numpy()
+            gpa_time = gpa.column("TimeUS").to_numpy()
+            where = np.clip(np.searchsorted(gpa_time, gps_time), 0, len(gpa_time) - 1)
+            matched = gpa_time[where] == gps_time
+            for ours, theirs in (("h_acc", "HAcc"), ("v_acc", "VAcc"), ("s_acc", "SAcc")):
+                if theirs in gpa.column_names:
+                    values = _f64(gpa, theirs)[where]
+                    part[ours] = pa.array(values, mask=~matched)
+        parts.append(part)
+    return parts
+
+
+def _rotors(tables: dict[str, pa.Table]) -> list[dict[str, Any]]:
+    parts = []
+    rcou = tables.get("RCOU")
+    if rcou is not None:
+        prefix = "C" if "C1" in rcou.column_names else "Ch"
+        part: dict[str, Any] = {"device_ns": _device_ns(rcou)}
+        for i in range(1, MAX_ROTORS + 1):
+            if f"{prefix}{i}" in rcou.column_names:
+                part[f"pwm_{i}"] = _f64(rcou, f"{prefix}{i}")
+        parts.append(part)
+    for instance, esc in _instances(tables, "ESC"):
+        if instance < MAX_ROTORS and "RPM" in esc.column_names:
+            parts.append({"device_ns": _device_ns(esc), f"rpm_{instance + 1}": _f64(esc, "RPM")})
+    return parts
+
+
+def _events(tables: dict[str, pa.Table], d0_ns: int) -> list[dict[str, Any]]:
+    """Mode changes, text messages, events and errors; old logs' untimed rows take the file's first time."""
+    parts = []
+    mode = tables.get("MODE")
+    if mode is not None:
+        codes = mode.column("ModeNum" if "ModeNum" in mode.column_names else "Mode").to_numpy().astype(np.int64)
+        names = [COPTER_MODE_NAMES.get(code, str(code)) for code in codes.tolist()]
+        parts.append(
+            {
+                "device_ns": _device_ns(mode, untimed_ns=d0_ns),
+                "kind": ["mode"] * len(names),
+                "text": names,
+                "code": codes,
+            }
+        )
+    msg = tables.get("MSG")
+    if msg is not None:
+        parts.append(
+            {
+                "device_ns": _device_ns(msg, untimed_ns=d0_ns),
+                "kind": ["message"] * msg.num_rows,
+                "text": msg.column("Message"),
+            }
+        )
+    ev = tables.get("EV")
+    if ev is not None:
+        ids = ev.column("Id").to_numpy().astype(np.int64)
+        texts = [f"event {i}" for i in ids.tolist()]
+        parts.append(
+            {"device_ns": _device_ns(ev, untimed_ns=d0_ns), "kind": ["event"] * len(texts), "text": texts, "code": ids}
+        )
+    err = tables.get("ERR")
+    if err is not None:
+        subsys = err.column("Subsys").to_numpy().astype(np.int64)
+        ecode = err.column("ECode").to_numpy().astype(np.int64)
+        texts = [f"error subsystem {s} code {e}" for s, e in zip(subsys.tolist(), ecode.tolist(), strict=True)]
+        parts.append(
+            {
+                "device_ns": _device_ns(err, untimed_ns=d0_ns),
+                "kind": ["error"] * len(texts),
+                "text": texts,
+                "code": subsys * 256 + ecode,
+            }
+        )
+    return parts
+
+
+def _params(tables: dict[str, pa.Table], d0_ns: int) -> list[dict[str, Any]]:
+    parm = tables.get("PARM")
+    if parm is None:
+        return []
+    device_ns = _device_ns(parm, untimed_ns=d0_ns)
+    return [{"device_ns": device_ns, "name": parm.column("Name"), "value": _f64(parm, "Value")}]
+
+
+def _first_device_ns(tables: dict[str, pa.Table]) -> int:
+    """The first logging time in the file (old-style GPS TimeMS is GPS time, so GPS rows use their own rule)."""
+    gps_keys = {id(table) for _, table in _instances(tables, "GPS")}
+    firsts = []
+    for table in tables.values():
+        if not table.num_rows:
+            continue
+        if id(table) in gps_keys:
+            firsts.append(int(_gps_columns(table)[0].min()))
+        elif "TimeUS" in table.column_names or "TimeMS" in table.column_names:
+            firsts.append(int(_device_ns(table).min()))
+    return min(firsts) if firsts else 0
+
+
+def read(path: str | Path, *, strict: bool = False) -> ReadResult:
+    """Read a DataFlash log into the canonical streams with its GPS clock model.
+
+    Streams: ``imu``, ``attitude``, ``gnss``, ``rotors``, ``events``, ``params`` (each only when the log has
+    their messages), converted to ENU/FLU and SI units; ``device_ns`` is TimeUS x 1000 (boot milliseconds
+    x 1e6 in old logs). The clock is a least-squares fit of GPS time (rows with GWk > 0 and a 3-D fix)
+    against the logging time.
+
+    Args:
+        path: the ``.bin`` file.
+        strict: raise on the first damaged or missing byte instead of skipping it.
+
+    Returns:
+        ``ReadResult(streams, report, clock)``; ``clock`` is None when no GPS row has a week number.
+
+    Raises:
+        CorruptFileError: strict, bytes between records that are no record of a known id.
+        TruncatedFileError: strict, the file ends inside a record.
+    """
+    tables, report = read_messages_with_report(path, strict=strict)
+    d0_ns = _first_device_ns(tables)
+    clock = _fit_clock(tables, d0_ns)
+    if clock is None:
+        report.warnings.append(
+            f"{path}: no GPS row with a week number and a 3-D fix, so the log has no absolute time; "
+            "utc_ns equals device_ns until a clock override is given in campaign.toml"
+        )
+    builders = {
+        "imu": _imu(tables),
+        "attitude": _attitude(tables),
+        "gnss": _gnss(tables),
+        "rotors": _rotors(tables),
+        "events": _events(tables, d0_ns),
+        "params": _params(tables, d0_ns),
+    }
+    streams = {stream: _stream(stream, _concat(parts, stream), clock) for stream, parts in builders.items() if parts}
+    return ReadResult(streams, report, clock)
