@@ -37,8 +37,9 @@ from pyulog.exceptions import ULogException
 
 from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
+from windscope.ingest.mapped import stream_table
 from windscope.ingest.report import IngestReport, ReadResult
-from windscope.schemas.streams import MAX_ROTORS, empty_table, reader_schema
+from windscope.schemas.streams import MAX_ROTORS, empty_table
 
 __all__ = ["enu_flu_euler_from_ned_frd_quaternion", "read"]
 
@@ -192,29 +193,6 @@ def enu_flu_euler_from_ned_frd_quaternion(
     return roll, pitch, _wrap_angle(yaw)
 
 
-def _table(
-    stream: str, device_ns: npt.NDArray[np.int64], clock: ClockModel | None, columns: dict[str, Any]
-) -> pa.Table:
-    schema = reader_schema(stream)
-    order = np.argsort(device_ns, kind="stable")
-    utc_ns = device_ns if clock is None else clock.to_utc(device_ns)
-    arrays: list[pa.Array] = []
-    for field in schema:
-        if field.name == "utc_ns":
-            arrays.append(pa.array(utc_ns[order], type=pa.int64()))
-        elif field.name == "device_ns":
-            arrays.append(pa.array(device_ns[order], type=pa.int64()))
-        else:
-            value = columns.get(field.name)
-            if value is None:
-                arrays.append(pa.nulls(len(device_ns), type=field.type))
-            elif isinstance(value, np.ndarray):
-                arrays.append(pa.array(value[order], type=field.type))
-            else:
-                arrays.append(pa.array([value[i] for i in order], type=field.type))
-    return pa.Table.from_arrays(arrays, schema=schema)
-
-
 # Microsecond stamps beyond this do not fit int64 nanoseconds: only damaged bytes produce them.
 _MAX_STAMP_US = np.iinfo(np.int64).max // 1000
 
@@ -361,7 +339,9 @@ def _events(ulog: _TrackedULog, clock: ClockModel | None, report: IngestReport) 
                 kinds.append(kind)
                 texts.append(names.get(int(values[i]), f"{field} {int(values[i])}"))
                 codes.append(int(values[i]))
-    return _table("events", np.array(stamps, dtype=np.int64), clock, {"kind": kinds, "text": texts, "code": codes})
+    return stream_table(
+        "events", np.array(stamps, dtype=np.int64), clock, {"kind": kinds, "text": texts, "code": codes}
+    )
 
 
 def _params(ulog: _TrackedULog, clock: ClockModel | None, report: IngestReport) -> pa.Table:
@@ -376,7 +356,7 @@ def _params(ulog: _TrackedULog, clock: ClockModel | None, report: IngestReport) 
         stamps.append(int(timestamp) * 1000)
         names.append(str(name))
         values.append(float(value))
-    return _table(
+    return stream_table(
         "params", np.array(stamps, dtype=np.int64), clock, {"name": names, "value": np.array(values, np.float64)}
     )
 
@@ -403,7 +383,7 @@ def _imu(ulog: _TrackedULog, clock: ClockModel | None) -> pa.Table:
         counts.append(n)
     if not parts:
         return empty_table("imu")
-    return _table("imu", np.concatenate(device), clock, _concat(parts, counts))
+    return stream_table("imu", np.concatenate(device), clock, _concat(parts, counts))
 
 
 def _attitude(ulog: _TrackedULog, clock: ClockModel | None) -> pa.Table:
@@ -413,7 +393,7 @@ def _attitude(ulog: _TrackedULog, clock: ClockModel | None) -> pa.Table:
     data = topics[0].data
     q = np.column_stack([data[f"q[{i}]"].astype(np.float64) for i in range(4)])
     roll, pitch, yaw = enu_flu_euler_from_ned_frd_quaternion(q)
-    return _table("attitude", _device_ns(data), clock, {"roll": roll, "pitch": pitch, "yaw": yaw})
+    return stream_table("attitude", _device_ns(data), clock, {"roll": roll, "pitch": pitch, "yaw": yaw})
 
 
 def _gnss(ulog: _TrackedULog, clock: ClockModel | None) -> pa.Table:
@@ -423,7 +403,7 @@ def _gnss(ulog: _TrackedULog, clock: ClockModel | None) -> pa.Table:
     parts = [_gnss_columns(t.data, t.multi_id) for t in topics]
     counts = [len(t.data["timestamp"]) for t in topics]
     device = np.concatenate([_device_ns(t.data) for t in topics])
-    return _table("gnss", device, clock, _concat(parts, counts))
+    return stream_table("gnss", device, clock, _concat(parts, counts))
 
 
 def _rotors(ulog: _TrackedULog, clock: ClockModel | None) -> pa.Table:
@@ -434,7 +414,7 @@ def _rotors(ulog: _TrackedULog, clock: ClockModel | None) -> pa.Table:
     columns = {
         f"pwm_{i + 1}": data[f"output[{i}]"].astype(np.float64) for i in range(MAX_ROTORS) if f"output[{i}]" in data
     }
-    return _table("rotors", _device_ns(data), clock, columns)
+    return stream_table("rotors", _device_ns(data), clock, columns)
 
 
 def read(path: str | Path, *, strict: bool = False) -> ReadResult:

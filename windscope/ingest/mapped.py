@@ -1,0 +1,436 @@
+"""Mapped CSV: other teams' data turned into a canonical stream by a small TOML mapping file.
+
+A mapping describes one CSV and the one canonical stream it feeds. A full example, for a wind station
+logging ``timestamp,u,v,ws,wd,temp``::
+
+    file = "station_east.csv"      # the CSV, relative to this mapping file; may not leave its folder
+    stream = "wind_ref"            # imu | attitude | gnss | position | rotors | wind_ref | events | params
+    delimiter = ","                # optional, default ","
+    skip_rows = 0                  # optional: lines to skip before the header line
+
+    [time]
+    column = "timestamp"
+    format = "iso8601"             # iso8601 | unix_s | unix_ms | unix_us | unix_ns | "strftime:%d/%m/%Y %H:%M:%S.%f"
+    timezone = "UTC"               # for stamps without an offset: "UTC", "+02:00", or a zone like "Europe/Berlin"
+    uncertainty_s = 0.5            # optional, default 1.0: how well this clock is known to follow UTC
+
+    [columns]                      # canonical field = { column, unit, scale = 1.0, offset = 0.0 }, or "column"
+    wind_e = { column = "u", unit = "m/s" }
+    wind_n = { column = "v", unit = "knots" }     # converted to the field's canonical unit (m/s)
+    speed = { column = "ws", unit = "km/h" }
+    direction = { column = "wd", unit = "deg" }
+    sonic_temperature = { column = "temp", unit = "degF" }
+    status = { value = 0 }                        # a constant for every row
+
+    [frame]                        # optional
+    global = "ENU"                 # ENU (default) or NED: then map the vertical as <name>_d, e.g. wind_d
+    body = "FLU"                   # FLU (default) or FRD: y and z components change sign
+
+Each value is ``raw * scale + offset`` in ``unit``, then converted to the canonical unit of the field
+(see :data:`UNITS`). Fields the stream does not require may be left out (they are null); ``instance``
+defaults to 0. For ``wind_ref``, ``speed`` is derived from ``wind_e``/``wind_n`` when not mapped, and
+``wind_e``/``wind_n`` from ``speed`` and ``direction`` (the direction the wind comes from) when not mapped.
+For ``attitude`` with ``global = "NED"`` and ``body = "FRD"`` the angles are converted as for PX4 and
+ArduPilot: roll kept, pitch negated, yaw = pi/2 - yaw.
+
+``read`` takes the mapping file, or the CSV itself when ``<csv name>.mapping.toml`` sits next to it.
+Rows whose time or a required number does not parse are dropped and counted as
+``"bad value in <column>"``; in strict mode the first one raises with its line number.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import polars as pl
+import pyarrow as pa
+
+from windscope.errors import FormatError, ManifestError
+from windscope.ingest.clock import ClockModel
+from windscope.ingest.report import IngestReport, ReadResult
+from windscope.schemas.streams import STREAMS, reader_schema
+
+__all__ = ["MAPPING_SUFFIX", "UNITS", "read", "stream_table"]
+
+FORMAT = "mapped-csv"
+MAPPING_SUFFIX = ".mapping.toml"
+
+# unit -> (dimension, scale, offset): value in the dimension's base unit = value * scale + offset.
+UNITS: dict[str, tuple[str, float, float]] = {
+    "m/s": ("speed", 1.0, 0.0),
+    "knots": ("speed", 1852.0 / 3600.0, 0.0),
+    "km/h": ("speed", 1.0 / 3.6, 0.0),
+    "mph": ("speed", 0.44704, 0.0),
+    "ft/min": ("speed", 0.00508, 0.0),
+    "ft/s": ("speed", 0.3048, 0.0),
+    "cm/s": ("speed", 0.01, 0.0),
+    "mm/s": ("speed", 0.001, 0.0),
+    "m/s^2": ("acceleration", 1.0, 0.0),
+    "g": ("acceleration", 9.80665, 0.0),
+    "mg": ("acceleration", 9.80665e-3, 0.0),
+    "deg": ("angle", math.pi / 180.0, 0.0),
+    "rad": ("angle", 1.0, 0.0),
+    "rad/s": ("angular rate", 1.0, 0.0),
+    "deg/s": ("angular rate", math.pi / 180.0, 0.0),
+    "rev/min": ("angular rate", 2.0 * math.pi / 60.0, 0.0),
+    "rpm": ("angular rate", 2.0 * math.pi / 60.0, 0.0),
+    "Hz": ("angular rate", 2.0 * math.pi, 0.0),
+    "m": ("length", 1.0, 0.0),
+    "km": ("length", 1000.0, 0.0),
+    "cm": ("length", 0.01, 0.0),
+    "mm": ("length", 0.001, 0.0),
+    "ft": ("length", 0.3048, 0.0),
+    "s": ("time", 1.0, 0.0),
+    "ms": ("time", 1e-3, 0.0),
+    "us": ("time", 1e-6, 0.0),
+    "degC": ("temperature", 1.0, 0.0),
+    "K": ("temperature", 1.0, -273.15),
+    "degF": ("temperature", 5.0 / 9.0, -160.0 / 9.0),
+    "": ("none", 1.0, 0.0),
+}
+
+_TIME_FORMATS = {"unix_s": 1_000_000_000, "unix_ms": 1_000_000, "unix_us": 1_000, "unix_ns": 1}
+_OFFSET = re.compile(r"^([+-])(\d{2}):?(\d{2})$")
+_BODY_FLIPPED = ("acc_y", "acc_z", "gyr_y", "gyr_z")
+_VERTICALS = ("vel_u", "wind_u", "pos_u")
+
+
+def stream_table(
+    stream: str, device_ns: npt.NDArray[np.int64], clock: ClockModel | None, columns: dict[str, Any]
+) -> pa.Table:
+    """A reader table of ``stream`` with rows sorted by ``device_ns`` (stable).
+
+    Args:
+        stream: canonical stream name.
+        device_ns: the device stamps, one per row.
+        clock: maps device stamps to ``utc_ns``; ``None`` makes ``utc_ns`` equal ``device_ns``.
+        columns: field name -> numpy array or list, one value per row; fields left out are null.
+
+    Returns:
+        A table with exactly ``reader_schema(stream)``.
+    """
+    schema = reader_schema(stream)
+    device_ns = np.asarray(device_ns, dtype=np.int64)
+    order = np.argsort(device_ns, kind="stable")
+    utc_ns = device_ns if clock is None else clock.to_utc(device_ns)
+    arrays: list[pa.Array] = []
+    for field in schema:
+        if field.name == "utc_ns":
+            arrays.append(pa.array(utc_ns[order], type=pa.int64()))
+        elif field.name == "device_ns":
+            arrays.append(pa.array(device_ns[order], type=pa.int64()))
+        else:
+            value = columns.get(field.name)
+            if value is None:
+                arrays.append(pa.nulls(len(device_ns), type=field.type))
+            elif isinstance(value, np.ndarray):
+                # In a nullable column NaN means "not reported": store it as null.
+                arrays.append(pa.array(value[order], type=field.type, from_pandas=field.nullable))
+            else:
+                arrays.append(pa.array([value[i] for i in order], type=field.type))
+    return pa.Table.from_arrays(arrays, schema=schema)
+
+
+@dataclass(frozen=True)
+class _Column:
+    field: str
+    column: str | None
+    constant: float | str | None
+    unit: str
+    scale: float
+    offset: float
+
+
+def _find_mapping(path: Path) -> Path:
+    if path.name.endswith(".toml"):
+        return path
+    sibling = path.with_name(path.name + MAPPING_SUFFIX)
+    if sibling.is_file():
+        return sibling
+    raise ManifestError(path, "file", f"no mapping file: expected {sibling.name} next to the CSV")
+
+
+def _inside(mapping: Path, relative: str, key: str) -> Path:
+    folder = mapping.parent.resolve()
+    target = (folder / relative).resolve()
+    if not target.is_relative_to(folder):
+        raise ManifestError(mapping, key, f"'{relative}' is outside the mapping file's folder {folder}")
+    if not target.is_file():
+        raise ManifestError(mapping, key, f"'{relative}' does not exist next to the mapping file")
+    return target
+
+
+def _load(mapping: Path) -> dict[str, Any]:
+    try:
+        with open(mapping, "rb") as handle:
+            return tomllib.load(handle)
+    except tomllib.TOMLDecodeError as err:
+        raise ManifestError(mapping, "(file)", f"not valid TOML: {err}") from err
+
+
+def _canonical_unit(stream: str, field: str) -> str:
+    metadata: dict[bytes, bytes] = reader_schema(stream).field(field).metadata or {}
+    return metadata.get(b"unit", b"").decode()
+
+
+def _parse_columns(mapping: Path, config: dict[str, Any], stream: str, global_frame: str) -> list[_Column]:
+    spec = STREAMS[stream]
+    mappable = set(spec.names) - {"utc_ns", "device_ns"}
+    raw = config.get("columns")
+    if not isinstance(raw, dict) or not raw:
+        raise ManifestError(mapping, "columns", "a [columns] table mapping canonical fields to CSV columns is needed")
+    columns: list[_Column] = []
+    for key, value in raw.items():
+        field = key
+        if global_frame == "NED" and key.endswith("_d") and key[:-2] + "_u" in mappable:
+            field = key[:-2] + "_u"
+        elif global_frame == "NED" and key in _VERTICALS:
+            raise ManifestError(
+                mapping, f"columns.{key}", f"with global = 'NED' map the down component as {key[:-2]}_d"
+            )
+        if field not in mappable:
+            raise ManifestError(
+                mapping, f"columns.{key}", f"not a field of stream '{stream}' (fields: {', '.join(sorted(mappable))})"
+            )
+        entry: dict[str, Any] = {"column": value} if isinstance(value, str) else dict(value)
+        unknown = set(entry) - {"column", "value", "unit", "scale", "offset"}
+        if unknown:
+            raise ManifestError(mapping, f"columns.{key}", f"unknown keys {sorted(unknown)}")
+        if ("column" in entry) == ("value" in entry):
+            raise ManifestError(mapping, f"columns.{key}", "give exactly one of 'column' or 'value'")
+        target_unit = _canonical_unit(stream, field)
+        unit = str(entry.get("unit", target_unit))
+        if unit not in UNITS:
+            raise ManifestError(mapping, f"columns.{key}.unit", f"unknown unit '{unit}' (known: {', '.join(UNITS)})")
+        is_text = pa.types.is_string(reader_schema(stream).field(field).type)
+        if not is_text and UNITS[unit][0] != UNITS.get(target_unit, ("none", 1.0, 0.0))[0]:
+            raise ManifestError(
+                mapping,
+                f"columns.{key}.unit",
+                f"'{unit}' is a {UNITS[unit][0]} but {field} is a {UNITS[target_unit][0]} ({target_unit or 'no unit'})",
+            )
+        columns.append(
+            _Column(
+                field=field,
+                column=entry.get("column"),
+                constant=entry.get("value"),
+                unit=unit,
+                scale=float(entry.get("scale", 1.0)),
+                offset=float(entry.get("offset", 0.0)),
+            )
+        )
+    return columns
+
+
+def _utc_offset_ns(mapping: Path, timezone: str) -> int | None:
+    if timezone.upper() in {"UTC", "Z", "GMT"}:
+        return 0
+    match = _OFFSET.match(timezone)
+    if not match:
+        return None
+    sign = 1 if match.group(1) == "+" else -1
+    return sign * (int(match.group(2)) * 3600 + int(match.group(3)) * 60) * 1_000_000_000
+
+
+def _parse_time(mapping: Path, time: dict[str, Any], values: pl.Series) -> pl.Series:
+    """Nanoseconds since the Unix epoch (UTC) for each row, null where the stamp does not parse."""
+    fmt = str(time.get("format", "iso8601"))
+    text = values.str.strip_chars()
+    if fmt in _TIME_FORMATS:
+        factor = _TIME_FORMATS[fmt]
+        whole = text.cast(pl.Int64, strict=False)
+        # Integers keep full precision; fractional stamps go through float (sub-microsecond for unix_s).
+        fractional = (text.cast(pl.Float64, strict=False) * factor).round().cast(pl.Int64, strict=False)
+        return (whole * factor).fill_null(fractional)
+    if fmt == "iso8601":
+        parsed = text.str.to_datetime(time_unit="ns", strict=False)
+    elif fmt.startswith("strftime:"):
+        parsed = text.str.to_datetime(format=fmt.removeprefix("strftime:"), time_unit="ns", strict=False)
+    else:
+        raise ManifestError(
+            mapping, "time.format", f"unknown time format '{fmt}' (iso8601, {', '.join(_TIME_FORMATS)}, strftime:...)"
+        )
+    if parsed.dtype == pl.Datetime("ns", "UTC") or getattr(parsed.dtype, "time_zone", None):
+        return parsed.dt.convert_time_zone("UTC").dt.replace_time_zone(None).dt.epoch("ns")
+    timezone = str(time.get("timezone", "UTC"))
+    offset = _utc_offset_ns(mapping, timezone)
+    if offset is not None:
+        return parsed.dt.epoch("ns") - offset
+    try:
+        return parsed.dt.replace_time_zone(timezone, ambiguous="earliest").dt.convert_time_zone("UTC").dt.epoch("ns")
+    except pl.exceptions.PolarsError as err:
+        raise ManifestError(mapping, "time.timezone", f"unknown time zone '{timezone}'") from err
+
+
+def _read_csv(mapping: Path, csv: Path, delimiter: str, skip_rows: int) -> pl.DataFrame:
+    try:
+        return pl.read_csv(
+            csv, separator=delimiter, skip_rows=skip_rows, infer_schema=False, truncate_ragged_lines=True
+        )
+    except (pl.exceptions.PolarsError, UnicodeDecodeError) as err:
+        raise FormatError(csv, f"not a readable CSV file ({err})", line=skip_rows + 1) from err
+
+
+def _convert(column: _Column, values: npt.NDArray[np.float64], target_unit: str) -> npt.NDArray[np.float64]:
+    _, scale_from, offset_from = UNITS[column.unit]
+    _, scale_to, offset_to = UNITS.get(target_unit, ("none", 1.0, 0.0))
+    base = (values * column.scale + column.offset) * scale_from + offset_from
+    converted: npt.NDArray[np.float64] = (base - offset_to) / scale_to
+    return converted
+
+
+def read(path: str | Path, *, strict: bool = False) -> ReadResult:
+    """Read a CSV through its TOML mapping into one canonical stream.
+
+    Args:
+        path: the mapping file, or the CSV with ``<csv name>.mapping.toml`` next to it.
+        strict: raise on the first row whose time or a required value does not parse.
+
+    Returns:
+        ``{stream: table}``, the report (``records["csv row"]``, drops per column) and an identity
+        clock (method ``"mapped-csv-time"``, uncertainty from ``time.uncertainty_s``).
+
+    Raises:
+        ManifestError: the mapping names an unknown stream, field, unit or column, mixes dimensions,
+            or points outside its folder.
+        FormatError: strict mode and a row does not parse, or the CSV cannot be read at all.
+    """
+    mapping = _find_mapping(Path(path))
+    config = _load(mapping)
+    stream = config.get("stream")
+    if stream not in STREAMS:
+        raise ManifestError(mapping, "stream", f"unknown stream {stream!r} (streams: {', '.join(STREAMS)})")
+    if not isinstance(config.get("file"), str):
+        raise ManifestError(mapping, "file", "the CSV file name is missing")
+    csv = _inside(mapping, config["file"], "file")
+    frame = config.get("frame", {})
+    global_frame, body_frame = str(frame.get("global", "ENU")), str(frame.get("body", "FLU"))
+    if global_frame not in {"ENU", "NED"}:
+        raise ManifestError(mapping, "frame.global", f"'{global_frame}' is not ENU or NED")
+    if body_frame not in {"FLU", "FRD"}:
+        raise ManifestError(mapping, "frame.body", f"'{body_frame}' is not FLU or FRD")
+    if stream == "attitude" and (global_frame == "NED") != (body_frame == "FRD"):
+        raise ManifestError(mapping, "frame", "attitude angles need global/body frames NED/FRD or ENU/FLU together")
+    time = config.get("time")
+    if not isinstance(time, dict) or not isinstance(time.get("column"), str):
+        raise ManifestError(mapping, "time.column", "a [time] table with the time stamp column is needed")
+    columns = _parse_columns(mapping, config, stream, global_frame)
+
+    skip_rows = int(config.get("skip_rows", 0))
+    frame_data = _read_csv(mapping, csv, str(config.get("delimiter", ",")), skip_rows)
+    for key, name in [("time.column", time["column"])] + [(f"columns.{c.field}", c.column) for c in columns]:
+        if name is not None and name not in frame_data.columns:
+            raise ManifestError(
+                mapping, key, f"column '{name}' is not in {csv.name} (columns: {', '.join(frame_data.columns)})"
+            )
+
+    report = IngestReport(path=str(csv), format=FORMAT, size_bytes=csv.stat().st_size)
+    n = frame_data.height
+    report.count("csv row", n)
+    schema = reader_schema(stream)
+    keep = np.ones(n, dtype=bool)
+    first_bad: tuple[int, str] | None = None
+
+    def reject(bad: npt.NDArray[np.bool_], column: str) -> None:
+        nonlocal first_bad
+        bad = bad & keep
+        if not bad.any():
+            return
+        report.drop(f"bad value in {column}", int(bad.sum()))
+        row = int(np.flatnonzero(bad)[0])
+        if first_bad is None or row < first_bad[0]:
+            first_bad = (row, column)
+        keep[bad] = False
+
+    device_series = _parse_time(mapping, time, frame_data[time["column"]])
+    reject(device_series.is_null().to_numpy(), time["column"])
+    device_ns = device_series.fill_null(0).to_numpy().astype(np.int64)
+
+    values: dict[str, Any] = {}
+    for column in columns:
+        field = schema.field(column.field)
+        if pa.types.is_string(field.type):
+            if column.column is None:
+                values[column.field] = [str(column.constant)] * n
+            else:
+                text = frame_data[column.column]
+                if not field.nullable:
+                    reject(text.is_null().to_numpy(), column.column)
+                values[column.field] = text.fill_null("").to_list()
+            continue
+        if column.column is None:
+            raw = np.full(n, float(column.constant if column.constant is not None else np.nan))
+        else:
+            text = frame_data[column.column].str.strip_chars()
+            parsed = text.cast(pl.Float64, strict=False)
+            unparseable = (parsed.is_null() & text.is_not_null() & (text != "")).to_numpy()
+            missing = parsed.is_null().to_numpy()
+            reject(unparseable | (missing & (not field.nullable)), column.column)
+            raw = parsed.fill_null(np.nan).to_numpy()
+        converted = _convert(column, raw, _canonical_unit(stream, column.field))
+        if pa.types.is_integer(field.type):
+            info = np.iinfo(field.type.to_pandas_dtype())
+            finite = np.isfinite(converted)
+            fits = finite & (np.round(converted) == converted) & (converted >= info.min) & (converted <= info.max)
+            label = column.column if column.column is not None else f"value of {column.field}"
+            reject(~fits & (finite | (not field.nullable)), label)
+        values[column.field] = converted
+
+    if body_frame == "FRD":
+        for name in _BODY_FLIPPED:
+            if name in values:
+                values[name] = -values[name]
+    if global_frame == "NED":
+        for name in _VERTICALS:
+            if name in values:
+                values[name] = -values[name]
+        if stream == "attitude":
+            if "pitch" in values:
+                values["pitch"] = -values["pitch"]
+            if "yaw" in values:
+                values["yaw"] = np.pi - np.mod(np.pi - (np.pi / 2 - values["yaw"]), 2 * np.pi)
+    if stream == "wind_ref":
+        if "speed" not in values and "wind_e" in values and "wind_n" in values:
+            values["speed"] = np.hypot(values["wind_e"], values["wind_n"])
+        if "wind_e" not in values and "wind_n" not in values and "speed" in values and "direction" in values:
+            toward = np.radians(values["direction"]) + np.pi  # direction is where the wind comes from
+            values["wind_e"] = values["speed"] * np.sin(toward)
+            values["wind_n"] = values["speed"] * np.cos(toward)
+    if "instance" in schema.names and "instance" not in values:
+        values["instance"] = np.zeros(n)
+    missing_required = [f.name for f in schema if not f.nullable and f.name not in values and not f.name.endswith("ns")]
+    if missing_required:
+        raise ManifestError(
+            mapping, "columns", f"stream '{stream}' needs {', '.join(missing_required)}: map a column or a value"
+        )
+
+    if strict and first_bad is not None:
+        row, bad_column = first_bad
+        raise FormatError(
+            csv,
+            f"bad value in column '{bad_column}'",
+            line=skip_rows + row + 2,  # the header is line skip_rows + 1
+            hint="fix the row or read without strict to drop it",
+        )
+    kept = {
+        k: (v[keep] if isinstance(v, np.ndarray) else [x for x, ok in zip(v, keep, strict=True) if ok])
+        for k, v in values.items()
+    }
+    device_ns = device_ns[keep]
+    uncertainty_s = float(time.get("uncertainty_s", 1.0))
+    clock = ClockModel(
+        offset_ns=0,
+        drift_ppm=0.0,
+        d0_ns=int(device_ns.min()) if device_ns.size else 0,
+        uncertainty_s=uncertainty_s,
+        method="mapped-csv-time",
+        note=f"stamps of {csv.name} as mapped by {mapping.name}",
+    )
+    return ReadResult(streams={stream: stream_table(stream, device_ns, clock, kept)}, report=report, clock=clock)
