@@ -409,7 +409,7 @@ def _encode_column(
     as_float = array.astype(np.float64)
     bad = ~np.isfinite(as_float) | (as_float < info.min) | (as_float > info.max)
     if bad.any():
-        value = np.asarray(values)[np.flatnonzero(bad.reshape(count, -1).any(axis=1))[0]]
+        value = np.asarray(values)[np.flatnonzero(bad.reshape(count, -1).any(axis=1))[0]].tolist()
         raise SimulationError(
             f"message {message} field {label}: value {value!r} does not fit format '{char}' "
             f"({info.min}..{info.max} after scaling)"
