@@ -1,0 +1,96 @@
+"""Format detection by content, whatever the file is called, and dispatch through read_any."""
+
+from __future__ import annotations
+
+import shutil
+import struct
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from windscope.errors import UnknownFormatError
+from windscope.ingest.detect import detect, read_any
+
+REAL = Path("/work/shared/data/real")
+
+
+@pytest.mark.parametrize(
+    ("name", "expected"),
+    [
+        ("arducopter-3.3-log171.bin", "dataflash"),
+        ("arduplane-truncated-64k.BIN", "dataflash"),
+        ("px4-sample.ulg", "ulog"),
+        ("ublox-mixed.ubx", "ubx"),
+    ],
+)
+def test_real_files_even_renamed(tmp_path: Path, name: str, expected: str) -> None:
+    assert detect(REAL / name) == expected
+    renamed = tmp_path / "capture.txt"
+    shutil.copyfile(REAL / name, renamed)
+    assert detect(renamed) == expected
+
+
+def _tlog_bytes(records: int) -> bytes:
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    packet = mavlink.MAVLink_attitude_message(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(mav)
+    return b"".join(struct.pack(">Q", 1_717_000_000_000_000 + k) + packet for k in range(records))
+
+
+@pytest.mark.parametrize("records", [1, 3, 500])
+def test_tlog(tmp_path: Path, records: int) -> None:
+    path = tmp_path / "flight.bin"
+    path.write_bytes(_tlog_bytes(records))
+    assert detect(path) == "tlog"
+
+
+@pytest.mark.parametrize(
+    ("content", "expected"),
+    [
+        (b"\x02Q,229,002.74,M,00,\x0316\r\n\x02Q,230,002.70,M,00,\x0310\r\n", "gill"),
+        (b"2024-05-01T12:00:00.100 Q,349,000.05,M,00,15\r\n", "gill"),
+        (b"$IIMWV,120,R,002.10,M,A*38\r\n", "gill"),
+        (
+            b"# windscope rotor-speed logger v1\nrtc_start,2024-05-01T12:00:00Z\nmillis,rpm_1,rpm_2\n0,5000,5100\n",
+            "rpm",
+        ),
+        (b"millis,rpm_1,rpm_2,rpm_3,rpm_4\n10,5000,5001,5002,5003\n", "rpm"),
+    ],
+)
+def test_text_formats_with_wrong_extensions(tmp_path: Path, content: bytes, expected: str) -> None:
+    path = tmp_path / "data.ulg"
+    path.write_bytes(content)
+    assert detect(path) == expected
+
+
+def test_mapping_file_and_csv_with_a_sibling_mapping(tmp_path: Path) -> None:
+    csv = tmp_path / "east.dat"
+    csv.write_text("time,ws\n1717000000,3.5\n")
+    mapping = tmp_path / "east.dat.mapping.toml"
+    mapping.write_text(
+        'file = "east.dat"\nstream = "wind_ref"\n[time]\ncolumn = "time"\nformat = "unix_s"\n'
+        '[columns]\nspeed = "ws"\ndirection = { value = 90.0 }\nstatus = { value = 0 }\n'
+    )
+    assert detect(mapping) == "mapped-csv"
+    assert detect(csv) == "mapped-csv"
+    result = read_any(csv, north_offset_deg=10.0)  # an option mapped.read does not take is ignored
+    assert result.report.format == "mapped-csv" and result.streams["wind_ref"].num_rows == 1
+
+
+def test_read_any_dispatches_to_the_ulog_and_tlog_readers(tmp_path: Path) -> None:
+    assert read_any(REAL / "px4-sample.ulg").report.format == "ulog"
+    path = tmp_path / "link.log"
+    path.write_bytes(_tlog_bytes(4))
+    result = read_any(path, strict=True)
+    assert result.report.format == "tlog" and result.streams["attitude"].num_rows == 4
+
+
+@pytest.mark.parametrize("content", [b"just some notes\n", b"", bytes(range(256))])
+def test_unknown_content(tmp_path: Path, content: bytes) -> None:
+    path = tmp_path / "mystery.bin"
+    path.write_bytes(content)
+    with pytest.raises(
+        UnknownFormatError,
+        match=r"mystery\.bin at byte 0: unrecognised content; first bytes .*supported formats: dataflash, ulog, tlog",
+    ):
+        detect(path)
