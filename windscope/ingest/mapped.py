@@ -245,14 +245,21 @@ def _parse_time(mapping: Path, time: dict[str, Any], values: pl.Series) -> pl.Se
     text = values.str.strip_chars()
     if fmt in _TIME_FORMATS:
         factor = _TIME_FORMATS[fmt]
-        whole = text.cast(pl.Int64, strict=False)
-        # Integers keep full precision; fractional stamps go through float (sub-microsecond for unix_s).
-        fractional = (text.cast(pl.Float64, strict=False) * factor).round().cast(pl.Int64, strict=False)
-        return (whole * factor).fill_null(fractional)
+        # Decimal stamps are split at the point so that 1714557600.25 s stays exact in integer ns;
+        # only other spellings (1.7e9) go through float.
+        parts = text.str.extract_groups(r"^([+-]?)(\d+)(?:\.(\d{1,9})\d*)?$")
+        sign = pl.Series(np.where(parts.struct.field("1").to_numpy() == "-", -1, 1))
+        whole = parts.struct.field("2").cast(pl.Int64, strict=False)
+        fraction = parts.struct.field("3").fill_null("0").str.pad_end(9, "0").cast(pl.Int64, strict=False)
+        exact = sign * (whole * factor + fraction * factor // 1_000_000_000)
+        approximate = (text.cast(pl.Float64, strict=False) * factor).round().cast(pl.Int64, strict=False)
+        return exact.fill_null(approximate)
     if fmt == "iso8601":
         parsed = text.str.to_datetime(time_unit="ns", strict=False)
     elif fmt.startswith("strftime:"):
-        parsed = text.str.to_datetime(format=fmt.removeprefix("strftime:"), time_unit="ns", strict=False)
+        # Python's ".%f" (a point and 1-6 digits) is chrono's "%.f" in polars; a bare "%f" is six digits.
+        chrono = fmt.removeprefix("strftime:").replace(".%f", "%.f").replace("%f", "%6f").replace("%.6f", "%.f")
+        parsed = text.str.to_datetime(format=chrono, time_unit="ns", strict=False)
     else:
         raise ManifestError(
             mapping, "time.format", f"unknown time format '{fmt}' (iso8601, {', '.join(_TIME_FORMATS)}, strftime:...)"

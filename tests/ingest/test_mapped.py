@@ -1,0 +1,150 @@
+"""Mapped CSV: a TOML mapping turns a foreign CSV into a canonical stream."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from windscope.errors import FormatError, ManifestError
+from windscope.ingest import mapped
+from windscope.schemas.streams import reader_schema
+
+STATION_CSV = """timestamp,u,v,ws,wd,temp
+2024-05-01T12:00:00.000,1.0,2.0,36.0,270,68
+2024-05-01T12:00:00.500,1.5,not-a-number,36.0,270,68
+2024-05-01T12:00:01.000,2.0,1.0,18.0,180,
+"""
+
+MAPPING = """file = "station_east.csv"
+stream = "wind_ref"
+[time]
+column = "timestamp"
+format = "iso8601"
+timezone = "+02:00"
+uncertainty_s = 0.2
+[columns]
+wind_e = { column = "u", unit = "m/s" }
+wind_n = { column = "v", unit = "knots" }
+speed = { column = "ws", unit = "km/h" }
+direction = { column = "wd", unit = "deg" }
+sonic_temperature = { column = "temp", unit = "degF" }
+status = { value = 0 }
+"""
+
+
+def _write(tmp_path: Path, mapping: str = MAPPING, csv: str = STATION_CSV) -> Path:
+    (tmp_path / "station_east.csv").write_text(csv)
+    path = tmp_path / "station_east.toml"
+    path.write_text(mapping)
+    return path
+
+
+def test_units_time_zone_and_bad_rows(tmp_path: Path) -> None:
+    result = mapped.read(_write(tmp_path))
+    table = result.streams["wind_ref"]
+    assert table.schema.equals(reader_schema("wind_ref"), check_metadata=True)
+    rows = table.to_pylist()
+    assert len(rows) == 2 and result.report.dropped == {"bad value in v": 1}
+    assert result.report.records == {"csv row": 3}
+    # 12:00 at +02:00 is 10:00 UTC.
+    assert rows[0]["device_ns"] == 1_714_557_600_000_000_000 == rows[0]["utc_ns"]
+    assert rows[0]["wind_n"] == pytest.approx(2.0 * 1852 / 3600)
+    assert rows[0]["speed"] == pytest.approx(10.0)
+    assert rows[0]["sonic_temperature"] == pytest.approx(20.0)
+    assert rows[1]["sonic_temperature"] is None  # empty cell in an optional field: null, row kept
+    assert rows[0]["status"] == 0
+    clock = result.clock
+    assert clock is not None and clock.method == "mapped-csv-time" and clock.uncertainty_s == 0.2
+
+
+def test_strict_names_the_line(tmp_path: Path) -> None:
+    with pytest.raises(FormatError, match=r"station_east\.csv line 3: bad value in column 'v'"):
+        mapped.read(_write(tmp_path), strict=True)
+
+
+def test_csv_with_sibling_mapping_and_derived_wind(tmp_path: Path) -> None:
+    csv = tmp_path / "mast.csv"
+    csv.write_text("t;speed;dir\n1714557600.25;5;90\n1714557600;10;180\nlater;1;1\n")
+    (tmp_path / "mast.csv.mapping.toml").write_text(
+        'file = "mast.csv"\nstream = "wind_ref"\ndelimiter = ";"\n'
+        '[time]\ncolumn = "t"\nformat = "unix_s"\n'
+        '[columns]\nspeed = "speed"\ndirection = { column = "dir", unit = "deg" }\nstatus = { value = 0 }\n'
+    )
+    result = mapped.read(csv)
+    rows = result.streams["wind_ref"].to_pylist()
+    assert [r["device_ns"] for r in rows] == [1_714_557_600_000_000_000, 1_714_557_600_250_000_000]  # sorted
+    assert rows[0]["wind_n"] == pytest.approx(10.0) and rows[0]["wind_e"] == pytest.approx(0.0, abs=1e-9)
+    assert rows[1]["wind_e"] == pytest.approx(-5.0)  # wind from the east blows toward the west
+    assert result.report.dropped == {"bad value in t": 1}
+
+
+def test_ned_and_frd_frames_are_converted(tmp_path: Path) -> None:
+    (tmp_path / "imu.csv").write_text("ms,ax,ay,az,gz\n1000,0.1,0.2,-9.8,1.0\n")
+    (tmp_path / "imu.toml").write_text(
+        'file = "imu.csv"\nstream = "imu"\n[time]\ncolumn = "ms"\nformat = "unix_ms"\n'
+        '[columns]\nacc_x = "ax"\nacc_y = "ay"\nacc_z = "az"\ngyr_x = { value = 0 }\ngyr_y = { value = 0 }\n'
+        'gyr_z = { column = "gz", unit = "deg/s" }\n[frame]\nbody = "FRD"\n'
+    )
+    row = mapped.read(tmp_path / "imu.toml").streams["imu"].to_pylist()[0]
+    assert row["device_ns"] == 1_000_000_000 and row["instance"] == 0
+    assert (row["acc_x"], row["acc_y"], row["acc_z"]) == pytest.approx((0.1, -0.2, 9.8))
+    assert row["gyr_z"] == pytest.approx(-math.pi / 180)
+    (tmp_path / "att.csv").write_text("time,r,p,y\n01/05/2024 10:00:00.000000,10,5,90\n")
+    (tmp_path / "att.toml").write_text(
+        'file = "att.csv"\nstream = "attitude"\n[time]\ncolumn = "time"\nformat = "strftime:%d/%m/%Y %H:%M:%S.%f"\n'
+        '[columns]\nroll = { column = "r", unit = "deg" }\npitch = { column = "p", unit = "deg" }\n'
+        'yaw = { column = "y", unit = "deg" }\n[frame]\nglobal = "NED"\nbody = "FRD"\n'
+    )
+    att = mapped.read(tmp_path / "att.toml").streams["attitude"].to_pylist()[0]
+    assert att["device_ns"] == 1_714_557_600_000_000_000
+    assert (att["roll"], att["pitch"], att["yaw"]) == pytest.approx((math.radians(10), math.radians(-5), 0.0))
+
+
+def test_ned_vertical_is_mapped_as_down(tmp_path: Path) -> None:
+    mapping = MAPPING.replace("status = { value = 0 }", 'status = { value = 0 }\nwind_d = "u"\n[frame]\nglobal = "NED"')
+    rows = mapped.read(_write(tmp_path, mapping)).streams["wind_ref"].to_pylist()
+    assert rows[0]["wind_u"] == pytest.approx(-1.0)
+    with pytest.raises(ManifestError, match=r"key 'columns.wind_u': with global = 'NED' map the down component"):
+        mapped.read(_write(tmp_path, mapping.replace("wind_d", "wind_u")))
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        ("wind_e = {", "wind_east = {", r"key 'columns.wind_east': not a field of stream 'wind_ref'"),
+        ('column = "u"', 'column = "uu"', r"key 'columns.wind_e': column 'uu' is not in station_east\.csv"),
+        ('unit = "knots"', 'unit = "furlongs"', r"key 'columns.wind_n.unit': unknown unit 'furlongs'"),
+        ('unit = "km/h"', 'unit = "degC"', r"key 'columns.speed.unit': 'degC' is a temperature but speed is a speed"),
+        ('stream = "wind_ref"', 'stream = "wind"', r"key 'stream': unknown stream 'wind'"),
+        (
+            'file = "station_east.csv"',
+            'file = "../station_east.csv"',
+            r"key 'file': '\.\./station_east\.csv' is outside",
+        ),
+        ('format = "iso8601"', 'format = "julian"', r"key 'time.format': unknown time format 'julian'"),
+        ('timezone = "+02:00"', 'timezone = "Mars/Olympus"', r"key 'time.timezone': unknown time zone"),
+        ("status = { value = 0 }", "", r"key 'columns': stream 'wind_ref' needs status"),
+    ],
+)
+def test_mapping_errors_name_the_key(tmp_path: Path, old: str, new: str, message: str) -> None:
+    assert old in MAPPING
+    (tmp_path / "station_east.csv").write_text(STATION_CSV)
+    with pytest.raises(ManifestError, match=message):
+        mapped.read(_write(tmp_path, MAPPING.replace(old, new)))
+
+
+def test_csv_without_mapping(tmp_path: Path) -> None:
+    csv = tmp_path / "lonely.csv"
+    csv.write_text("a,b\n1,2\n")
+    with pytest.raises(ManifestError, match=r"lonely\.csv: key 'file': no mapping file: expected lonely\.csv\.mapping"):
+        mapped.read(csv)
+
+
+def test_integer_fields_reject_fractions(tmp_path: Path) -> None:
+    mapping = MAPPING.replace("status = { value = 0 }", 'status = "ws"')
+    result = mapped.read(_write(tmp_path, mapping, STATION_CSV.replace("36.0,270", "36.5,270", 1)))
+    assert result.report.dropped == {"bad value in ws": 1, "bad value in v": 1}
+    assert np.array_equal(result.streams["wind_ref"].column("status").to_numpy(), [18])
