@@ -706,7 +706,7 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
     if clock is None:
         report.warnings.append(
             f"{path}: no GPS row with a week number and a 3-D fix, so the log has no absolute time; "
-            "utc_ns equals device_ns until a clock override is given in campaign.toml"
+            "utc_ns equals device_ns and a clock override in campaign.toml is needed"
         )
     builders = {
         "imu": _imu(tables),
