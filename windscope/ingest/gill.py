@@ -210,12 +210,12 @@ def _raise_first(path: Path, reasons: npt.NDArray[np.object_], line_numbers: npt
 
 
 def _buffers(strings: pa.Array) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64]]:
-    """The bytes and the (n + 1) offsets of a string array, without building Python strings."""
+    """The bytes and the (n + 1) offsets into them of a string array, without building Python strings."""
     large = strings.cast(pa.large_string())
     _, offsets_buffer, data_buffer = large.buffers()
     offsets = np.frombuffer(offsets_buffer, dtype=np.int64)[large.offset : large.offset + len(large) + 1]
     data = np.frombuffer(data_buffer, dtype=np.uint8) if data_buffer is not None else np.zeros(0, dtype=np.uint8)
-    return data, offsets
+    return data[offsets[0] : offsets[-1]], offsets - offsets[0]
 
 
 def _xor(strings: pa.Array) -> npt.NDArray[np.int64]:
@@ -223,8 +223,11 @@ def _xor(strings: pa.Array) -> npt.NDArray[np.int64]:
     data, offsets = _buffers(strings)
     result = np.full(len(strings), -1, dtype=np.int64)
     nonempty = offsets[1:] > offsets[:-1]
-    if data.size and np.any(nonempty):
-        reduced = np.bitwise_xor.reduceat(data, np.minimum(offsets[:-1], data.size - 1))
+    if np.any(nonempty):
+        # A trailing zero keeps every start a valid index (empty strings at the end start at len(data)) and
+        # leaves each XOR unchanged.
+        padded = np.concatenate([data, np.zeros(1, dtype=np.uint8)])
+        reduced = np.bitwise_xor.reduceat(padded, offsets[:-1])
         result[nonempty] = reduced[nonempty]
     return result
 

@@ -81,7 +81,8 @@ def write_windsonic(
     _write_lines(Path(path), stamps, body_fields, bad_checksum, stamp_prefix)
 
 
-def write_windmaster(
+# The positional signature is the simulator's contract (one array per instrument field).
+def write_windmaster(  # noqa: PLR0917
     path: Path,
     stamps_ns: npt.ArrayLike,
     u: npt.ArrayLike,
