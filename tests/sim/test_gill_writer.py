@@ -2,8 +2,8 @@ from __future__ import annotations
 
 import functools
 import operator
-import time
 import re
+import time
 from pathlib import Path
 
 import numpy as np
