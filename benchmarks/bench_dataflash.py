@@ -37,13 +37,23 @@ BIG_LOG_MB = 110
 PYMAVLINK_PREFIX = 300_000
 
 _MEMORY_PROBE = """
-import resource, sys
+import sys, tempfile
+from pathlib import Path
+import numpy as np
 from windscope.ingest.dataflash import read_messages_with_report
-# The current RSS, not ru_maxrss: the imports' transient peak would hide a small file's decode.
-before = int(next(l for l in open("/proc/self/status") if l.startswith("VmRSS")).split()[1])
+from windscope.sim.dataflash_writer import DataFlashWriter
+# Warm up on a one-record log: pyarrow initialises its kernels and memory pool once per process (~55 MB).
+with tempfile.TemporaryDirectory() as tmp:
+    with DataFlashWriter(Path(tmp) / "warm.bin") as log:
+        log.add_messages("MSG", {"TimeUS": np.array([1]), "Message": ["warm-up"]})
+    read_messages_with_report(Path(tmp) / "warm.bin")
+def status_kb(key):
+    return int(next(l for l in open("/proc/self/status") if l.startswith(key)).split()[1])
+# VmHWM, not ru_maxrss: a child's ru_maxrss starts at its parent's peak (this benchmark holds a 110 MB log),
+# and the current RSS as the base, since the imports' transient peak would hide a small file's decode.
+before = status_kb("VmRSS")
 tables, report = read_messages_with_report(sys.argv[1])
-after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print((after - before) * 1024)
+print((status_kb("VmHWM") - before) * 1024)
 """
 
 
@@ -278,7 +288,8 @@ def main() -> None:
             "takes minutes); its rate is flat over a file, so the ratio stands."
         )
     notes.append(
-        "Peak memory: ru_maxrss after the decode minus VmRSS before it (after imports), in a fresh interpreter, "
+        "Peak memory: VmHWM after the decode minus VmRSS before it, in a fresh interpreter after its imports and "
+        "a warm-up decode of a one-record log (pyarrow's one-time kernel and pool set-up, about 55 MB, is excluded), "
         "over the file size."
     )
     table = render(figures, notes)

@@ -77,7 +77,9 @@ def test_report_of_clean_and_truncated_real_logs() -> None:
     assert report.records["IMU2"] == 11916
     _, plane = read_messages_with_report(PLANE)
     assert plane.truncated and plane.dropped == {"truncated record": 1} and not plane.corrupt_ranges
-    with pytest.raises(TruncatedFileError, match=r"at byte 65512: the file ends inside a AHR2 record \(21 bytes missing\)"):
+    with pytest.raises(
+        TruncatedFileError, match=r"at byte 65512: the file ends inside a AHR2 record \(21 bytes missing\)"
+    ):
         read_messages(PLANE, strict=True)
 
 

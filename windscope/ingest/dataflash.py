@@ -298,13 +298,11 @@ def _column(fmt: _Format, index: int, raw: npt.NDArray[Any]) -> pa.Array:
     return pa.array(np.ascontiguousarray(raw))
 
 
-def _instance_fields(tables: dict[int, pa.Table], formats: dict[int, _Format]) -> dict[int, int]:
+def _instance_fields(fmtu_tables: list[pa.Table], formats: dict[int, _Format]) -> dict[int, int]:
     """Format id -> index of its instance field, from FMTU UnitIds '#' (pymavlink never clears one)."""
-    fmtu_ids = [t for t, f in formats.items() if f.name == "FMTU"]
     result: dict[int, int] = {}
-    for fmtu_id in fmtu_ids:
-        table = tables.get(fmtu_id)
-        if table is None or "FmtType" not in table.column_names or "UnitIds" not in table.column_names:
+    for table in fmtu_tables:
+        if "FmtType" not in table.column_names or "UnitIds" not in table.column_names:
             continue
         for type_id, unit_ids in zip(
             table.column("FmtType").to_pylist(), table.column("UnitIds").to_pylist(), strict=True
@@ -316,11 +314,47 @@ def _instance_fields(tables: dict[int, pa.Table], formats: dict[int, _Format]) -
     return result
 
 
-def _type_table(fmt: _Format, records: npt.NDArray[np.void]) -> pa.Table:
+_GATHER_BLOCK = 1 << 17
+
+
+def _field_arrays(
+    buf: npt.NDArray[np.uint8], fmt: _Format, offsets: npt.NDArray[np.int64], indices: list[int]
+) -> list[Any]:
+    """The given fields of the records at ``offsets``, gathered in blocks so only a block of records is copied."""
+    record = fmt.record_dtype
+    field_dtypes = [record.fields[f"f{i}"][0] for i in indices]  # type: ignore[index]
+    outputs = [np.empty((len(offsets), *d.shape), dtype=d.base) for d in field_dtypes]
+    windows = np.lib.stride_tricks.sliding_window_view(buf, fmt.length)
+    for lo in range(0, len(offsets), _GATHER_BLOCK):
+        rows = windows[offsets[lo : lo + _GATHER_BLOCK]].view(record).reshape(-1)
+        for i, out in zip(indices, outputs, strict=True):
+            out[lo : lo + len(rows)] = rows[f"f{i}"]
+    return outputs
+
+
+def _type_table(buf: npt.NDArray[np.uint8], fmt: _Format, offsets: npt.NDArray[np.int64]) -> pa.Table:
     # pymavlink's to_dict: each label once, in first-seen order, valued from the label's last field.
     last_index = {label: i for i, label in enumerate(fmt.columns[: len(fmt.format)])}
-    arrays = [_column(fmt, i, records[f"f{i}"]) for i in last_index.values()]
+    indices = list(last_index.values())
+    fields = _field_arrays(buf, fmt, offsets, indices)
+    arrays = [_column(fmt, i, values) for i, values in zip(indices, fields, strict=True)]
     return pa.Table.from_arrays(arrays, names=list(last_index))
+
+
+def _keyed_tables(
+    buf: npt.NDArray[np.uint8], fmt: _Format, offsets: npt.NDArray[np.int64], instance_index: int | None
+) -> list[tuple[str, pa.Table]]:
+    """``NAME`` -> table, or ``NAME[i]`` -> table per instance value (split before decoding, so no copies)."""
+    if instance_index is None:
+        return [(fmt.name, _type_table(buf, fmt, offsets))]
+    raw = _field_arrays(buf, fmt, offsets, [instance_index])[0]
+    unique, inverse = np.unique(raw, return_inverse=True)
+    # The key shows the value as pymavlink does: str() of the decoded (scaled or text) value.
+    shown = _column(fmt, instance_index, unique).to_pylist()
+    inverse = inverse.reshape(-1)
+    return [
+        (f"{fmt.name}[{value}]", _type_table(buf, fmt, offsets[inverse == j])) for j, value in enumerate(shown)
+    ]
 
 
 def read_messages_with_report(path: str | Path, *, strict: bool = False) -> tuple[dict[str, pa.Table], IngestReport]:
@@ -346,47 +380,32 @@ def read_messages_with_report(path: str | Path, *, strict: bool = False) -> tupl
     order = np.argsort(scan.ids, kind="stable")
     sorted_ids = scan.ids[order]
     present = np.flatnonzero(np.diff(sorted_ids, prepend=-1) != 0).tolist()
-    bounds = [*present, len(order)]
-    by_id: dict[int, pa.Table] = {}
-    for lo, hi in itertools.pairwise(bounds):
-        type_id = int(sorted_ids[lo])
-        fmt = scan.formats[type_id]
-        offsets = scan.offsets[order[lo:hi]]
-        windows = np.lib.stride_tricks.sliding_window_view(buf, fmt.length)
-        records = windows[offsets].view(fmt.record_dtype).reshape(-1)
-        by_id[type_id] = _type_table(fmt, records)
-        del records
-    instance_of = _instance_fields(by_id, scan.formats)
+    offsets_by_id = {
+        int(sorted_ids[lo]): scan.offsets[order[lo:hi]] for lo, hi in itertools.pairwise([*present, len(order)])
+    }
+    del order, sorted_ids, scan.offsets
+    fmtu = [
+        _type_table(buf, scan.formats[t], offsets)
+        for t, offsets in offsets_by_id.items()
+        if scan.formats[t].name == "FMTU"
+    ]
+    instance_of = _instance_fields(fmtu, scan.formats)
     tables: dict[str, pa.Table] = {}
-    for type_id, table in by_id.items():
+    for type_id, offsets in offsets_by_id.items():
         fmt = scan.formats[type_id]
-        for key, part in _split_instances(fmt, table, instance_of.get(type_id)):
-            if key in tables:
-                if tables[key].schema != part.schema:
-                    report.warnings.append(
-                        f"{path}: two message ids are named {key} with different formats; kept the first only"
-                    )
-                    report.drop(f"duplicate name {key}", part.num_rows)
-                    continue
+        for key, part in _keyed_tables(buf, fmt, offsets, instance_of.get(type_id)):
+            if key not in tables:
+                tables[key] = part
+            elif tables[key].schema == part.schema:
                 tables[key] = pa.concat_tables([tables[key], part])
             else:
-                tables[key] = part
+                report.warnings.append(
+                    f"{path}: two message ids are named {key} with different formats; kept the first only"
+                )
+                report.drop(f"duplicate name {key}", part.num_rows)
     for key, table in tables.items():
         report.count(key, table.num_rows)
     return tables, report
-
-
-def _split_instances(fmt: _Format, table: pa.Table, instance_index: int | None) -> list[tuple[str, pa.Table]]:
-    if instance_index is None:
-        return [(fmt.name, table)]
-    column = table.column(fmt.columns[instance_index])
-    values = column.to_numpy(zero_copy_only=False)
-    unique, inverse = np.unique(values, return_inverse=True)
-    parts = []
-    for j, value in enumerate(unique.tolist()):
-        rows = np.flatnonzero(inverse.reshape(-1) == j)
-        parts.append((f"{fmt.name}[{value}]", table.take(pa.array(rows))))
-    return parts
 
 
 def read_messages(path: str | Path, *, strict: bool = False) -> dict[str, pa.Table]:

@@ -118,23 +118,9 @@ class MessageFormat:
             raise SimulationError(f"message format {self.name}: record of {self.length} bytes exceeds 255")
 
     @property
-    def payload_dtype(self) -> np.dtype[np.void]:
-        """The packed little-endian structured dtype of the payload (no header)."""
-        fields: list[tuple[str, str] | tuple[str, str, tuple[int]]] = []
-        for label, char in zip(self.labels, self.format, strict=True):
-            dtype, _, count = FORMAT_CHARS[char]
-            fields.append((label, dtype, (count,)) if count > 1 else (label, dtype))
-        return np.dtype(fields)
-
-    @property
     def length(self) -> int:
         """The whole record length, header included, as FMT's Length field states it."""
         return 3 + sum(np.dtype(FORMAT_CHARS[c][0]).itemsize * FORMAT_CHARS[c][2] for c in self.format)
-
-    @property
-    def instance_field(self) -> str | None:
-        index = self.units.find("#")
-        return self.labels[index] if index >= 0 else None
 
 
 def _fmt(type_id: int, name: str, format: str, labels: str, units_mults: tuple[str, str]) -> MessageFormat:
