@@ -1,0 +1,27 @@
+"""Shared fixtures: the real logs of ../shared/data/real and one quick simulated campaign per session."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from windscope.sim.campaign import simulate_campaign
+from windscope.sim.config import quick_config
+
+REAL_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
+
+
+@pytest.fixture(scope="session")
+def real_data() -> Path:
+    if not REAL_DATA.is_dir():
+        pytest.fail(f"real logs not found at {REAL_DATA}: the repository expects ../shared/data/real beside it")
+    return REAL_DATA
+
+
+@pytest.fixture(scope="session")
+def quick_campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The quick campaign (three one-minute flights, seed 1), simulated once for the whole test session."""
+    root = tmp_path_factory.mktemp("quick") / "campaign"
+    simulate_campaign(root, quick_config(seed=1))
+    return root

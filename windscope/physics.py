@@ -1,0 +1,131 @@
+"""Frames, rotations, thrust and drag: pure vectorised functions (SCIENCE.md, thesis eqs 2.2-2.8, 6.5).
+
+Frames: global East-North-Up, body Forward-Left-Up; ``R = Rz(yaw) Ry(pitch) Rx(roll)`` maps body vectors
+to the global frame (eq 2.2, with the (2,3) element as used in eq 2.3). Arrays broadcast over leading
+axes; vectors are on the last axis.
+
+Sign of drag: the thesis writes ``m a = [0, 0, -m g] + R [0, 0, F] - D`` (eq 2.1), so ``D`` points along
+the airspeed (the drone's velocity relative to the air) and the aerodynamic force on the drone is ``-D``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = [
+    "GRAVITY",
+    "RPM_TO_RAD_S",
+    "drag_global",
+    "enu_to_geodetic",
+    "euler_from_matrix",
+    "geodetic_to_enu",
+    "rotation_matrix",
+    "thrust_from_rpm",
+    "thrust_quasi_static",
+    "to_body",
+    "to_global",
+    "wrap_angle",
+]
+
+GRAVITY = 9.80665
+RPM_TO_RAD_S = 2.0 * np.pi / 60.0
+
+Array = npt.NDArray[np.float64]
+
+
+def wrap_angle(angle: npt.ArrayLike) -> Array:
+    """Wrap radians to (-pi, pi]."""
+    a = np.asarray(angle, dtype=np.float64)
+    wrapped = np.remainder(a + np.pi, 2.0 * np.pi) - np.pi
+    return np.where(wrapped == -np.pi, np.pi, wrapped)
+
+
+def rotation_matrix(roll: npt.ArrayLike, pitch: npt.ArrayLike, yaw: npt.ArrayLike) -> Array:
+    """``Rz(yaw) Ry(pitch) Rx(roll)``, shape ``(..., 3, 3)``: body (FLU) to global (ENU)."""
+    phi, theta, psi = (np.asarray(x, dtype=np.float64) for x in (roll, pitch, yaw))
+    cf, sf = np.cos(phi), np.sin(phi)
+    ct, st = np.cos(theta), np.sin(theta)
+    cp, sp = np.cos(psi), np.sin(psi)
+    rows = (
+        (cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf),
+        (sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf),
+        (-st, ct * sf, ct * cf),
+    )
+    return np.stack([np.stack(np.broadcast_arrays(*row), axis=-1) for row in rows], axis=-2)
+
+
+def euler_from_matrix(R: Array) -> tuple[Array, Array, Array]:
+    """Roll, pitch, yaw of ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (yaw in (-pi, pi])."""
+    roll = np.arctan2(R[..., 2, 1], R[..., 2, 2])
+    pitch = -np.arcsin(np.clip(R[..., 2, 0], -1.0, 1.0))
+    yaw = wrap_angle(np.arctan2(R[..., 1, 0], R[..., 0, 0]))
+    return roll, pitch, yaw
+
+
+def to_global(R: Array, body: Array) -> Array:
+    """Rotate body-frame vectors to the global frame: ``R v``."""
+    return np.asarray(np.einsum("...ij,...j->...i", R, body), dtype=np.float64)
+
+
+def to_body(R: Array, vec: Array) -> Array:
+    """Rotate global-frame vectors to the body frame: ``R^T v`` (eq 6.5 for drag)."""
+    return np.asarray(np.einsum("...ji,...j->...i", R, vec), dtype=np.float64)
+
+
+def thrust_from_rpm(rpm: npt.ArrayLike, thrust_constant: float) -> Array:
+    """Total rotor thrust ``F = k sum(omega_i^2)`` with omega in rad/s (eq 2.7); rotors on the last axis."""
+    omega = np.asarray(rpm, dtype=np.float64) * RPM_TO_RAD_S
+    return np.asarray(thrust_constant * np.sum(omega * omega, axis=-1), dtype=np.float64)
+
+
+def thrust_quasi_static(acc_u: npt.ArrayLike, roll: npt.ArrayLike, pitch: npt.ArrayLike, mass: float) -> Array:
+    """Thrust assuming no vertical drag, ``F = m (g + z_ddot) / (cos(theta) cos(phi))`` (eq 2.8)."""
+    acc = np.asarray(acc_u, dtype=np.float64)
+    return np.asarray(mass * (GRAVITY + acc) / (np.cos(np.asarray(pitch)) * np.cos(np.asarray(roll))), dtype=np.float64)
+
+
+def drag_global(R: Array, thrust: npt.ArrayLike, acc: Array, mass: float) -> Array:
+    """Drag by the inverse equations of motion, ``D = R [0, 0, F] - [0, 0, m g] - m a`` (eq 2.3).
+
+    ``acc`` is the acceleration of the vehicle in the global frame (not the specific force).
+    """
+    f = np.asarray(thrust, dtype=np.float64)[..., None]
+    drag = R[..., :, 2] * f - mass * np.asarray(acc, dtype=np.float64)
+    drag[..., 2] -= mass * GRAVITY
+    return drag
+
+
+_WGS84_A = 6_378_137.0
+_WGS84_E2 = 6.694_379_990_14e-3
+
+
+def _radii(lat0_deg: float) -> tuple[float, float]:
+    """Meridian and prime-vertical radii of curvature of WGS84 at a latitude."""
+    s = np.sin(np.deg2rad(lat0_deg))
+    w = np.sqrt(1.0 - _WGS84_E2 * s * s)
+    return _WGS84_A * (1.0 - _WGS84_E2) / w**3, _WGS84_A / w
+
+
+def geodetic_to_enu(
+    lat: npt.ArrayLike, lon: npt.ArrayLike, alt: npt.ArrayLike, origin: tuple[float, float, float]
+) -> Array:
+    """Local ENU metres from a site origin (lat, lon deg, alt m), tangent-plane approximation.
+
+    Within a few hundred metres of the origin (a flight campaign site) the error is below a millimetre.
+    """
+    lat0, lon0, alt0 = origin
+    meridian, normal = _radii(lat0)
+    east = np.deg2rad(np.asarray(lon, dtype=np.float64) - lon0) * (normal + alt0) * np.cos(np.deg2rad(lat0))
+    north = np.deg2rad(np.asarray(lat, dtype=np.float64) - lat0) * (meridian + alt0)
+    up = np.asarray(alt, dtype=np.float64) - alt0
+    return np.stack(np.broadcast_arrays(east, north, up), axis=-1)
+
+
+def enu_to_geodetic(enu: Array, origin: tuple[float, float, float]) -> tuple[Array, Array, Array]:
+    """The inverse of :func:`geodetic_to_enu`: latitude, longitude (deg) and altitude (m)."""
+    lat0, lon0, alt0 = origin
+    meridian, normal = _radii(lat0)
+    lat = lat0 + np.rad2deg(enu[..., 1] / (meridian + alt0))
+    lon = lon0 + np.rad2deg(enu[..., 0] / ((normal + alt0) * np.cos(np.deg2rad(lat0))))
+    return lat, lon, enu[..., 2] + alt0
