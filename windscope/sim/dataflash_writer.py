@@ -4,12 +4,11 @@ The simulator hands over whole columns per message type, in pymavlink's units (a
 :class:`DataFlashWriter` applies the inverse scaling, packs each type's records at once through a packed
 little-endian numpy structured dtype, and on :meth:`DataFlashWriter.finalize` writes a log laid out like a
 real one: FMT records, UNIT, MULT, FMTU, the PARM rows, then every data record merged in stable TimeUS order.
-The file appears atomically (``path.tmp`` then ``os.replace``).
+The file appears atomically (windscope.atomic).
 """
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +18,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from windscope.atomic import atomic_write_bytes
 from windscope.errors import SimulationError
 
 __all__ = ["COPTER_FORMATS", "FORMAT_CHARS", "MULTIPLIERS", "UNITS", "DataFlashWriter", "MessageFormat"]
@@ -277,15 +277,8 @@ class DataFlashWriter:
         if "PARM" in self._chunks:
             blocks.append(np.concatenate(self._chunks.pop("PARM")).tobytes())
         blocks.append(self._merged_data())
-        tmp = self.path.with_name(self.path.name + ".tmp")
         try:
-            with open(tmp, "wb") as out:
-                for block in blocks:
-                    out.write(block)
-            os.replace(tmp, self.path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
+            atomic_write_bytes(self.path, b"".join(blocks))
         finally:
             self._chunks.clear()
 

@@ -18,14 +18,13 @@ All strings are built with numpy's vectorised string functions; nothing loops ov
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 
+from windscope.atomic import atomic_write_bytes
 from windscope.errors import SimulationError
 
 __all__ = ["checksum_hex", "write_windmaster", "write_windsonic"]
@@ -82,7 +81,7 @@ def write_windsonic(
 
 
 # The positional signature is the simulator's contract (one array per instrument field).
-def write_windmaster(  # noqa: PLR0917
+def write_windmaster(
     path: Path,
     stamps_ns: npt.ArrayLike,
     u: npt.ArrayLike,
@@ -223,15 +222,5 @@ def _write_lines(
         iso = np.datetime_as_string(millis.astype("datetime64[ms]"), unit="ms")
         line = np.strings.add(np.strings.add(iso, "Z "), line)
     text = "\r\n".join(line.tolist()) + ("\r\n" if n else "")
-    _atomic_write(path, text.encode("ascii"))
+    atomic_write_bytes(path, text.encode("ascii"))
 
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
+from windscope.atomic import atomic_write_bytes
 from windscope.errors import SimulationError
 from windscope.schemas.streams import MAX_ROTORS
 
@@ -67,15 +66,5 @@ def write_rpm_log(
         ",".join(["millis", *(f"rpm_{i + 1}" for i in range(counts.shape[1]))]),
     ]
     text = "\n".join(header + rows.tolist()) + "\n"
-    _atomic_write(Path(path), text.encode("ascii"))
+    atomic_write_bytes(Path(path), text.encode("ascii"))
 
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import functools
 import operator
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from windscope.atomic import atomic_write_bytes
 from windscope.errors import SimulationError
 from windscope.ingest.gpstime import SECONDS_PER_WEEK, utc_to_gps_ns
 from windscope.ingest.ubx import NAV_PVT_PAYLOAD_DTYPE, fletcher8
@@ -140,7 +139,7 @@ def write_nav_pvt(
     frames["ck_b"] = ck_b
 
     data = _interleave_gga(frames, times, values, nmea_every) if nmea_every and n else frames.tobytes()
-    _atomic_write(Path(path), data)
+    atomic_write_bytes(Path(path), data)
 
 
 def _fill_payload(
@@ -276,13 +275,3 @@ def _nmea_angle(degrees: float, degree_digits: int) -> str:
     whole, rest = divmod(minutes_e5, 60 * 100_000)
     return f"{whole:0{degree_digits}d}{rest // 100_000:02d}.{rest % 100_000:05d}"
 
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
