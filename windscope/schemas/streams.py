@@ -158,10 +158,7 @@ STREAMS: dict[str, StreamSpec] = {
             "flight controller's numbering; unused columns are null.",
             (
                 *_TIME,
-                *(
-                    _f64(f"rpm_{i}", "rev/min", "", f"rotor {i} speed", nullable=True)
-                    for i in range(1, MAX_ROTORS + 1)
-                ),
+                *(_f64(f"rpm_{i}", "rev/min", "", f"rotor {i} speed", nullable=True) for i in range(1, MAX_ROTORS + 1)),
                 *(
                     _f64(f"pwm_{i}", "us", "", f"motor {i} output pulse width", nullable=True)
                     for i in range(1, MAX_ROTORS + 1)
