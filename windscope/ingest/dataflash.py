@@ -35,6 +35,7 @@ from windscope.errors import CorruptFileError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.gpstime import gps_to_utc_ns
 from windscope.ingest.report import IngestReport, ReadResult
+from windscope.ingest.tables import stream_table
 from windscope.schemas.streams import MAX_ROTORS, reader_schema
 
 __all__ = ["COPTER_MODE_NAMES", "read", "read_messages", "read_messages_with_report"]
@@ -352,9 +353,7 @@ def _keyed_tables(
     # The key shows the value as pymavlink does: str() of the decoded (scaled or text) value.
     shown = _column(fmt, instance_index, unique).to_pylist()
     inverse = inverse.reshape(-1)
-    return [
-        (f"{fmt.name}[{value}]", _type_table(buf, fmt, offsets[inverse == j])) for j, value in enumerate(shown)
-    ]
+    return [(f"{fmt.name}[{value}]", _type_table(buf, fmt, offsets[inverse == j])) for j, value in enumerate(shown)]
 
 
 def read_messages_with_report(path: str | Path, *, strict: bool = False) -> tuple[dict[str, pa.Table], IngestReport]:
@@ -504,22 +503,7 @@ def _fit_clock(tables: dict[str, pa.Table], d0_ns: int) -> ClockModel | None:
 
 
 def _stream(stream: str, columns: dict[str, Any], clock: ClockModel | None) -> pa.Table:
-    device_ns = np.asarray(columns["device_ns"], dtype=np.int64)
-    order = np.argsort(device_ns, kind="stable")
-    utc_ns = clock.to_utc(device_ns) if clock is not None else device_ns
-    schema = reader_schema(stream)
-    arrays = []
-    for field in schema:
-        if field.name == "utc_ns":
-            values: Any = utc_ns
-        else:
-            values = columns.get(field.name)
-        if values is None:
-            arrays.append(pa.nulls(len(order), type=field.type))
-            continue
-        array = pa.array(values) if not isinstance(values, pa.Array | pa.ChunkedArray) else values
-        arrays.append(array.take(pa.array(order)).cast(field.type))
-    return pa.Table.from_arrays(arrays, schema=schema)
+    return stream_table(stream, columns["device_ns"], clock, columns)
 
 
 def _concat(parts: list[dict[str, Any]], stream: str) -> dict[str, Any]:

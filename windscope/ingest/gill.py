@@ -44,7 +44,7 @@ import pyarrow.compute as pc
 from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.report import IngestReport, ReadResult
-from windscope.schemas.streams import reader_schema
+from windscope.ingest.tables import stream_table
 
 __all__ = ["LAYOUTS", "read"]
 
@@ -307,8 +307,6 @@ def _wind_table(fields: pa.StructArray, device_ns: npt.NDArray[np.int64], layout
     three_axis = "w" in names
     nulls = np.full(n, np.nan)
     columns = {
-        "device_ns": device_ns,
-        "utc_ns": device_ns,
         "wind_e": wind_e,
         "wind_n": wind_n,
         "wind_u": column("w") * to_mps if three_axis else nulls,
@@ -318,11 +316,4 @@ def _wind_table(fields: pa.StructArray, device_ns: npt.NDArray[np.int64], layout
         "speed_of_sound": column("sos") * to_mps if three_axis else nulls,
         "sonic_temperature": column("temp") if three_axis else nulls,
     }
-    order = np.argsort(device_ns, kind="stable")
-    schema = reader_schema("wind_ref")
-    arrays = []
-    for spec in schema:
-        values = columns[spec.name][order]
-        mask = np.isnan(values) if spec.nullable else None
-        arrays.append(pa.array(values, type=spec.type, mask=mask))
-    return pa.Table.from_arrays(arrays, schema=schema)
+    return stream_table("wind_ref", device_ns, None, columns)

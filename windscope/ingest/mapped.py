@@ -55,9 +55,10 @@ import pyarrow as pa
 from windscope.errors import FormatError, ManifestError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.report import IngestReport, ReadResult
+from windscope.ingest.tables import stream_table
 from windscope.schemas.streams import STREAMS, reader_schema
 
-__all__ = ["MAPPING_SUFFIX", "UNITS", "read", "stream_table"]
+__all__ = ["MAPPING_SUFFIX", "UNITS", "read"]
 
 FORMAT = "mapped-csv"
 MAPPING_SUFFIX = ".mapping.toml"
@@ -100,42 +101,6 @@ _TIME_FORMATS = {"unix_s": 1_000_000_000, "unix_ms": 1_000_000, "unix_us": 1_000
 _OFFSET = re.compile(r"^([+-])(\d{2}):?(\d{2})$")
 _BODY_FLIPPED = ("acc_y", "acc_z", "gyr_y", "gyr_z")
 _VERTICALS = ("vel_u", "wind_u", "pos_u")
-
-
-def stream_table(
-    stream: str, device_ns: npt.NDArray[np.int64], clock: ClockModel | None, columns: dict[str, Any]
-) -> pa.Table:
-    """A reader table of ``stream`` with rows sorted by ``device_ns`` (stable).
-
-    Args:
-        stream: canonical stream name.
-        device_ns: the device stamps, one per row.
-        clock: maps device stamps to ``utc_ns``; ``None`` makes ``utc_ns`` equal ``device_ns``.
-        columns: field name -> numpy array or list, one value per row; fields left out are null.
-
-    Returns:
-        A table with exactly ``reader_schema(stream)``.
-    """
-    schema = reader_schema(stream)
-    device_ns = np.asarray(device_ns, dtype=np.int64)
-    order = np.argsort(device_ns, kind="stable")
-    utc_ns = device_ns if clock is None else clock.to_utc(device_ns)
-    arrays: list[pa.Array] = []
-    for field in schema:
-        if field.name == "utc_ns":
-            arrays.append(pa.array(utc_ns[order], type=pa.int64()))
-        elif field.name == "device_ns":
-            arrays.append(pa.array(device_ns[order], type=pa.int64()))
-        else:
-            value = columns.get(field.name)
-            if value is None:
-                arrays.append(pa.nulls(len(device_ns), type=field.type))
-            elif isinstance(value, np.ndarray):
-                # In a nullable column NaN means "not reported": store it as null.
-                arrays.append(pa.array(value[order], type=field.type, from_pandas=field.nullable))
-            else:
-                arrays.append(pa.array([value[i] for i in order], type=field.type))
-    return pa.Table.from_arrays(arrays, schema=schema)
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,8 @@ import pyarrow.compute as pc
 from windscope.errors import FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.report import IngestReport, ReadResult
-from windscope.schemas.streams import MAX_ROTORS, reader_schema
+from windscope.ingest.tables import stream_table
+from windscope.schemas.streams import MAX_ROTORS
 
 __all__ = ["read"]
 
@@ -136,17 +137,8 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
     order = np.argsort(device_ns, kind="stable")
     device_ns, rpm = device_ns[order], rpm[keep][order]
     clock = _clock(path, meta, device_ns, report)
-    utc_ns = clock.to_utc(device_ns) if clock is not None else device_ns
-
-    schema = reader_schema("rotors")
-    by_name: dict[str, pa.Array] = {
-        "utc_ns": pa.array(utc_ns, type=pa.int64()),
-        "device_ns": pa.array(device_ns, type=pa.int64()),
-    }
-    for position, rotor in enumerate(rotors):
-        by_name[f"rpm_{rotor}"] = pa.array(rpm[:, position], type=pa.float64())
-    arrays = [by_name.get(f.name, pa.nulls(device_ns.size, type=f.type)) for f in schema]
-    return ReadResult(streams={"rotors": pa.Table.from_arrays(arrays, schema=schema)}, report=report, clock=clock)
+    speeds = {f"rpm_{rotor}": rpm[:, position] for position, rotor in enumerate(rotors)}
+    return ReadResult(streams={"rotors": stream_table("rotors", device_ns, clock, speeds)}, report=report, clock=clock)
 
 
 def _rotor_numbers(path: Path, header: str, line: int) -> list[int]:

@@ -37,8 +37,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
-from windscope.ingest.mapped import stream_table
 from windscope.ingest.report import IngestReport, ReadResult
+from windscope.ingest.tables import stream_table
 from windscope.schemas.streams import MAX_ROTORS, empty_table
 
 __all__ = ["enu_flu_from_ned_frd_euler", "read"]

@@ -30,7 +30,7 @@ from pyubx2 import UBX_MSGIDS
 from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.report import IngestReport, ReadResult
-from windscope.schemas.streams import reader_schema
+from windscope.ingest.tables import stream_table
 
 __all__ = ["NAV_PVT_PAYLOAD_DTYPE", "fletcher8", "read"]
 
@@ -366,13 +366,11 @@ def _gnss_table(pvt: npt.NDArray[np.void], report: IngestReport) -> tuple[pa.Tab
             confidence=1.0,
             note="receiver clock is GNSS time; device_ns is the NAV-PVT UTC epoch",
         )
-        utc_ns = clock.to_utc(device_ns)
     else:
         report.warnings.append(
             "no NAV-PVT epoch with a valid UTC: the file has no time of its own; "
             "set a clock override for this device in campaign.toml"
         )
-        utc_ns = device_ns
 
     flags = pvt["flags"].astype(np.int64)
     fix = pvt["fixType"].astype(np.int64)
@@ -387,8 +385,6 @@ def _gnss_table(pvt: npt.NDArray[np.void], report: IngestReport) -> tuple[pa.Tab
     # Dividing by the power of ten (not multiplying by its inverse) gives the double nearest the decimal value
     # the receiver means, the same value pyubx2 reports.
     columns = {
-        "utc_ns": utc_ns,
-        "device_ns": device_ns,
         "instance": np.zeros(device_ns.size, dtype=np.uint8),
         "lat": pvt["lat"] / 1e7,
         "lon": pvt["lon"] / 1e7,
@@ -402,6 +398,4 @@ def _gnss_table(pvt: npt.NDArray[np.void], report: IngestReport) -> tuple[pa.Tab
         "fix_type": canonical.astype(np.uint8),
         "num_sv": pvt["numSV"],
     }
-    schema = reader_schema("gnss")
-    arrays = [pa.array(columns[f.name], type=f.type) for f in schema]
-    return pa.Table.from_arrays(arrays, schema=schema), clock
+    return stream_table("gnss", device_ns, clock, columns), clock

@@ -37,8 +37,8 @@ from pyulog.exceptions import ULogException
 
 from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
-from windscope.ingest.mapped import stream_table
 from windscope.ingest.report import IngestReport, ReadResult
+from windscope.ingest.tables import stream_table
 from windscope.schemas.streams import MAX_ROTORS, empty_table
 
 __all__ = ["enu_flu_euler_from_ned_frd_quaternion", "read"]
