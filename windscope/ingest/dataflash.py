@@ -35,7 +35,7 @@ from windscope.errors import CorruptFileError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.gpstime import gps_to_utc_ns
 from windscope.ingest.report import IngestReport, ReadResult
-from windscope.ingest.tables import stream_table
+from windscope.ingest.tables import drop_out_of_range, stream_table
 from windscope.schemas.streams import MAX_ROTORS, reader_schema
 
 __all__ = ["COPTER_MODE_NAMES", "read", "read_messages", "read_messages_with_report"]
@@ -720,4 +720,4 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
         "params": _params(tables, d0_ns),
     }
     streams = {stream: _stream(stream, _concat(parts, stream), clock) for stream, parts in builders.items() if parts}
-    return ReadResult(streams, report, clock)
+    return ReadResult(drop_out_of_range(streams, report), report, clock)

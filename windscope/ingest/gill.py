@@ -44,7 +44,7 @@ import pyarrow.compute as pc
 from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.report import IngestReport, ReadResult
-from windscope.ingest.tables import stream_table
+from windscope.ingest.tables import drop_out_of_range, stream_table
 
 __all__ = ["LAYOUTS", "read"]
 
@@ -173,7 +173,8 @@ def read(
         device_ns = np.rint(sample_index[keep] * (1e9 / rate_hz)).astype(np.int64)
     else:
         device_ns = np.zeros(0, dtype=np.int64)
-    table = _wind_table(fields.filter(pa.array(keep)), device_ns, layout_name, north_offset_deg)
+    wind = _wind_table(fields.filter(pa.array(keep)), device_ns, layout_name, north_offset_deg)
+    table = drop_out_of_range({"wind_ref": wind}, report)["wind_ref"]
     clock: ClockModel | None = None
     if stamped_file and table.num_rows:
         clock = ClockModel(

@@ -55,7 +55,7 @@ import pyarrow as pa
 from windscope.errors import FormatError, ManifestError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.report import IngestReport, ReadResult
-from windscope.ingest.tables import stream_table
+from windscope.ingest.tables import drop_out_of_range, stream_table
 from windscope.schemas.streams import STREAMS, reader_schema
 
 __all__ = ["MAPPING_SUFFIX", "UNITS", "read"]
@@ -405,4 +405,5 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
         method="mapped-csv-time",
         note=f"stamps of {csv.name} as mapped by {mapping.name}",
     )
-    return ReadResult(streams={stream: stream_table(stream, device_ns, clock, kept)}, report=report, clock=clock)
+    streams = drop_out_of_range({stream: stream_table(stream, device_ns, clock, kept)}, report)
+    return ReadResult(streams=streams, report=report, clock=clock)

@@ -42,7 +42,7 @@ import pyarrow.compute as pc
 from windscope.errors import FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.report import IngestReport, ReadResult
-from windscope.ingest.tables import stream_table
+from windscope.ingest.tables import drop_out_of_range, stream_table
 from windscope.schemas.streams import MAX_ROTORS
 
 __all__ = ["read"]
@@ -138,7 +138,8 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
     device_ns, rpm = device_ns[order], rpm[keep][order]
     clock = _clock(path, meta, device_ns, report)
     speeds = {f"rpm_{rotor}": rpm[:, position] for position, rotor in enumerate(rotors)}
-    return ReadResult(streams={"rotors": stream_table("rotors", device_ns, clock, speeds)}, report=report, clock=clock)
+    streams = drop_out_of_range({"rotors": stream_table("rotors", device_ns, clock, speeds)}, report)
+    return ReadResult(streams=streams, report=report, clock=clock)
 
 
 def _rotor_numbers(path: Path, header: str, line: int) -> list[int]:

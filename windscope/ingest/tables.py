@@ -1,4 +1,10 @@
-"""Building reader tables: exactly ``reader_schema(stream)``, rows in stable device-clock order."""
+"""Building reader tables: exactly ``reader_schema(stream)``, rows in stable device-clock order.
+
+Values no sensor can report (a latitude beyond 90 degrees, NaN or infinite accelerations, a negative rotor
+speed) are damage or a sensor fault, not data: :func:`drop_out_of_range` drops the rows holding one and counts them
+per reason (``"lat out of range"``, ``"rpm_2 out of range"``, ``"acc_x not finite"``): never kept, never lost
+without a count.
+"""
 
 from __future__ import annotations
 
@@ -8,15 +14,50 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from windscope.ingest.clock import ClockModel
-from windscope.schemas.streams import reader_schema
+from windscope.ingest.report import IngestReport
+from windscope.schemas.streams import MAX_ROTORS, reader_schema
 
-__all__ = ["stream_table"]
+__all__ = ["VALUE_LIMITS", "drop_out_of_range", "stream_table"]
+
+# Closed intervals of physically possible values; a null (not reported) value is always acceptable.
+# Finite means "not NaN, not infinite"; the bounds are those of the quantity, not of any one sensor.
+_INF = float("inf")
+_FINITE = (-_INF, _INF)
+VALUE_LIMITS: dict[str, dict[str, tuple[float, float]]] = {
+    "imu": {name: _FINITE for name in ("acc_x", "acc_y", "acc_z", "gyr_x", "gyr_y", "gyr_z", "temperature")},
+    "attitude": {name: _FINITE for name in ("roll", "pitch", "yaw")},
+    "gnss": {
+        "lat": (-90.0, 90.0),
+        "lon": (-180.0, 180.0),
+        "alt": _FINITE,
+        **{name: _FINITE for name in ("vel_e", "vel_n", "vel_u")},
+        **{name: (0.0, _INF) for name in ("h_acc", "v_acc", "s_acc")},
+    },
+    "rotors": {
+        **{f"rpm_{i}": (0.0, _INF) for i in range(1, MAX_ROTORS + 1)},
+        **{f"pwm_{i}": (0.0, _INF) for i in range(1, MAX_ROTORS + 1)},
+    },
+    "wind_ref": {
+        "wind_e": _FINITE,
+        "wind_n": _FINITE,
+        "wind_u": _FINITE,
+        "speed": (0.0, _INF),
+        "direction": (0.0, 360.0),
+        "speed_of_sound": (0.0, _INF),
+        "sonic_temperature": _FINITE,
+    },
+    "params": {"value": _FINITE},
+}
 
 
 def stream_table(
-    stream: str, device_ns: npt.ArrayLike, clock: ClockModel | None, columns: Mapping[str, Any]
+    stream: str,
+    device_ns: npt.ArrayLike,
+    clock: ClockModel | None,
+    columns: Mapping[str, Any],
 ) -> pa.Table:
     """A reader table of ``stream`` with rows sorted by ``device_ns`` (stable).
 
@@ -59,3 +100,32 @@ def stream_table(
         else:
             arrays.append(pa.array([value[i] for i in order], type=field.type))
     return pa.Table.from_arrays(arrays, schema=schema)
+
+
+def drop_out_of_range(streams: Mapping[str, pa.Table], report: IngestReport) -> dict[str, pa.Table]:
+    """The reader tables without the rows holding a value outside :data:`VALUE_LIMITS`, counted in ``report``.
+
+    Args:
+        streams: stream name -> reader table.
+        report: the reader's report; each dropped row is counted once, under its first failing column.
+
+    Returns:
+        The same streams with only physically possible rows (row order kept).
+    """
+    return {stream: _in_range(stream, table, report) for stream, table in streams.items()}
+
+
+def _in_range(stream: str, table: pa.Table, report: IngestReport) -> pa.Table:
+    keep = np.ones(table.num_rows, dtype=bool)
+    for name, (low, high) in VALUE_LIMITS.get(stream, {}).items():
+        values = table.column(name)
+        finite = pc.is_finite(values).fill_null(True)
+        inside = pc.and_(pc.greater_equal(values, low), pc.less_equal(values, high)).fill_null(True)
+        not_finite = ~np.asarray(finite.to_numpy(zero_copy_only=False), dtype=bool) & keep
+        outside = ~np.asarray(inside.to_numpy(zero_copy_only=False), dtype=bool) & keep & ~not_finite
+        for reason, bad in ((f"{name} not finite", not_finite), (f"{name} out of range", outside)):
+            count = int(np.count_nonzero(bad))
+            if count:
+                report.drop(reason, count)
+                keep &= ~bad
+    return table if keep.all() else table.filter(pa.array(keep))

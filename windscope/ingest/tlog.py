@@ -38,7 +38,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.report import IngestReport, ReadResult
-from windscope.ingest.tables import stream_table
+from windscope.ingest.tables import drop_out_of_range, stream_table
 from windscope.schemas.streams import MAX_ROTORS, empty_table
 
 __all__ = ["enu_flu_from_ned_frd_euler", "read"]
@@ -388,4 +388,4 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
         "events": _events(messages, clock),
         "params": _params(messages, clock),
     }
-    return ReadResult(streams=streams, report=report, clock=clock)
+    return ReadResult(streams=drop_out_of_range(streams, report), report=report, clock=clock)

@@ -30,7 +30,7 @@ from pyubx2 import UBX_MSGIDS
 from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.report import IngestReport, ReadResult
-from windscope.ingest.tables import stream_table
+from windscope.ingest.tables import drop_out_of_range, stream_table
 
 __all__ = ["NAV_PVT_PAYLOAD_DTYPE", "fletcher8", "read"]
 
@@ -141,7 +141,7 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
     offsets = pvt_starts[:, None] + _HEADER + np.arange(NAV_PVT_PAYLOAD_DTYPE.itemsize)
     pvt = np.ascontiguousarray(buf[offsets]).view(NAV_PVT_PAYLOAD_DTYPE).reshape(-1)
     table, clock = _gnss_table(pvt, report)
-    return ReadResult(streams={"gnss": table}, report=report, clock=clock)
+    return ReadResult(streams=drop_out_of_range({"gnss": table}, report), report=report, clock=clock)
 
 
 class _Scan:

@@ -38,7 +38,7 @@ from pyulog.exceptions import ULogException
 from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.report import IngestReport, ReadResult
-from windscope.ingest.tables import stream_table
+from windscope.ingest.tables import drop_out_of_range, stream_table
 from windscope.schemas.streams import MAX_ROTORS, empty_table
 
 __all__ = ["enu_flu_euler_from_ned_frd_quaternion", "read"]
@@ -474,4 +474,4 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
         "events": _events(ulog, clock, report),
         "params": _params(ulog, clock, report),
     }
-    return ReadResult(streams=streams, report=report, clock=clock)
+    return ReadResult(streams=drop_out_of_range(streams, report), report=report, clock=clock)
