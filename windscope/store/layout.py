@@ -1,0 +1,96 @@
+"""Where everything lives in a warehouse: one place for every path template.
+
+A warehouse is a local folder or a URL (``file:///...``, ``s3://bucket/prefix``). Delta tables are addressed by
+URI through deltalake (``storage_options`` carry object-store credentials); other files (MCAP archive, campaign
+facts, the lock) go through :mod:`pyarrow.fs`, so no code here assumes a local path.
+
+Layout::
+
+    WH/catalog/                      Delta: one row per raw file; a flight exists once its rows are here
+    WH/clocks/                       Delta: one row per (flight, device) clock model
+    WH/files/                        Delta: sha256 of every data file and archive written, for `check`
+    WH/tables/<stream>/              Delta per stream, partitioned by campaign, flight
+    WH/archive/<campaign>/<flight>.mcap
+    WH/campaigns/<campaign>.json     campaign facts (site, vehicle, stations, licence) for export datacards
+    WH/.windscope.lock               writer lock (local warehouses)
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from urllib.parse import urlparse
+
+import pyarrow.fs as pafs
+
+__all__ = ["CATALOG", "CLOCKS", "FILES", "PARTITION_COLUMNS", "Warehouse"]
+
+CATALOG = "catalog"
+CLOCKS = "clocks"
+FILES = "files"
+PARTITION_COLUMNS = ["campaign", "flight"]
+
+
+def _normalise(location: str) -> str:
+    if urlparse(location).scheme and len(urlparse(location).scheme) > 1:
+        return location.rstrip("/")
+    return os.path.abspath(os.path.expanduser(location))
+
+
+@dataclass(frozen=True)
+class Warehouse:
+    """A warehouse location and the paths inside it.
+
+    ``uri`` is what deltalake is given (an absolute local path or a URL); ``fs`` and ``root`` address the same
+    place through pyarrow for plain files.
+    """
+
+    uri: str
+    storage_options: dict[str, str] = field(default_factory=dict, compare=False)
+
+    @classmethod
+    def at(cls, location: str | os.PathLike[str], storage_options: dict[str, str] | None = None) -> Warehouse:
+        """A warehouse at a local path or URL (the folder need not exist yet)."""
+        return cls(_normalise(os.fspath(location)), dict(storage_options or {}))
+
+    @property
+    def fs(self) -> pafs.FileSystem:
+        filesystem, _ = pafs.FileSystem.from_uri(self.uri)
+        return filesystem
+
+    @property
+    def root(self) -> str:
+        _, path = pafs.FileSystem.from_uri(self.uri)
+        return str(path).rstrip("/")
+
+    @property
+    def is_local(self) -> bool:
+        return isinstance(self.fs, pafs.LocalFileSystem)
+
+    def table_uri(self, name: str) -> str:
+        """Delta URI of a stream table (``imu``, ``position``...) or of ``catalog``, ``clocks``, ``files``."""
+        if name in (CATALOG, CLOCKS, FILES):
+            return f"{self.uri}/{name}"
+        return f"{self.uri}/tables/{name}"
+
+    def table_path(self, name: str) -> str:
+        """The same table as a pyarrow file-system path."""
+        if name in (CATALOG, CLOCKS, FILES):
+            return f"{self.root}/{name}"
+        return f"{self.root}/tables/{name}"
+
+    def archive_key(self, campaign: str, flight: str) -> str:
+        """The archive's path relative to the warehouse (as recorded in the ``files`` table)."""
+        return f"archive/{campaign}/{flight}.mcap"
+
+    def path(self, key: str) -> str:
+        """A pyarrow file-system path from a path relative to the warehouse."""
+        return f"{self.root}/{key}"
+
+    def campaign_key(self, campaign: str) -> str:
+        """Relative path of the campaign facts file."""
+        return f"campaigns/{campaign}.json"
+
+    @property
+    def lock_path(self) -> str:
+        return f"{self.root}/.windscope.lock"
