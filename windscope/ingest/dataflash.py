@@ -31,7 +31,7 @@ import numpy as np
 import numpy.typing as npt
 import pyarrow as pa
 
-from windscope.errors import CorruptFileError, TruncatedFileError
+from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.gpstime import gps_to_utc_ns
 from windscope.ingest.report import IngestReport, ReadResult
@@ -372,7 +372,10 @@ def read_messages_with_report(path: str | Path, *, strict: bool = False) -> tupl
         TruncatedFileError: strict, the file ends inside a record.
     """
     path = Path(path)
-    data = path.read_bytes()
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise FormatError(path, f"cannot read the file: {err.strerror}", hint="check the path") from err
     report = IngestReport(path=str(path), format="dataflash", size_bytes=len(data))
     scan = _scan(path, data, strict, report)
     buf = np.frombuffer(data, dtype=np.uint8)
@@ -430,7 +433,72 @@ _STREAM_NOTE = (
 )
 # Below this span of GPS rows the receiver's latency jitter swamps any drift; fit the offset only.
 _MIN_DRIFT_SPAN_NS = 60e9
+_MAX_GPS_WEEK = 10_000
+_MS_PER_WEEK = 604_800_000
 _OLD_STYLE_INSTANCE = re.compile(r"^(?P<name>[A-Z]+?)(?P<number>[2-9])?(\[(?P<instance>\d+)\])?$")
+
+
+# The fields each stream builder reads, by message; a damaged FMT can rename or retype them.
+_NEEDED: dict[str, tuple[str, ...]] = {
+    "IMU": ("AccX", "AccY", "AccZ", "GyrX", "GyrY", "GyrZ"),
+    "ATT": ("Roll", "Pitch", "Yaw"),
+    "GPS": ("Status", "Lat", "Lng", "Alt", "Spd", "GCrs", "VZ"),
+    "GPA": (),
+    "ESC": ("RPM",),
+    "RCOU": (),
+    "MODE": (),
+    "MSG": ("Message",),
+    "EV": ("Id",),
+    "ERR": ("Subsys", "ECode"),
+    "PARM": ("Name", "Value"),
+}
+_TEXT_FIELDS = {"Message", "Name"}
+_MAX_TIME_US = int(np.iinfo(np.int64).max // 1000)
+
+
+def _usable(tables: dict[str, pa.Table], report: IngestReport) -> dict[str, pa.Table]:
+    """The message tables the stream builders can read: the ones whose fields have the expected names and kinds.
+
+    A stream message missing a field (or holding text where a number belongs, or the reverse) can only come from a
+    damaged or foreign FMT; its rows are counted as dropped and a warning names it.
+    """
+    usable: dict[str, pa.Table] = {}
+    for key, table in tables.items():
+        match = _OLD_STYLE_INSTANCE.match(key)
+        name = match["name"] if match else key
+        needed = _NEEDED.get(name, ())
+        if name == "MODE":
+            needed = ("ModeNum",) if "ModeNum" in table.column_names else ("Mode",)
+        wrong = [
+            column
+            for column in needed
+            if column not in table.column_names
+            or not (
+                pa.types.is_string(table.schema.field(column).type)
+                if column in _TEXT_FIELDS
+                else pa.types.is_integer(table.schema.field(column).type)
+                or pa.types.is_floating(table.schema.field(column).type)
+            )
+        ]
+        times = [c for c in ("TimeUS", "TimeMS") if c in table.column_names]
+        if any(not pa.types.is_integer(table.schema.field(c).type) for c in times):
+            wrong += times
+        if wrong and table.num_rows:
+            report.warnings.append(
+                f"{report.path}: {key} records lack numeric or text fields {wrong} (damaged FMT?); not used in streams"
+            )
+            report.drop(f"{key} without usable fields", table.num_rows)
+            continue
+        if "TimeUS" in times:
+            # Beyond this a boot time in ns overflows int64: only damaged bytes give such a TimeUS.
+            stamps = table.column("TimeUS").to_numpy()
+            in_range = (stamps >= 0) & (stamps <= _MAX_TIME_US)
+            if not in_range.all():
+                report.drop(f"{key} TimeUS out of range", int(np.count_nonzero(~in_range)))
+                usable[key] = table.filter(pa.array(in_range))
+                continue
+        usable[key] = table
+    return usable
 
 
 def _instances(tables: dict[str, pa.Table], name: str) -> list[tuple[int, pa.Table]]:
@@ -473,13 +541,16 @@ def _fit_clock(tables: dict[str, pa.Table], d0_ns: int) -> ClockModel | None:
     utc: list[npt.NDArray[np.int64]] = []
     for _, table in _instances(tables, "GPS"):
         device_ns, week, ms = _gps_columns(table)
-        if week not in table.column_names or "Status" not in table.column_names:
+        if week not in table.column_names or ms not in table.column_names:
             continue
         weeks = table.column(week).to_numpy().astype(np.int64)
-        good = (weeks > 0) & (table.column("Status").to_numpy() >= 3)
+        ms_of_week = table.column(ms).to_numpy()
+        # Week numbers beyond _MAX_GPS_WEEK (year 2172) and ms beyond a week are damage, not time.
+        good = (weeks > 0) & (weeks <= _MAX_GPS_WEEK) & (ms_of_week >= 0) & (ms_of_week < _MS_PER_WEEK)
+        good &= table.column("Status").to_numpy() >= 3
         if good.any():
             device.append(device_ns[good])
-            utc.append(gps_to_utc_ns(weeks[good], table.column(ms).to_numpy()[good]))
+            utc.append(gps_to_utc_ns(weeks[good], ms_of_week[good]))
     if not device:
         return None
     d = np.concatenate(device)
@@ -703,7 +774,8 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
         CorruptFileError: strict, bytes between records that are no record of a known id.
         TruncatedFileError: strict, the file ends inside a record.
     """
-    tables, report = read_messages_with_report(path, strict=strict)
+    all_tables, report = read_messages_with_report(path, strict=strict)
+    tables = _usable(all_tables, report)
     d0_ns = _first_device_ns(tables)
     clock = _fit_clock(tables, d0_ns)
     if clock is None:

@@ -204,6 +204,24 @@ def _utc_offset_ns(mapping: Path, timezone: str) -> int | None:
     return sign * (int(match.group(2)) * 3600 + int(match.group(3)) * 60) * 1_000_000_000
 
 
+_ISO8601 = r"^\d{4}-\d{2}-\d{2}[T ]\d{2}:\d{2}(?::\d{2}(?:\.\d+)?)?(?:Z|[+-]\d{2}:?\d{2})?$"
+
+
+def _iso8601(text: pl.Series) -> pl.Series:
+    """ISO 8601 stamps parsed with the format polars infers from the first well-formed one; null elsewhere.
+
+    polars infers the format from the first non-null value and fails outright when that one is damaged, so
+    values that are not ISO 8601 at all are nulled first (they are rejected as bad rows either way).
+    """
+    well_formed = text.str.contains(_ISO8601).fill_null(False)
+    candidates = text.zip_with(well_formed, pl.Series(text.name, [None] * len(text), dtype=pl.String))
+    try:
+        return candidates.str.to_datetime(time_unit="ns", strict=False)
+    except pl.exceptions.PolarsError:
+        # No well-formed stamp polars can read: every row's time is bad.
+        return pl.Series(text.name, [None] * len(text), dtype=pl.Datetime("ns"))
+
+
 def _parse_time(mapping: Path, time: dict[str, Any], values: pl.Series) -> pl.Series:
     """Nanoseconds since the Unix epoch (UTC) for each row, null where the stamp does not parse."""
     fmt = str(time.get("format", "iso8601"))
@@ -220,7 +238,7 @@ def _parse_time(mapping: Path, time: dict[str, Any], values: pl.Series) -> pl.Se
         approximate = (text.cast(pl.Float64, strict=False) * factor).round().cast(pl.Int64, strict=False)
         return exact.fill_null(approximate)
     if fmt == "iso8601":
-        parsed = text.str.to_datetime(time_unit="ns", strict=False)
+        parsed = _iso8601(text)
     elif fmt.startswith("strftime:"):
         # Python's ".%f" (a point and 1-6 digits) is chrono's "%.f" in polars; a bare "%f" is six digits.
         chrono = fmt.removeprefix("strftime:").replace(".%f", "%.f").replace("%f", "%6f").replace("%.6f", "%.f")

@@ -113,6 +113,9 @@ class _Scanner:
         """("ok" | "unknown" | "crc" | "bad" | "truncated", message, end) for the record at ``pos``."""
         if self._stamp(pos) is None:
             return "bad", None, pos
+        if pos + 10 > len(self.data) and self.data[pos + 8] in (_V1, _V2):
+            # The file ends between the packet marker and its length byte.
+            return "truncated", None, pos
         length = _packet_length(self.data, pos + 8)
         if length is None:
             return "bad", None, pos
@@ -355,7 +358,10 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
         TruncatedFileError: strict mode, the file ends inside a packet.
     """
     path = Path(path)
-    data = path.read_bytes()
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise FormatError(path, f"cannot read the file: {err.strerror}", hint="check the path") from err
     report = IngestReport(path=str(path), format=FORMAT, size_bytes=len(data))
     scanner = _Scanner(path, data, report, strict)
     scanner.run()

@@ -24,6 +24,7 @@ message being parsed is recorded, and a short final read means the file was trun
 from __future__ import annotations
 
 import contextlib
+import errno
 import io
 import struct
 from pathlib import Path
@@ -139,6 +140,15 @@ def _parse(path: Path, report: IngestReport) -> _TrackedULog:
         raise FormatError(
             path, f"not a readable ULog file: {err}", offset=0, hint="check that this is a PX4 .ulg log"
         ) from err
+    except OSError as err:
+        if err.errno != errno.EINVAL:
+            raise FormatError(path, f"cannot read the file: {err}", hint="check the path") from err
+        # pyulog seeks back over a message it rejected; a damaged length can put that before the file's start.
+        raise CorruptFileError(
+            path,
+            f"pyulog could not parse the file ({err.strerror}: a message length points outside the file)",
+            hint="the message definitions are damaged; re-download or re-export the log from the vehicle",
+        ) from err
     except (ValueError, IndexError, KeyError, OverflowError, TypeError, struct.error, MemoryError) as err:
         raise CorruptFileError(
             path,
@@ -200,6 +210,34 @@ _MAX_STAMP_US = np.iinfo(np.int64).max // 1000
 def _device_ns(data: dict[str, npt.NDArray[Any]]) -> npt.NDArray[np.int64]:
     stamps: npt.NDArray[np.int64] = data["timestamp"].astype(np.int64) * 1000
     return stamps
+
+
+# The fields each mapped topic must have; a damaged format definition can rename or drop them.
+_NEEDED_FIELDS: dict[str, tuple[str, ...]] = {
+    "sensor_combined": (*(f"accelerometer_m_s2[{i}]" for i in range(3)), *(f"gyro_rad[{i}]" for i in range(3))),
+    "vehicle_attitude": tuple(f"q[{i}]" for i in range(4)),
+    "vehicle_gps_position": ("fix_type",),
+    "sensor_gps": ("fix_type",),
+}
+_GPS_POSITION_FIELDS = (("latitude_deg", "longitude_deg", "altitude_msl_m"), ("lat", "lon", "alt"))
+
+
+def _usable_topics(data_list: list[Any], report: IngestReport) -> list[Any]:
+    """The topics the stream builders can read; the rows of the others are counted as dropped, with a warning."""
+    usable = []
+    for topic in data_list:
+        fields = topic.data
+        needed = ("timestamp", *_NEEDED_FIELDS.get(topic.name, ()))
+        missing = [name for name in needed if name not in fields]
+        if topic.name in _GPS_TOPICS and not any(all(f in fields for f in group) for group in _GPS_POSITION_FIELDS):
+            missing.append("lat/lon/alt")
+        if missing:
+            rows = max((len(column) for column in fields.values()), default=0)
+            report.warnings.append(f"topic {topic.name} lacks fields {missing} (damaged format definition?); skipped")
+            report.drop(f"{topic.name} without usable fields", rows)
+            continue
+        usable.append(topic)
+    return usable
 
 
 class _Topic:
@@ -287,7 +325,7 @@ def _fit_gps_clock(ulog: _TrackedULog, report: IngestReport) -> ClockModel | Non
         )
         return None
     u = np.concatenate(utc)
-    d0 = int(ulog.start_timestamp) * 1000
+    d0 = _start_ns(ulog, report)
     difference = u - d
     reference = int(np.median(difference))
     y = (difference - reference).astype(np.float64)
@@ -344,14 +382,35 @@ def _events(ulog: _TrackedULog, clock: ClockModel | None, report: IngestReport) 
     )
 
 
+def _start_ns(ulog: _TrackedULog, report: IngestReport) -> int:
+    """The header's start time in ns; 0, with a warning, when the header's stamp is damaged beyond int64 ns."""
+    start_us = int(ulog.start_timestamp)
+    if 0 <= start_us <= _MAX_STAMP_US:
+        return start_us * 1000
+    warning = f"the header's start time {start_us} us is out of range (damaged header); parameters are stamped 0"
+    if warning not in report.warnings:
+        report.warnings.append(warning)
+    return 0
+
+
 def _params(ulog: _TrackedULog, clock: ClockModel | None, report: IngestReport) -> pa.Table:
-    start_ns = int(ulog.start_timestamp) * 1000
-    names = list(ulog.initial_parameters)
-    values = [float(ulog.initial_parameters[n]) for n in names]
+    start_ns = _start_ns(ulog, report)
+    names: list[str] = []
+    values: list[float] = []
+    for name, value in ulog.initial_parameters.items():
+        if not isinstance(value, int | float):
+            # A damaged type byte makes pyulog hand back raw bytes instead of a number.
+            report.drop("parameter value not a number")
+            continue
+        names.append(str(name))
+        values.append(float(value))
     stamps = [start_ns] * len(names)
     for timestamp, name, value in ulog.changed_parameters:
         if timestamp > _MAX_STAMP_US:
             report.drop("timestamp out of range in parameter change")
+            continue
+        if not isinstance(value, int | float):
+            report.drop("parameter value not a number")
             continue
         stamps.append(int(timestamp) * 1000)
         names.append(str(name))
@@ -458,10 +517,11 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
     report.corrupt_ranges.extend(damage)
     if damage:
         report.drop("damaged message", len(ulog.damage))
-    for topic in ulog.data_list:
+    usable = _usable_topics(ulog.data_list, report)
+    for topic in usable:
         key = topic.name if topic.multi_id == 0 else f"{topic.name}[{topic.multi_id}]"
         report.count(key, len(topic.data["timestamp"]))
-    ulog.topics = [_Topic(t.name, t.multi_id, t.data, report) for t in ulog.data_list]
+    ulog.topics = [_Topic(t.name, t.multi_id, t.data, report) for t in usable]
     report.count("logged_message", len(ulog.logged_messages))
     report.count("parameter", len(ulog.initial_parameters) + len(ulog.changed_parameters))
 
