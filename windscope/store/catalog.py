@@ -1,0 +1,98 @@
+"""What a warehouse holds: campaigns, flights, devices, durations, rows, clock models and ingest warnings."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from windscope.errors import WarehouseError
+from windscope.store.layout import CATALOG, CLOCKS, Warehouse
+from windscope.store.tables import open_table, read_table
+
+__all__ = ["catalog", "open_warehouse", "table_versions"]
+
+_NS = 1e9
+
+
+def open_warehouse(warehouse: str | Warehouse, storage_options: dict[str, str] | None = None) -> Warehouse:
+    """A warehouse that exists (has a catalog table).
+
+    Raises:
+        WarehouseError: there is no catalog table at that location.
+    """
+    wh = warehouse if isinstance(warehouse, Warehouse) else Warehouse.at(warehouse, storage_options)
+    if open_table(wh, CATALOG) is None:
+        raise WarehouseError(
+            f"{wh.uri}: no windscope warehouse here (no catalog table); create one with "
+            f"`windscope ingest CAMPAIGN_DIR --warehouse {wh.uri}`"
+        )
+    return wh
+
+
+def table_versions(wh: Warehouse, names: list[str]) -> dict[str, int]:
+    """Current Delta version of each existing table among ``names``."""
+    versions = {}
+    for name in names:
+        dt = open_table(wh, name)
+        if dt is not None:
+            versions[name] = int(dt.version())
+    return versions
+
+
+def catalog(warehouse: str | Warehouse, storage_options: dict[str, str] | None = None) -> dict[str, Any]:
+    """The warehouse's contents as a JSON-able dict (CLI: ``windscope catalog --warehouse WH [--json]``).
+
+    Returns:
+        ``{"warehouse", "campaigns": {name: {"flights": {id: {"start_utc_ns", "end_utc_ns", "duration_s",
+        "devices": {device: {"format", "path", "sha256", "size_bytes", "rows", "dropped", "warnings",
+        "clock"}}, "rows": {stream: n}}}}}, "table_versions": {...}}``.
+
+    Raises:
+        WarehouseError: no warehouse at that location.
+    """
+    wh = open_warehouse(warehouse, storage_options)
+    files = read_table(wh, CATALOG).sort_by([("campaign", "ascending"), ("flight", "ascending"),
+                                              ("device", "ascending")])
+    clocks = {(r["campaign"], r["flight"], r["device"]): r for r in read_table(wh, CLOCKS).to_pylist()}
+    campaigns: dict[str, Any] = {}
+    for row in files.to_pylist():
+        flights = campaigns.setdefault(row["campaign"], {"flights": {}})["flights"]
+        flight = flights.setdefault(row["flight"], {"start_utc_ns": None, "end_utc_ns": None, "devices": {},
+                                                    "rows": {}})
+        report = json.loads(row["report"])
+        rows = json.loads(row["rows"])
+        clock = clocks.get((row["campaign"], row["flight"], row["device"]))
+        flight["devices"][row["device"]] = {
+            "format": row["format"],
+            "path": row["path"],
+            "sha256": row["sha256"],
+            "size_bytes": row["size_bytes"],
+            "rows": rows,
+            "dropped": report["dropped"],
+            "warnings": report["warnings"] + (json.loads(clock["warnings"]) if clock else []),
+            "clock": None if clock is None else {
+                "offset_s": clock["offset_ns"] / _NS,
+                "drift_ppm": clock["drift_ppm"],
+                "uncertainty_s": clock["uncertainty_s"],
+                "method": clock["method"],
+                "confidence": clock["confidence"],
+            },
+        }
+        for stream, n in rows.items():
+            flight["rows"][stream] = flight["rows"].get(stream, 0) + n
+        for key, pick in (("start_utc_ns", min), ("end_utc_ns", max)):
+            value = row[key]
+            if value is not None:
+                flight[key] = value if flight[key] is None else pick(flight[key], value)
+    for campaign in campaigns.values():
+        for flight in campaign["flights"].values():
+            start, end = flight["start_utc_ns"], flight["end_utc_ns"]
+            flight["duration_s"] = None if start is None else round((end - start) / _NS, 3)
+    from windscope.schemas.streams import STREAMS
+    from windscope.store.layout import FILES
+
+    return {
+        "warehouse": wh.uri,
+        "campaigns": campaigns,
+        "table_versions": table_versions(wh, [CATALOG, CLOCKS, FILES, *STREAMS]),
+    }
