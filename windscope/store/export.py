@@ -1,0 +1,260 @@
+"""A self-describing dataset folder for another team, reproducible byte for byte.
+
+Layout of ``OUT``::
+
+    data/<stream>.parquet        one file per stream, rows sorted by campaign, flight, source, utc_ns, device_ns
+    data/<stream>.csv            when "csv" is among the formats
+    archive/<campaign>/<flight>.mcap   copies of the flight archives, when "mcap" is among the formats
+    schema.json                  fields, types, units, frames and meaning of every exported column
+    datacard.md                  campaign, vehicle, stations, time base (clock models and methods), licence
+    manifest.json                every file's sha256 and rows, the warehouse table versions used, windscope version
+
+No wall-clock time is written anywhere and Parquet writer settings are fixed, so exporting the same warehouse
+version twice gives identical bytes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.csv as pacsv
+import pyarrow.parquet as pq
+from deltalake import DeltaTable
+
+from windscope import __version__
+from windscope.atomic import atomic_write_text
+from windscope.errors import WarehouseError
+from windscope.schemas.streams import SCHEMA_VERSION, STREAMS
+from windscope.store.catalog import open_warehouse
+from windscope.store.layout import CATALOG, CLOCKS, Warehouse
+from windscope.store.tables import open_table, table_schema
+
+__all__ = ["FORMATS", "ExportSummary", "export"]
+
+FORMATS = ("parquet", "csv", "mcap")
+_SORT = ["campaign", "flight", "source", "utc_ns", "device_ns"]
+
+
+@dataclass(frozen=True)
+class ExportSummary:
+    """What :func:`export` wrote: the folder, its files, rows per stream and the table versions used."""
+
+    out: str
+    files: tuple[str, ...]
+    rows: dict[str, int]
+    table_versions: dict[str, int]
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-able dict (``windscope export --json``)."""
+        return asdict(self)
+
+
+def _table_at(wh: Warehouse, name: str, as_of_ms: int | None) -> DeltaTable | None:
+    """A table as it was when the chosen catalog version was committed (None: its latest version)."""
+    dt = open_table(wh, name)
+    if dt is None or as_of_ms is None:
+        return dt
+    for entry in sorted(dt.history(), key=lambda e: -int(e["version"])):
+        if int(entry["timestamp"]) <= as_of_ms:
+            dt.load_as_version(int(entry["version"]))
+            return dt
+    return None
+
+
+def _rows(dt: DeltaTable, name: str, flights: set[tuple[str, str]]) -> pa.Table:
+    schema = table_schema(name)
+    table = dt.to_pyarrow_dataset().to_table().select(schema.names).cast(schema)
+    if table.num_rows:
+        keep = [(c, f) in flights for c, f in zip(table["campaign"].to_pylist(), table["flight"].to_pylist(),
+                                                   strict=True)]
+        table = table.filter(pa.array(keep))
+    return table.sort_by([(key, "ascending") for key in _SORT if key in schema.names])
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _schema_document(streams: Sequence[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {"schema_version": SCHEMA_VERSION, "streams": {}}
+    for stream in streams:
+        schema = table_schema(stream)
+        meta = {k.decode(): v.decode() for k, v in (schema.metadata or {}).items()}
+        out["streams"][stream] = {
+            "doc": meta.get("doc", ""),
+            "fields": [
+                {
+                    "name": f.name,
+                    "type": str(f.type),
+                    "nullable": f.nullable,
+                    **{k.decode(): v.decode() for k, v in sorted((f.metadata or {}).items())},
+                }
+                for f in schema
+            ],
+        }
+    return out
+
+
+def _datacard(facts: dict[str, dict[str, Any]], clocks: pa.Table, flights: list[tuple[str, str]],
+              rows: dict[str, int]) -> str:
+    lines = ["# Dataset card", ""]
+    for name, fact in sorted(facts.items()):
+        lines += [f"## Campaign {name}", "", fact.get("description") or "", "", f"- Licence: {fact.get('licence')}"]
+        if fact.get("site"):
+            site = fact["site"]
+            lines.append(f"- Site origin (local ENU frame): lat {site['lat']}, lon {site['lon']}, alt {site['alt']} m")
+        vehicle = fact.get("vehicle") or {}
+        lines.append(f"- Vehicle: {vehicle.get('name')}, {vehicle.get('mass_kg')} kg, "
+                     f"{vehicle.get('rotor_count')} rotors, thrust constant {vehicle.get('thrust_constant')}")
+        for station in fact.get("stations") or []:
+            lines.append(f"- Station {station['id']}: {station['model']} at ENU {station['position']} m, "
+                         f"north offset {station['north_offset_deg']} deg")
+        lines.append("")
+    lines += ["## Flights", ""]
+    lines += [f"- {c}/{f}" for c, f in flights]
+    lines += [
+        "",
+        "## Time base",
+        "",
+        "`utc_ns` is UTC nanoseconds; `device_ns` the device's own clock as logged. For each (flight, device),",
+        "utc_ns = device_ns + offset + drift_ppm * 1e-6 * (device_ns - d0). The models and how they were found:",
+        "",
+        "| campaign | flight | device | offset_s | drift_ppm | uncertainty_s | method |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in clocks.sort_by([("campaign", "ascending"), ("flight", "ascending"), ("device", "ascending")]).to_pylist():
+        lines.append(f"| {row['campaign']} | {row['flight']} | {row['device']} | {row['offset_ns'] / 1e9:.9f} | "
+                     f"{row['drift_ppm']:.3f} | {row['uncertainty_s']:.3g} | {row['method']} |")
+    lines += [
+        "",
+        "## Processing",
+        "",
+        f"Decoded by windscope {__version__} (schema {SCHEMA_VERSION}) from the raw logs, which are kept byte-exact",
+        "in the MCAP archives. Frames: ENU global, FLU body; SI units (see schema.json). `position` rows come from",
+        "GNSS epochs with a 2-D fix or better, in metres from the site origin. Rows per stream:",
+        "",
+    ]
+    lines += [f"- {stream}: {n}" for stream, n in sorted(rows.items())]
+    return "\n".join(lines) + "\n"
+
+
+def export(
+    warehouse: str | Warehouse,
+    out: Path,
+    *,
+    flights: Sequence[str] | None = None,
+    streams: Sequence[str] | None = None,
+    version: int | None = None,
+    formats: Sequence[str] = ("parquet",),
+    storage_options: dict[str, str] | None = None,
+) -> ExportSummary:
+    """Write a versioned dataset folder (CLI: ``windscope export --warehouse WH --out DIR [--flights ...] [--format ...]``).
+
+    Args:
+        warehouse: the warehouse.
+        out: dataset folder to (re)create.
+        flights: flight ids (or ``campaign/flight``) to export; None: every committed flight.
+        streams: streams to export; None: all that have rows.
+        version: a catalog table version: export the flights and tables as they were then (None: latest).
+        formats: any of ``parquet``, ``csv``, ``mcap``.
+        storage_options: deltalake storage options for object stores.
+
+    Returns:
+        An :class:`ExportSummary`.
+
+    Raises:
+        WarehouseError: no warehouse, an unknown flight, stream or format, or a version that does not exist.
+    """
+    wh = open_warehouse(warehouse, storage_options)
+    unknown = sorted(set(formats) - set(FORMATS))
+    if unknown:
+        raise WarehouseError(f"export format(s) {', '.join(unknown)} unknown; choose from {', '.join(FORMATS)}")
+    bad_streams = sorted(set(streams or ()) - set(STREAMS))
+    if bad_streams:
+        raise WarehouseError(f"stream(s) {', '.join(bad_streams)} unknown; choose from {', '.join(STREAMS)}")
+    catalog_dt = open_table(wh, CATALOG)
+    assert catalog_dt is not None  # open_warehouse checked
+    if version is not None:
+        try:
+            catalog_dt.load_as_version(version)
+        except Exception as err:
+            raise WarehouseError(
+                f"{wh.table_uri(CATALOG)}: catalog version {version} does not exist ({err}); "
+                "`windscope catalog` shows the current version"
+            ) from None
+    as_of_ms = None
+    if version is not None:
+        as_of_ms = next(int(e["timestamp"]) for e in catalog_dt.history() if int(e["version"]) == version)
+    committed = {(p["campaign"], p["flight"]) for p in catalog_dt.partitions()}
+    if flights is None:
+        chosen = committed
+    else:
+        chosen = {pair for pair in committed if pair[1] in flights or f"{pair[0]}/{pair[1]}" in flights}
+        missing = sorted(set(flights) - {f for _, f in chosen} - {f"{c}/{f}" for c, f in chosen})
+        if missing:
+            raise WarehouseError(f"{wh.uri}: flight(s) {', '.join(missing)} not in the catalog; `windscope catalog` "
+                                 "lists them")
+    out = Path(out)
+    if out.exists():
+        shutil.rmtree(out)
+    (out / "data").mkdir(parents=True)
+    versions = {CATALOG: int(catalog_dt.version())}
+    written: dict[str, int] = {}
+    wanted_streams = list(streams) if streams else list(STREAMS)
+    for stream in wanted_streams:
+        dt = _table_at(wh, stream, as_of_ms)
+        if dt is None:
+            continue
+        table = _rows(dt, stream, chosen)
+        if streams is None and table.num_rows == 0:
+            continue
+        versions[stream] = int(dt.version())
+        written[stream] = table.num_rows
+        if "parquet" in formats:
+            pq.write_table(table, out / "data" / f"{stream}.parquet", compression="zstd", compression_level=3,
+                           row_group_size=1 << 20, version="2.6", write_statistics=True)
+        if "csv" in formats:
+            pacsv.write_csv(table, out / "data" / f"{stream}.csv")
+    clocks_dt = _table_at(wh, CLOCKS, as_of_ms)
+    clocks = _rows(clocks_dt, CLOCKS, chosen) if clocks_dt is not None else table_schema(CLOCKS).empty_table()
+    if clocks_dt is not None:
+        versions[CLOCKS] = int(clocks_dt.version())
+    if "mcap" in formats:
+        for campaign, flight in sorted(chosen):
+            target = out / "archive" / campaign / f"{flight}.mcap"
+            target.parent.mkdir(parents=True, exist_ok=True)
+            with wh.fs.open_input_stream(wh.path(wh.archive_key(campaign, flight))) as source:
+                target.write_bytes(source.read())
+    facts = {}
+    for campaign in sorted({c for c, _ in chosen}):
+        with wh.fs.open_input_stream(wh.path(wh.campaign_key(campaign))) as source:
+            facts[campaign] = json.loads(source.read().decode("utf-8"))
+    atomic_write_text(out / "schema.json", json.dumps(_schema_document(sorted(written)), indent=2) + "\n")
+    atomic_write_text(out / "datacard.md", _datacard(facts, clocks, sorted(chosen), written))
+    entries = []
+    for path in sorted(p for p in out.rglob("*") if p.is_file()):
+        relative = path.relative_to(out).as_posix()
+        stream = path.stem if relative.startswith("data/") else None
+        entries.append({"path": relative, "sha256": _sha256(path), "size_bytes": path.stat().st_size,
+                        "rows": written.get(stream) if stream else None})
+    manifest = {
+        "windscope_version": __version__,
+        "schema_version": SCHEMA_VERSION,
+        "flights": [f"{c}/{f}" for c, f in sorted(chosen)],
+        "table_versions": dict(sorted(versions.items())),
+        "files": entries,
+    }
+    atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=2) + "\n")
+    return ExportSummary(
+        out=str(out),
+        files=(*(e["path"] for e in entries), "manifest.json"),
+        rows=written,
+        table_versions=dict(sorted(versions.items())),
+    )
