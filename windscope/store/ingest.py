@@ -547,3 +547,93 @@ def ingest(
         repaired=tuple(repaired),
         warnings=tuple(warnings),
     )
+
+
+def _stored_flight(wh: Warehouse, campaign: str, flight: str, catalog_rows: list[dict[str, Any]],
+                   clock_rows: dict[str, dict[str, Any]]) -> _FlightData:
+    """A committed flight rebuilt from the warehouse: reader tables, reports, raw bytes from the archive."""
+    with wh.fs.open_input_stream(wh.path(wh.campaign_key(campaign))) as handle:
+        facts = json.loads(handle.read().decode("utf-8"))
+    vehicle_facts = dict(facts["vehicle"])
+    vehicle = Vehicle(**(vehicle_facts | {"spin": tuple(vehicle_facts["spin"])}))
+    flight_facts = (facts.get("flights") or {}).get(flight, {})
+    overrides = {d: ClockOverride(**o) for d, o in flight_facts.get("clock_overrides", {}).items()}
+    station_offsets = {s["id"]: s["north_offset_deg"] for s in facts.get("stations") or []}
+    devices: dict[str, dict[str, pa.Table]] = {row["device"]: {} for row in catalog_rows}
+    for stream in _DATA_STREAMS:
+        table = read_table(wh, stream, flights=[(campaign, flight)])
+        for device in devices:
+            part = table.filter(pc.equal(table["source"], device))
+            if part.num_rows:
+                devices[device][stream] = part.drop_columns(["campaign", "flight", "source"]).cast(reader_schema(stream))
+    attachments = {}
+    from windscope.store.archive import read_attachments
+
+    for name, data, _ in read_attachments(wh.fs, wh.path(wh.archive_key(campaign, flight))):
+        attachments[name] = data
+    raw = {
+        row["device"]: RawFile(row["path"], row["device"], row["format"], row["sha256"], attachments[row["path"]])
+        for row in catalog_rows
+    }
+    reports = {}
+    for row in catalog_rows:
+        report = json.loads(row["report"])
+        report["corrupt_ranges"] = [tuple(r) for r in report["corrupt_ranges"]]
+        reports[row["device"]] = IngestReport(**report)
+    site = facts.get("site")
+    plan = _FlightPlan(
+        campaign=campaign,
+        flight=flight,
+        files={},
+        names={row["device"]: row["path"] for row in catalog_rows},
+        stations={d: station_offsets.get(d, 0.0) for d, r in raw.items() if r.format == "gill"},
+        overrides=overrides,
+        vehicle=vehicle,
+        origin=None if site is None else (site["lat"], site["lon"], site["alt"]),
+        facts=facts,
+        pattern=flight_facts.get("pattern", ""),
+        notes=flight_facts.get("notes", ""),
+    )
+    initial = {
+        d: None if clock_rows.get(d, {}).get("initial") is None else ClockModel(**json.loads(clock_rows[d]["initial"]))
+        for d in devices
+    }
+    loose = facts.get("source") != MANIFEST_NAME
+    estimates = _sync(plan, devices, initial, loose)
+    return _FlightData(plan, devices, reports, estimates, raw)
+
+
+def resync(
+    warehouse: str, *, progress: Progress | None = None, storage_options: dict[str, str] | None = None
+) -> dict[str, dict[str, dict[str, Any]]]:
+    """Re-estimate every committed flight's clocks from the stored tables (CLI: ``windscope sync --warehouse WH``).
+
+    Flights whose clock models change get their ``clocks`` rows replaced and the ``utc_ns`` of their stream
+    tables (and their archive channels) rewritten from ``device_ns``, which is never altered; flights whose
+    models are unchanged are not written, so a resync of a synchronised warehouse adds no Delta versions.
+
+    Returns:
+        ``{flight: {device: ClockEstimate.to_dict()}}`` (the ``windscope sync --json`` shape).
+
+    Raises:
+        WarehouseError: no warehouse there, or it is locked by another writer.
+    """
+    from windscope.store.catalog import open_warehouse
+
+    say = progress or (lambda _message: None)
+    wh = open_warehouse(warehouse, storage_options)
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    with writer_lock(wh):
+        catalog_rows = read_table(wh, CATALOG).to_pylist()
+        clocks = read_table(wh, CLOCKS).to_pylist()
+        for campaign, flight in sorted({(r["campaign"], r["flight"]) for r in catalog_rows}):
+            say(f"{campaign}/{flight}: aligning clocks")
+            rows = [r for r in catalog_rows if (r["campaign"], r["flight"]) == (campaign, flight)]
+            stored = {r["device"]: r for r in clocks if (r["campaign"], r["flight"]) == (campaign, flight)}
+            data = _stored_flight(wh, campaign, flight, rows, stored)
+            out[flight] = {d: e.to_dict() for d, e in sorted(data.estimates.items())}
+            fresh = {d: _clock_row(campaign, flight, e) for d, e in data.estimates.items()}
+            if fresh != stored:
+                say(f"{campaign}/{flight}: rewriting utc_ns")
+                _commit_flight(wh, data, [])
+    return out
