@@ -15,4 +15,3 @@ def quick_warehouse(quick_campaign: Path, tmp_path_factory: pytest.TempPathFacto
     root = tmp_path_factory.mktemp("wh") / "warehouse"
     summary = ingest([quick_campaign], str(root))
     return root, summary
-

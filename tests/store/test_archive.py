@@ -84,11 +84,20 @@ def test_proto_text_and_runtime_descriptors_agree() -> None:
 
 def test_columnar_encoding_matches_the_protobuf_library() -> None:
     cls = schemas.message_class("Imu")
-    table = pa.table({
-        "utc_ns": [1_600_000_000_000_000_000, -5], "device_ns": [0, 7], "instance": [1, 0],
-        "acc_x": [1.5, 0.0], "acc_y": [-2.0, 3.0], "acc_z": [9.81, 0.0], "gyr_x": [0.1, 0.0],
-        "gyr_y": [0.0, 0.2], "gyr_z": [0.3, 0.0], "temperature": [None, 21.0],
-    })
+    table = pa.table(
+        {
+            "utc_ns": [1_600_000_000_000_000_000, -5],
+            "device_ns": [0, 7],
+            "instance": [1, 0],
+            "acc_x": [1.5, 0.0],
+            "acc_y": [-2.0, 3.0],
+            "acc_z": [9.81, 0.0],
+            "gyr_x": [0.1, 0.0],
+            "gyr_y": [0.0, 0.2],
+            "gyr_z": [0.3, 0.0],
+            "temperature": [None, 21.0],
+        }
+    )
     encoded, size = schemas.encode_rows("Imu", table)
     first = cls.FromString(encoded[0].tobytes())
     assert first.utc_ns == 1_600_000_000_000_000_000 and first.acc_z == 9.81 and np.isnan(first.temperature)
@@ -101,5 +110,5 @@ def test_unreadable_archive_is_a_warehouse_error(tmp_path: Path) -> None:
     broken = tmp_path / "broken.mcap"
     broken.write_bytes(b"not an mcap file at all")
     wh = Warehouse.at(tmp_path)
-    with pytest.raises(WarehouseError, match="archive is not a readable MCAP file.*re-ingest its flight"):
+    with pytest.raises(WarehouseError, match=r"archive is not a readable MCAP file.*re-ingest its flight"):
         list(read_attachments(wh.fs, str(broken)))

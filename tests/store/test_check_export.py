@@ -83,8 +83,10 @@ def test_catalog_lists_flights_devices_rows_and_clocks(quick_warehouse: tuple[Pa
     assert set(flight["devices"]) == {"pixhawk", "rover", "rpm", "sonic_a", "sonic_b"}
     assert 55 < flight["duration_s"] < 120
     assert flight["devices"]["rover"]["clock"]["method"] == "gnss-epoch"
-    assert flight["rows"]["imu"] == read_table(Warehouse.at(quick_warehouse[0]), "imu",
-                                               flights=[("quick-sim", "2022-01-28_f1")]).num_rows
+    assert (
+        flight["rows"]["imu"]
+        == read_table(Warehouse.at(quick_warehouse[0]), "imu", flights=[("quick-sim", "2022-01-28_f1")]).num_rows
+    )
 
 
 def test_polars_and_duckdb_read_the_same_rows(quick_warehouse: tuple[Path, IngestSummary]) -> None:
@@ -120,7 +122,7 @@ def test_export_is_reproducible_and_loads_without_windscope(
 import sys, json
 sys.modules['windscope'] = None
 import duckdb, pandas as pd
-root = {str(tmp_path / 'a')!r}
+root = {str(tmp_path / "a")!r}
 manifest = json.load(open(root + '/manifest.json'))
 rows = {{e['path']: e['rows'] for e in manifest['files'] if e['rows'] is not None}}
 imu = pd.read_parquet(root + '/data/imu.parquet')

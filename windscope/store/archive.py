@@ -28,6 +28,7 @@ import pyarrow.fs as pafs
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
@@ -79,7 +80,10 @@ class _Messages:
         ):
             sequence[stream_index] += 1
             writer.add_message(
-                self.channels[stream_index], max(stamp, 0), self.payloads[stream_index][row_index], max(stamp, 0),
+                self.channels[stream_index],
+                max(stamp, 0),
+                self.payloads[stream_index][row_index],
+                max(stamp, 0),
                 sequence[stream_index],
             )
 
@@ -90,9 +94,9 @@ def _rows(buffer: npt.NDArray[np.uint8]) -> list[bytes]:
     return [flat[i : i + size] for i in range(0, len(flat), size)] if size else []
 
 
-def _quaternions(roll: npt.NDArray[np.float64], pitch: npt.NDArray[np.float64], yaw: npt.NDArray[np.float64]) -> (
-    npt.NDArray[np.float64]
-):
+def _quaternions(
+    roll: npt.NDArray[np.float64], pitch: npt.NDArray[np.float64], yaw: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
     """(w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
     cr, sr = np.cos(roll / 2), np.sin(roll / 2)
     cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
@@ -205,7 +209,7 @@ def _encode_archive(
             {"sha256": raw.sha256, "size": str(len(raw.data)), "device": raw.device, "format": raw.format},
         )
     writer.add_metadata("windscope", dict(facts))
-    writer.finish()
+    writer.finish()  # type: ignore[no-untyped-call]
     return buffer.getvalue()
 
 
@@ -257,13 +261,7 @@ def read_attachments(fs: pafs.FileSystem, path: str) -> Iterator[tuple[str, byte
         reader = make_reader(io.BytesIO(raw))
         records = {m.name.removeprefix("attachment:"): dict(m.metadata) for m in reader.iter_metadata()}
         attachments = [(a.name, bytes(a.data)) for a in reader.iter_attachments()]
-    except (OSError, ValueError, EOFError, KeyError) as err:
+    except (OSError, ValueError, EOFError, KeyError, McapError) as err:
         raise WarehouseError(f"{path}: archive is not a readable MCAP file ({err}); re-ingest its flight") from None
-    except Exception as err:
-        if type(err).__module__.startswith("mcap"):
-            raise WarehouseError(
-                f"{path}: archive is not a readable MCAP file ({err}); re-ingest its flight"
-            ) from None
-        raise
     for name, data in attachments:
         yield name, data, records.get(name, {})

@@ -6,7 +6,8 @@ import json
 from typing import Any
 
 from windscope.errors import WarehouseError
-from windscope.store.layout import CATALOG, CLOCKS, Warehouse
+from windscope.schemas.streams import STREAMS
+from windscope.store.layout import CATALOG, CLOCKS, FILES, Warehouse
 from windscope.store.tables import open_table, read_table
 
 __all__ = ["catalog", "open_warehouse", "table_versions"]
@@ -51,14 +52,16 @@ def catalog(warehouse: str | Warehouse, storage_options: dict[str, str] | None =
         WarehouseError: no warehouse at that location.
     """
     wh = open_warehouse(warehouse, storage_options)
-    files = read_table(wh, CATALOG).sort_by([("campaign", "ascending"), ("flight", "ascending"),
-                                              ("device", "ascending")])
+    files = read_table(wh, CATALOG).sort_by(
+        [("campaign", "ascending"), ("flight", "ascending"), ("device", "ascending")]
+    )
     clocks = {(r["campaign"], r["flight"], r["device"]): r for r in read_table(wh, CLOCKS).to_pylist()}
     campaigns: dict[str, Any] = {}
     for row in files.to_pylist():
         flights = campaigns.setdefault(row["campaign"], {"flights": {}})["flights"]
-        flight = flights.setdefault(row["flight"], {"start_utc_ns": None, "end_utc_ns": None, "devices": {},
-                                                    "rows": {}})
+        flight = flights.setdefault(
+            row["flight"], {"start_utc_ns": None, "end_utc_ns": None, "devices": {}, "rows": {}}
+        )
         report = json.loads(row["report"])
         rows = json.loads(row["rows"])
         clock = clocks.get((row["campaign"], row["flight"], row["device"]))
@@ -70,7 +73,9 @@ def catalog(warehouse: str | Warehouse, storage_options: dict[str, str] | None =
             "rows": rows,
             "dropped": report["dropped"],
             "warnings": report["warnings"] + (json.loads(clock["warnings"]) if clock else []),
-            "clock": None if clock is None else {
+            "clock": None
+            if clock is None
+            else {
                 "offset_s": clock["offset_ns"] / _NS,
                 "drift_ppm": clock["drift_ppm"],
                 "uncertainty_s": clock["uncertainty_s"],
@@ -88,9 +93,6 @@ def catalog(warehouse: str | Warehouse, storage_options: dict[str, str] | None =
         for flight in campaign["flights"].values():
             start, end = flight["start_utc_ns"], flight["end_utc_ns"]
             flight["duration_s"] = None if start is None else round((end - start) / _NS, 3)
-    from windscope.schemas.streams import STREAMS
-    from windscope.store.layout import FILES
-
     return {
         "warehouse": wh.uri,
         "campaigns": campaigns,

@@ -76,8 +76,9 @@ def _logged_paths(wh: Warehouse, name: str) -> set[str]:
     return paths
 
 
-def _check_table(wh: Warehouse, name: str, recorded: dict[tuple[str, str], str], committed: set[tuple[str, str]],
-                 problems: list[str]) -> int:
+def _check_table(
+    wh: Warehouse, name: str, recorded: dict[tuple[str, str], str], committed: set[tuple[str, str]], problems: list[str]
+) -> int:
     dt = open_table(wh, name)
     if dt is None:
         return 0
@@ -113,8 +114,9 @@ def _check_table(wh: Warehouse, name: str, recorded: dict[tuple[str, str], str],
     return hashed
 
 
-def _check_archives(wh: Warehouse, recorded: dict[tuple[str, str], str], catalog_rows: list[dict[str, Any]],
-                    problems: list[str]) -> int:
+def _check_archives(
+    wh: Warehouse, recorded: dict[tuple[str, str], str], catalog_rows: list[dict[str, Any]], problems: list[str]
+) -> int:
     hashed = 0
     raw_sha = {(r["campaign"], r["flight"], r["path"]): r["sha256"] for r in catalog_rows}
     flights = sorted({(r["campaign"], r["flight"]) for r in catalog_rows})
@@ -153,7 +155,10 @@ def _check_archives(wh: Warehouse, recorded: dict[tuple[str, str], str], catalog
 
 
 def check(warehouse: str | Warehouse, storage_options: dict[str, str] | None = None) -> CheckResult:
-    """Verify every table data file and archive attachment (CLI: ``windscope check --warehouse WH``; exit 1 on problems).
+    """Verify every table data file and archive attachment (CLI: ``windscope check --warehouse WH``).
+
+    The CLI exits 1 and lists the problems when there are any.
+
 
     Returns:
         A :class:`CheckResult` listing every problem found (empty when the warehouse is intact).

@@ -72,8 +72,9 @@ def _rows(dt: DeltaTable, name: str, flights: set[tuple[str, str]]) -> pa.Table:
     schema = table_schema(name)
     table = dt.to_pyarrow_dataset().to_table().select(schema.names).cast(schema)
     if table.num_rows:
-        keep = [(c, f) in flights for c, f in zip(table["campaign"].to_pylist(), table["flight"].to_pylist(),
-                                                   strict=True)]
+        keep = [
+            (c, f) in flights for c, f in zip(table["campaign"].to_pylist(), table["flight"].to_pylist(), strict=True)
+        ]
         table = table.filter(pa.array(keep))
     return table.sort_by([(key, "ascending") for key in _SORT if key in schema.names])
 
@@ -102,8 +103,9 @@ def _schema_document(streams: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def _datacard(facts: dict[str, dict[str, Any]], clocks: pa.Table, flights: list[tuple[str, str]],
-              rows: dict[str, int]) -> str:
+def _datacard(
+    facts: dict[str, dict[str, Any]], clocks: pa.Table, flights: list[tuple[str, str]], rows: dict[str, int]
+) -> str:
     lines = ["# Dataset card", ""]
     for name, fact in sorted(facts.items()):
         lines += [f"## Campaign {name}", "", fact.get("description") or "", "", f"- Licence: {fact.get('licence')}"]
@@ -111,11 +113,15 @@ def _datacard(facts: dict[str, dict[str, Any]], clocks: pa.Table, flights: list[
             site = fact["site"]
             lines.append(f"- Site origin (local ENU frame): lat {site['lat']}, lon {site['lon']}, alt {site['alt']} m")
         vehicle = fact.get("vehicle") or {}
-        lines.append(f"- Vehicle: {vehicle.get('name')}, {vehicle.get('mass_kg')} kg, "
-                     f"{vehicle.get('rotor_count')} rotors, thrust constant {vehicle.get('thrust_constant')}")
+        lines.append(
+            f"- Vehicle: {vehicle.get('name')}, {vehicle.get('mass_kg')} kg, "
+            f"{vehicle.get('rotor_count')} rotors, thrust constant {vehicle.get('thrust_constant')}"
+        )
         for station in fact.get("stations") or []:
-            lines.append(f"- Station {station['id']}: {station['model']} at ENU {station['position']} m, "
-                         f"north offset {station['north_offset_deg']} deg")
+            lines.append(
+                f"- Station {station['id']}: {station['model']} at ENU {station['position']} m, "
+                f"north offset {station['north_offset_deg']} deg"
+            )
         lines.append("")
     lines += ["## Flights", ""]
     lines += [f"- {c}/{f}" for c, f in flights]
@@ -129,9 +135,13 @@ def _datacard(facts: dict[str, dict[str, Any]], clocks: pa.Table, flights: list[
         "| campaign | flight | device | offset_s | drift_ppm | uncertainty_s | method |",
         "|---|---|---|---|---|---|---|",
     ]
-    for row in clocks.sort_by([("campaign", "ascending"), ("flight", "ascending"), ("device", "ascending")]).to_pylist():
-        lines.append(f"| {row['campaign']} | {row['flight']} | {row['device']} | {row['offset_ns'] / 1e9:.9f} | "
-                     f"{row['drift_ppm']:.3f} | {row['uncertainty_s']:.3g} | {row['method']} |")
+    for row in clocks.sort_by(
+        [("campaign", "ascending"), ("flight", "ascending"), ("device", "ascending")]
+    ).to_pylist():
+        lines.append(
+            f"| {row['campaign']} | {row['flight']} | {row['device']} | {row['offset_ns'] / 1e9:.9f} | "
+            f"{row['drift_ppm']:.3f} | {row['uncertainty_s']:.3g} | {row['method']} |"
+        )
     lines += [
         "",
         "## Processing",
@@ -155,7 +165,10 @@ def export(
     formats: Sequence[str] = ("parquet",),
     storage_options: dict[str, str] | None = None,
 ) -> ExportSummary:
-    """Write a versioned dataset folder (CLI: ``windscope export --warehouse WH --out DIR [--flights ...] [--format ...]``).
+    """Write a versioned dataset folder (CLI: ``windscope export --warehouse WH --out DIR [--flights ...]``).
+
+    ``--format parquet,csv,mcap`` chooses the formats.
+
 
     Args:
         warehouse: the warehouse.
@@ -199,8 +212,9 @@ def export(
         chosen = {pair for pair in committed if pair[1] in flights or f"{pair[0]}/{pair[1]}" in flights}
         missing = sorted(set(flights) - {f for _, f in chosen} - {f"{c}/{f}" for c, f in chosen})
         if missing:
-            raise WarehouseError(f"{wh.uri}: flight(s) {', '.join(missing)} not in the catalog; `windscope catalog` "
-                                 "lists them")
+            raise WarehouseError(
+                f"{wh.uri}: flight(s) {', '.join(missing)} not in the catalog; `windscope catalog` lists them"
+            )
     out = Path(out)
     if out.exists():
         shutil.rmtree(out)
@@ -218,8 +232,15 @@ def export(
         versions[stream] = int(dt.version())
         written[stream] = table.num_rows
         if "parquet" in formats:
-            pq.write_table(table, out / "data" / f"{stream}.parquet", compression="zstd", compression_level=3,
-                           row_group_size=1 << 20, version="2.6", write_statistics=True)
+            pq.write_table(
+                table,
+                out / "data" / f"{stream}.parquet",
+                compression="zstd",
+                compression_level=3,
+                row_group_size=1 << 20,
+                version="2.6",
+                write_statistics=True,
+            )
         if "csv" in formats:
             pacsv.write_csv(table, out / "data" / f"{stream}.csv")
     clocks_dt = _table_at(wh, CLOCKS, as_of_ms)
@@ -238,12 +259,18 @@ def export(
             facts[campaign] = json.loads(source.read().decode("utf-8"))
     atomic_write_text(out / "schema.json", json.dumps(_schema_document(sorted(written)), indent=2) + "\n")
     atomic_write_text(out / "datacard.md", _datacard(facts, clocks, sorted(chosen), written))
-    entries = []
+    entries: list[dict[str, Any]] = []
     for path in sorted(p for p in out.rglob("*") if p.is_file()):
         relative = path.relative_to(out).as_posix()
-        stream = path.stem if relative.startswith("data/") else None
-        entries.append({"path": relative, "sha256": _sha256(path), "size_bytes": path.stat().st_size,
-                        "rows": written.get(stream) if stream else None})
+        stream = path.stem if relative.startswith("data/") else ""
+        entries.append(
+            {
+                "path": relative,
+                "sha256": _sha256(path),
+                "size_bytes": path.stat().st_size,
+                "rows": written.get(stream) if stream else None,
+            }
+        )
     manifest = {
         "windscope_version": __version__,
         "schema_version": SCHEMA_VERSION,
@@ -254,7 +281,7 @@ def export(
     atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=2) + "\n")
     return ExportSummary(
         out=str(out),
-        files=(*(e["path"] for e in entries), "manifest.json"),
+        files=(*(str(e["path"]) for e in entries), "manifest.json"),
         rows=written,
         table_versions=dict(sorted(versions.items())),
     )

@@ -30,7 +30,8 @@ from windscope.ingest.timebase import ClockEstimate, DeviceData, sync_flight
 from windscope.physics import geodetic_to_enu
 from windscope.schemas.manifest import MANIFEST_NAME, ClockOverride, Vehicle, load_campaign
 from windscope.schemas.streams import SCHEMA_VERSION, STREAMS, reader_schema, stored_schema
-from windscope.store.archive import RawFile, write_archive
+from windscope.store.archive import RawFile, read_attachments, write_archive
+from windscope.store.catalog import open_warehouse
 from windscope.store.layout import CATALOG, CLOCKS, FILES, Warehouse
 from windscope.store.lock import writer_lock
 from windscope.store.tables import (
@@ -159,8 +160,9 @@ def _loose_plans(
     files: list[Path], root: Path | None, campaign: str, known: set[str], warnings: list[str], say: Progress
 ) -> tuple[list[_FlightPlan], int]:
     """Group loose files (no campaign.toml) into flights by overlapping UTC spans."""
-    vehicle = Vehicle(name="unknown (no campaign.toml)", mass_kg=1.0, thrust_constant=1e-5, rotor_count=4,
-                      spin=(1, 1, -1, -1))
+    vehicle = Vehicle(
+        name="unknown (no campaign.toml)", mass_kg=1.0, thrust_constant=1e-5, rotor_count=4, spin=(1, 1, -1, -1)
+    )
     entries: list[tuple[Path, ReadResult, tuple[int, int] | None, str]] = []
     skipped = 0
     for path in files:
@@ -193,9 +195,17 @@ def _loose_plans(
                 f"{entry[0].name} has no absolute time of its own: it is a flight by itself with utc_ns = device_ns; "
                 "put it in a campaign.toml with a clock override to align it"
             )
-    facts: dict[str, Any] = {"name": campaign, "licence": "unspecified", "description": "loose files, no "
-                             f"{MANIFEST_NAME}", "site": None, "vehicle": asdict(vehicle), "stations": [],
-                             "flights": {}, "test_flights": [], "source": "grouped by time overlap"}
+    facts: dict[str, Any] = {
+        "name": campaign,
+        "licence": "unspecified",
+        "description": f"loose files, no {MANIFEST_NAME}",
+        "site": None,
+        "vehicle": asdict(vehicle),
+        "stations": [],
+        "flights": {},
+        "test_flights": [],
+        "source": "grouped by time overlap",
+    }
     plans = []
     used_ids: set[str] = set()
     for group in groups:
@@ -263,8 +273,10 @@ def _first_fix(devices: Mapping[str, Mapping[str, pa.Table]]) -> tuple[float, fl
             continue
         fixed = gnss.filter(pc.greater_equal(gnss["fix_type"], _FIX_2D))
         if fixed.num_rows and (best is None or fixed["utc_ns"][0].as_py() < best[0]):
-            best = (fixed["utc_ns"][0].as_py(), (fixed["lat"][0].as_py(), fixed["lon"][0].as_py(),
-                                                 fixed["alt"][0].as_py()))
+            best = (
+                fixed["utc_ns"][0].as_py(),
+                (fixed["lat"][0].as_py(), fixed["lon"][0].as_py(), fixed["alt"][0].as_py()),
+            )
     return None if best is None else best[1]
 
 
@@ -346,8 +358,9 @@ def _commit_flight(warehouse: Warehouse, data: _FlightData, warnings: list[str])
         assert dt is not None  # just written
         for entry in partition_files(dt, c, f).to_pylist():
             sha, size = file_sha256(warehouse, f"{warehouse.table_path(name)}/{entry['path']}")
-            files_rows.append({"campaign": c, "flight": f, "table": name, "path": entry["path"], "size_bytes": size,
-                               "sha256": sha})
+            files_rows.append(
+                {"campaign": c, "flight": f, "table": name, "path": entry["path"], "size_bytes": size, "sha256": sha}
+            )
     pose_device = max(positions, key=lambda d: positions[d].num_rows, default=None)
     attitude_device = next((d for d in sorted(on_utc) if on_utc[d].get("attitude") is not None), None)
     facts = {
@@ -399,8 +412,9 @@ def _commit_flight(warehouse: Warehouse, data: _FlightData, warnings: list[str])
     return rows
 
 
-def _sync(plan: _FlightPlan, devices: dict[str, dict[str, pa.Table]], initial: Mapping[str, ClockModel | None],
-          loose: bool) -> dict[str, ClockEstimate]:
+def _sync(
+    plan: _FlightPlan, devices: dict[str, dict[str, pa.Table]], initial: Mapping[str, ClockModel | None], loose: bool
+) -> dict[str, ClockEstimate]:
     data = {d: DeviceData(streams=devices[d], clock=initial[d]) for d in devices}
     try:
         return sync_flight(data, vehicle=plan.vehicle, overrides=plan.overrides)
@@ -418,8 +432,9 @@ def _sync(plan: _FlightPlan, devices: dict[str, dict[str, pa.Table]], initial: M
     return estimates
 
 
-def _ingest_flight(warehouse: Warehouse, plan: _FlightPlan, loose: bool, say: Progress,
-                   warnings: list[str]) -> dict[str, int]:
+def _ingest_flight(
+    warehouse: Warehouse, plan: _FlightPlan, loose: bool, say: Progress, warnings: list[str]
+) -> dict[str, int]:
     devices: dict[str, dict[str, pa.Table]] = {}
     reports: dict[str, IngestReport] = {}
     initial: dict[str, ClockModel | None] = {}
@@ -458,7 +473,8 @@ def _repair(warehouse: Warehouse, committed: set[tuple[str, str]]) -> list[str]:
 
 
 def _collect(sources: Sequence[Path]) -> tuple[list[Path], list[Path], Path | None]:
-    manifests, loose = [], []
+    manifests: list[Path] = []
+    loose: list[Path] = []
     for source in sources:
         if source.is_dir() and (source / MANIFEST_NAME).is_file():
             manifests.append(source / MANIFEST_NAME)
@@ -549,8 +565,9 @@ def ingest(
     )
 
 
-def _stored_flight(wh: Warehouse, campaign: str, flight: str, catalog_rows: list[dict[str, Any]],
-                   clock_rows: dict[str, dict[str, Any]]) -> _FlightData:
+def _stored_flight(
+    wh: Warehouse, campaign: str, flight: str, catalog_rows: list[dict[str, Any]], clock_rows: dict[str, dict[str, Any]]
+) -> _FlightData:
     """A committed flight rebuilt from the warehouse: reader tables, reports, raw bytes from the archive."""
     with wh.fs.open_input_stream(wh.path(wh.campaign_key(campaign))) as handle:
         facts = json.loads(handle.read().decode("utf-8"))
@@ -562,13 +579,11 @@ def _stored_flight(wh: Warehouse, campaign: str, flight: str, catalog_rows: list
     devices: dict[str, dict[str, pa.Table]] = {row["device"]: {} for row in catalog_rows}
     for stream in _DATA_STREAMS:
         table = read_table(wh, stream, flights=[(campaign, flight)])
-        for device in devices:
+        for device, streams in devices.items():
             part = table.filter(pc.equal(table["source"], device))
             if part.num_rows:
-                devices[device][stream] = part.drop_columns(["campaign", "flight", "source"]).cast(reader_schema(stream))
+                streams[stream] = part.drop_columns(["campaign", "flight", "source"]).cast(reader_schema(stream))
     attachments = {}
-    from windscope.store.archive import read_attachments
-
     for name, data, _ in read_attachments(wh.fs, wh.path(wh.archive_key(campaign, flight))):
         attachments[name] = data
     raw = {
@@ -618,7 +633,6 @@ def resync(
     Raises:
         WarehouseError: no warehouse there, or it is locked by another writer.
     """
-    from windscope.store.catalog import open_warehouse
 
     say = progress or (lambda _message: None)
     wh = open_warehouse(warehouse, storage_options)

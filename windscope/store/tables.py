@@ -181,7 +181,9 @@ def read_table(
         dt = open_table(warehouse, name)
     else:
         try:
-            dt = DeltaTable(warehouse.table_uri(name), version=version, storage_options=warehouse.storage_options or None)
+            dt = DeltaTable(
+                warehouse.table_uri(name), version=version, storage_options=warehouse.storage_options or None
+            )
         except (TableNotFoundError, OSError, ValueError) as err:
             raise WarehouseError(
                 f"{warehouse.table_uri(name)}: version {version} cannot be loaded ({err}); `windscope catalog` lists "
@@ -211,4 +213,3 @@ def file_sha256(warehouse: Warehouse, path: str) -> tuple[str, int]:
             digest.update(chunk)
             size += len(chunk)
     return digest.hexdigest(), size
-
