@@ -483,11 +483,13 @@ def _usable(tables: dict[str, pa.Table], report: IngestReport) -> dict[str, pa.T
         times = [c for c in ("TimeUS", "TimeMS") if c in table.column_names]
         if any(not pa.types.is_integer(table.schema.field(c).type) for c in times):
             wrong += times
-        if wrong and table.num_rows:
-            report.warnings.append(
-                f"{report.path}: {key} records lack numeric or text fields {wrong} (damaged FMT?); not used in streams"
-            )
-            report.drop(f"{key} without usable fields", table.num_rows)
+        if wrong:
+            if table.num_rows:
+                report.warnings.append(
+                    f"{report.path}: {key} records lack numeric or text fields {wrong} (damaged FMT?); "
+                    "not used in streams"
+                )
+                report.drop(f"{key} without usable fields", table.num_rows)
             continue
         if "TimeUS" in times:
             # Beyond this a boot time in ns overflows int64: only damaged bytes give such a TimeUS.

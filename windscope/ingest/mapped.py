@@ -52,7 +52,7 @@ import numpy.typing as npt
 import polars as pl
 import pyarrow as pa
 
-from windscope.errors import FormatError, ManifestError
+from windscope.errors import FormatError, ManifestError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
@@ -260,12 +260,22 @@ def _parse_time(mapping: Path, time: dict[str, Any], values: pl.Series) -> pl.Se
 
 
 def _read_csv(mapping: Path, csv: Path, delimiter: str, skip_rows: int) -> pl.DataFrame:
+    options: dict[str, Any] = {
+        "separator": delimiter,
+        "skip_rows": skip_rows,
+        "infer_schema": False,
+        "truncate_ragged_lines": True,
+        "encoding": "utf8-lossy",  # a damaged byte spoils its own row (a bad value), not the whole file
+    }
     try:
-        return pl.read_csv(
-            csv, separator=delimiter, skip_rows=skip_rows, infer_schema=False, truncate_ragged_lines=True
-        )
+        return pl.read_csv(csv, **options)
     except (pl.exceptions.PolarsError, UnicodeDecodeError) as err:
-        raise FormatError(csv, f"not a readable CSV file ({err})", line=skip_rows + 1) from err
+        first_error = err
+    try:
+        # A stray quote character swallows the rest of the file; without quoting every other row still parses.
+        return pl.read_csv(csv, quote_char=None, **options)
+    except (pl.exceptions.PolarsError, UnicodeDecodeError):
+        raise FormatError(csv, f"not a readable CSV file ({first_error})", line=skip_rows + 1) from first_error
 
 
 def _convert(column: _Column, values: npt.NDArray[np.float64], target_unit: str) -> npt.NDArray[np.float64]:
@@ -338,6 +348,22 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
         if first_bad is None or row < first_bad[0]:
             first_bad = (row, column)
         keep[bad] = False
+
+    with open(csv, "rb") as handle:
+        handle.seek(max(csv.stat().st_size - 1, 0))
+        last_row_cut = n > 0 and handle.read(1) not in {b"\n", b""}
+    if last_row_cut:
+        # Without its newline the last row may have lost digits ("2.75" -> "2.7"): it cannot be trusted.
+        if strict:
+            raise TruncatedFileError(
+                csv,
+                "the last row has no newline, so it may be cut off",
+                line=skip_rows + n + 1,
+                hint="end the file with a newline, or read without strict to drop that row",
+            )
+        report.truncated = True
+        report.drop("truncated")
+        keep[-1] = False
 
     device_series = _parse_time(mapping, time, frame_data[time["column"]])
     reject(device_series.is_null().to_numpy(), time["column"])

@@ -121,7 +121,8 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
     reach = np.maximum.accumulate(np.where(usable, millis, np.iinfo(np.int64).min))
     earlier = np.concatenate([[np.iinfo(np.int64).min], reach[:-1]])
     problems[usable & (millis < earlier)] = "millis backwards"
-    if not ends_with_newline and len(body) and problems[-1] != "":
+    if not ends_with_newline and line_numbers.size and line_numbers[-1] == len(lines):
+        # The logger ends every line with a newline; without it the last number may be cut ("1920" -> "19").
         problems[-1] = "truncated"
 
     if strict and np.any(problems != ""):
