@@ -24,7 +24,7 @@ from windscope.sim.rpm_writer import write_rpm_log
 from windscope.sim.ubx_writer import write_nav_pvt
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "ingest"))
-from test_ulog import ATT_FIELDS, GPS_FIELDS, ULogWriter  # noqa: E402
+from test_ulog import ATT_FIELDS, GPS_FIELDS, ULogWriter
 
 UTC0_NS = 1_717_000_000_000_000_000  # 2024-05-29
 

@@ -20,8 +20,8 @@ from typing import Any
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
 from logs import FORMATS, Format
+
 from windscope.errors import WindscopeError
 from windscope.ingest.report import ReadResult
 
