@@ -145,13 +145,20 @@ def test_truth_clocks_are_within_the_configured_bounds(quick_campaign: Path) -> 
     for flight in campaign.flights:
         entry = clocks[flight.id]
         assert set(entry) == set(flight.files)
-        assert abs(entry["pixhawk"]["drift_ppm"]) <= 50
+        assert abs(entry["pixhawk"]["drift_ppm"]) <= 50 + 6  # the device's drift plus a temperature change
         assert 0.05 <= entry["pixhawk"]["gps_latency_s"] <= 0.2
-        assert abs(entry["rpm"]["drift_ppm"]) <= 50
+        assert abs(entry["rpm"]["drift_ppm"]) <= 50 + 6
         assert entry["rover"] == {"offset_s": 0.0, "drift_ppm": 0.0}
         for station in ("sonic_a", "sonic_b"):
             if station in entry:
                 assert abs(entry[station]["offset_s"]) <= 0.005
+
+
+def test_drift_is_a_property_of_the_device(quick_campaign: Path) -> None:
+    clocks = json.loads((quick_campaign / "truth" / "clocks.json").read_text())
+    for device in ("pixhawk", "rpm"):
+        drifts = [entry[device]["drift_ppm"] for entry in clocks.values()]
+        assert np.std(drifts) < 5.0
 
 
 def _digest(root: Path) -> dict[str, str]:

@@ -24,7 +24,9 @@ class ClockModel:
     ``method`` says how it was found (``"gps-week-ms"``, ``"gnss-epoch"``, ``"logger-stamp"``,
     ``"rtc-start"``, ``"imu-vs-gnss-velocity"``, ``"thrust-vs-specific-force"``, ``"manual"``);
     ``uncertainty_s`` is a one-sigma estimate of the offset error; ``confidence`` in [0, 1] says how
-    sharply the data constrained it (1 for a device with its own absolute time).
+    sharply the data constrained it (1 for a device with its own absolute time). Where the drift was
+    estimated, ``drift_uncertainty_ppm`` is its one-sigma error and ``pivot_ns`` the device time at which the
+    offset is best known (mid-flight), so a better drift can later be applied without moving that point.
     """
 
     offset_ns: int
@@ -34,6 +36,8 @@ class ClockModel:
     method: str
     confidence: float = 1.0
     note: str = ""
+    drift_uncertainty_ppm: float = 0.0
+    pivot_ns: int | None = None
 
     @property
     def offset_s(self) -> float:

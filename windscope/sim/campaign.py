@@ -235,8 +235,13 @@ def simulate_campaign(root: str | Path, config: SimConfig, progress: Progress | 
     for name in config.test_flights:
         if name not in ids:
             raise SimulationError(f"test_flights names {name}, which is not a flight of the configuration")
-    seeds = np.random.SeedSequence(config.seed).spawn(len(config.flights))
-    rngs = [np.random.default_rng(s) for s in seeds]
+    seeds = np.random.SeedSequence(config.seed).spawn(len(config.flights) + 1)
+    rngs = [np.random.default_rng(s) for s in seeds[1:]]
+    device_rng = np.random.default_rng(seeds[0])
+    base_drift = {
+        "pixhawk": float(device_rng.uniform(-1, 1) * config.clocks.pixhawk_drift_ppm),
+        "rpm": float(device_rng.uniform(-1, 1) * config.clocks.rpm_drift_ppm),
+    }
     total_s = max(f.airborne_s for f in config.flights) + 90.0
     dt_s = config.dt_s
     dt_ns = int(round(dt_s * 1e9))
@@ -293,7 +298,7 @@ def simulate_campaign(root: str | Path, config: SimConfig, progress: Progress | 
         say(f"writing {spec.id}")
         start_ns = _start_ns(spec)
         n = min(steps, int(round((ref.disarm_s + POST_DISARM_S) / dt_s)))
-        fields = ("pos", "vel", "acc", "rot", "rates", "omega", "wind", "drag", "airborne", "desired_rot")
+        fields = ("pos", "vel", "acc", "rot", "rates", "omega", "omega_cmd", "wind", "drag", "airborne", "desired_rot")
         track = _track({k: getattr(traj, k)[:, index] for k in fields}, start_ns, dt_ns, n)
         airborne_total += float(track.airborne.sum()) * dt_s
         end_ns = int(track.utc_ns[-1])
@@ -302,10 +307,13 @@ def simulate_campaign(root: str | Path, config: SimConfig, progress: Progress | 
         clk = config.clocks
         # Pixhawk: boot clock, first record a few seconds after boot, drifting crystal.
         d0_px = int(rng.uniform(2.5, 4.5) * 1e6) * 1000
-        px_clock = ClockModel(start_ns - d0_px, float(rng.uniform(-1, 1) * clk.pixhawk_drift_ppm), d0_px, 0.0, "truth")
+        px_drift = base_drift["pixhawk"] + float(rng.normal(0.0, clk.drift_per_flight_ppm))
+        px_clock = ClockModel(start_ns - d0_px, px_drift, d0_px, 0.0, "truth")
         latency = float(rng.uniform(*clk.gps_latency_s))
         solution = gnss_solution(rng, track, site, config.rates.gps, config.noise)
-        px_logs = pixhawk_logs(rng, track, px_clock, solution, latency, config.rates, config.noise, site)
+        px_logs = pixhawk_logs(
+            rng, track, px_clock, solution, latency, config.rates, config.noise, site, config.vehicle.rpm_max
+        )
         px_path = folder / f"{index + 1:08d}.BIN"
         _write_pixhawk(px_path, px_logs, px_clock, ref, start_ns)
         # Rover: GNSS time is its clock.
@@ -332,7 +340,8 @@ def simulate_campaign(root: str | Path, config: SimConfig, progress: Progress | 
         # RPM logger: powered a moment after the vehicle, millis on a drifting resonator, RTC whole seconds.
         power_on = start_ns + int(rng.uniform(0.5, 3.0) * 1e9)
         d0_rpm = config.rates.rpm_window_ms * 1_000_000
-        rpm_clock = ClockModel(power_on, float(rng.uniform(-1, 1) * clk.rpm_drift_ppm), d0_rpm, 0.0, "truth")
+        rpm_drift = base_drift["rpm"] + float(rng.normal(0.0, clk.drift_per_flight_ppm))
+        rpm_clock = ClockModel(power_on, rpm_drift, d0_rpm, 0.0, "truth")
         stamps, counts = rpm_counts(rng, track, rpm_clock, config.rates, end_ns)
         rtc_start = int(np.floor((power_on + rng.uniform(-1, 1) * clk.rpm_rtc_error_s * 1e9) / 1e9))
         rpm_path = folder / f"RPM{index + 1:05d}.CSV"

@@ -51,9 +51,14 @@ class NoiseConfig:
 
 @dataclass(frozen=True)
 class ClockConfig:
-    """How wrong each device's clock is (drawn per flight, uniformly within these bounds)."""
+    """How wrong each device's clock is.
+
+    A crystal's frequency error is a property of the device: each device gets one drift for the campaign
+    (uniform within the bound) and each flight adds a small temperature-driven change.
+    """
 
     pixhawk_drift_ppm: float = 50.0
+    drift_per_flight_ppm: float = 1.5  # one sigma of the flight-to-flight change
     gps_latency_s: tuple[float, float] = (0.05, 0.2)
     gps_latency_jitter_s: float = 0.002
     rpm_rtc_error_s: float = 4.0

@@ -155,14 +155,37 @@ def _hover(plan: PatternPlan, seconds: float, dt: float, rng: np.random.Generato
     return np.concatenate(pieces)[:target]
 
 
+def _altitude_steps(n: int, dt: float, rng: np.random.Generator, altitude: float) -> Array:
+    """Climbs and descents of half a metre to a metre every 30-60 s, as pilots reposition (and as clocks need)."""
+    target = np.full(n, 0.0)
+    level = 0.0
+    k = int(rng.uniform(10.0, 30.0) / dt)
+    while k < n:
+        step = rng.uniform(0.5, 1.0) * (1.0 if level <= 0.0 else -1.0)
+        level = float(np.clip(level + step, 2.0 - altitude, 5.0 - altitude))
+        target[k:] = level
+        k += int(rng.uniform(30.0, 60.0) / dt)
+    # Move between levels at the climb rate rather than jumping.
+    out = np.empty(n)
+    current = 0.0
+    max_step = CLIMB_RATE * dt
+    for i in range(n):
+        current += float(np.clip(target[i] - current, -max_step, max_step))
+        out[i] = current
+    return out
+
+
 def _pattern_start(plan: PatternPlan, seconds: float, dt: float, rng: np.random.Generator) -> Array:
     if plan.pattern == "hover":
-        return _hover(plan, seconds, dt, rng)
-    if plan.pattern == "circle":
-        return _circle(plan, seconds, dt, rng)
-    if plan.pattern == "square":
-        return _square(plan, seconds, dt, rng)
-    raise SimulationError(f"unknown flight pattern {plan.pattern!r}; choose one of {', '.join(PATTERNS)}")
+        path = _hover(plan, seconds, dt, rng)
+    elif plan.pattern == "circle":
+        path = _circle(plan, seconds, dt, rng)
+    elif plan.pattern == "square":
+        path = _square(plan, seconds, dt, rng)
+    else:
+        raise SimulationError(f"unknown flight pattern {plan.pattern!r}; choose one of {', '.join(PATTERNS)}")
+    path[:, 2] += _altitude_steps(len(path), dt, rng, plan.altitude_m)
+    return path
 
 
 def _smooth(x: Array, dt: float, sigma_s: float) -> Array:
@@ -204,7 +227,7 @@ def build_reference(plan: PatternPlan, dt: float, total_s: float, rng: np.random
     pos = np.concatenate(
         [np.repeat(home[None], n_pre, 0), flying, np.repeat(descent_target[None], n_total - n_pre - len(flying), 0)]
     )
-    pos = _smooth(pos, dt, 0.3)
+    pos = _smooth(pos, dt, 0.2)
     vel = np.gradient(pos, dt, axis=0)
     acc = np.gradient(vel, dt, axis=0)
     heading = np.deg2rad(plan.heading_deg)

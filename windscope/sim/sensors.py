@@ -44,6 +44,7 @@ class FlightTrack:
     rot: Array
     rates: Array
     omega: Array
+    omega_cmd: Array
     wind: Array
     drag: Array
     airborne: npt.NDArray[np.bool_]
@@ -58,6 +59,10 @@ class Sampler:
         pos = (query_ns - grid_ns[0]) / step
         self.index = np.clip(np.floor(pos).astype(np.int64), 0, len(grid_ns) - 2)
         self.frac = np.clip(pos - self.index, 0.0, 1.0)
+
+    def held(self, values: Array) -> Array:
+        """The value of the last grid step at or before each query (a zero-order hold)."""
+        return np.asarray(values[self.index + (self.frac >= 1.0)], dtype=np.float64)
 
     def of(self, values: Array) -> Array:
         shape = (-1,) + (1,) * (values.ndim - 1)
@@ -148,9 +153,14 @@ def gnss_solution(
 def _imu_columns(
     rng: np.random.Generator, track: FlightTrack, clock: ClockModel, stamps: IntArray, noise: NoiseConfig
 ) -> dict[str, Array]:
-    sample = Sampler(track.utc_ns, clock.to_utc(stamps))
+    utc = clock.to_utc(stamps)
+    sample = Sampler(track.utc_ns, utc)
     rot = sample.of(track.rot)
-    specific = np.einsum("nji,nj->ni", rot, sample.of(track.acc) + np.array([0.0, 0.0, GRAVITY]))
+    # The integrator holds step i's acceleration over [t_i, t_i+1]: sampled half a step earlier, the
+    # interpolated acceleration is the derivative of the interpolated velocity (no half-step lag).
+    half_step = (track.utc_ns[1] - track.utc_ns[0]) // 2
+    acc = Sampler(track.utc_ns, utc - half_step).of(track.acc)
+    specific = np.einsum("nji,nj->ni", rot, acc + np.array([0.0, 0.0, GRAVITY]))
     n = len(stamps)
     acc = specific + rng.standard_normal((n, 3)) * noise.imu_acc + rng.uniform(-1, 1, 3) * noise.imu_acc_bias
     gyr = sample.of(track.rates) + rng.standard_normal((n, 3)) * noise.imu_gyro
@@ -189,6 +199,7 @@ def pixhawk_logs(
     rates: RateConfig,
     noise: NoiseConfig,
     origin: tuple[float, float, float],
+    rpm_max: float,
 ) -> dict[str, dict[str, object]]:
     """Columns of IMU, ATT, GPS, BARO and RCOU as the flight controller logs them (pymavlink units)."""
     start, end = int(track.utc_ns[0]), int(track.utc_ns[-1])
@@ -267,12 +278,12 @@ def pixhawk_logs(
         "Health": np.ones(n),
     }
 
-    s = Sampler(track.utc_ns, clock.to_utc(rcou_t))
-    omega = s.of(track.omega)
-    pwm = np.where(omega > 1.0, 1100.0 + 800.0 * np.clip(omega / (7000 * RPM_TO_RAD_S), 0, 1), 1000.0)
+    # RCOU is what the flight controller commands; the rotors follow with the motors' response time.
+    command = Sampler(track.utc_ns, clock.to_utc(rcou_t)).held(track.omega_cmd)
+    pwm = np.where(command > 1.0, 1100.0 + 800.0 * np.clip(command / (rpm_max * RPM_TO_RAD_S), 0, 1), 1000.0)
     logs["RCOU"] = {"TimeUS": rcou_t // 1000}
     for i in range(14):
-        logs["RCOU"][f"C{i + 1}"] = np.rint(pwm[:, i]) if i < omega.shape[1] else np.zeros(len(rcou_t))
+        logs["RCOU"][f"C{i + 1}"] = np.rint(pwm[:, i]) if i < command.shape[1] else np.zeros(len(rcou_t))
     return logs
 
 
@@ -283,7 +294,10 @@ def rpm_counts(
     window_ns = rates.rpm_window_ms * 1_000_000
     stamps = np.arange(clock.d0_ns, int(clock.to_device(np.array([end_utc_ns]))[0]), window_ns, dtype=np.int64)
     stamps = stamps[clock.to_utc(stamps) > track.utc_ns[0] + window_ns]
-    revolutions = np.cumsum(track.omega, axis=0) * (1e-9 * float(track.utc_ns[1] - track.utc_ns[0])) / (2 * np.pi)
+    # Rotor angle at t_i: the speeds of the steps before it (step i's speed turns the rotor over [t_i, t_i+1]).
+    step_s = 1e-9 * float(track.utc_ns[1] - track.utc_ns[0])
+    turned = np.concatenate([np.zeros((1, track.omega.shape[1])), np.cumsum(track.omega[:-1], axis=0)])
+    revolutions = turned * step_s / (2 * np.pi)
     edges = revolutions * rates.pulses_per_rev + rng.uniform(0, 1, track.omega.shape[1])
     at_end = Sampler(track.utc_ns, clock.to_utc(stamps)).of(edges)
     at_start = Sampler(track.utc_ns, clock.to_utc(stamps - window_ns)).of(edges)

@@ -40,10 +40,10 @@ class VehicleParams:
     rpm_idle: float = 1400.0
     air_density: float = 1.225
     # Aerodynamics.
-    body_drag_area_m2: tuple[float, float, float] = (0.15, 0.20, 0.40)  # C_D * S along body x, y, z
+    body_drag_area_m2: tuple[float, float, float] = (0.15, 0.20, 0.25)  # C_D * S along body x, y, z
     rotor_drag_coefficient: float = 4.0e-4  # N per (m/s) per (rad/s of summed rotor speed)
-    translational_lift: float = 0.04  # N per (m/s)^2 of in-plane airspeed, upward
-    tilt_normal_area_m2: float = 0.15  # C_N * S of the body normal force ~ sin(2 alpha)
+    translational_lift: float = 0.012  # N per (m/s)^2 of in-plane airspeed, upward
+    tilt_normal_area_m2: float = 0.06  # C_N * S of the body normal force ~ sin(2 alpha)
     # Controller.
     pos_gain: float = 1.2
     vel_gain: float = 2.2
@@ -118,6 +118,7 @@ class Trajectory:
     rot: Array  # (steps, batch, 3, 3) body to ENU
     rates: Array  # body angular rate, FLU
     omega: Array  # rotor speeds, rad/s
+    omega_cmd: Array  # commanded rotor speeds (what the flight controller outputs), rad/s
     wind: Array  # at the vehicle, ENU
     drag: Array  # D, ENU (eq 2.1 sign)
     airborne: npt.NDArray[np.bool_]
@@ -174,6 +175,7 @@ def simulate_batch(
         rot=np.empty((steps, batch, 3, 3)),
         rates=np.empty((steps, batch, 3)),
         omega=np.empty((steps, batch, params.rotor_count)),
+        omega_cmd=np.empty((steps, batch, params.rotor_count)),
         wind=np.empty((steps, batch, 3)),
         drag=np.empty((steps, batch, 3)),
         airborne=np.empty((steps, batch), dtype=bool),
@@ -228,6 +230,7 @@ def simulate_batch(
         out.rates[i], out.omega[i], out.wind[i], out.drag[i] = rates, omega, wind, drag
         out.airborne[i] = ~resting
         out.desired_rot[i] = rot_des
+        out.omega_cmd[i] = omega_cmd
         # Integrate.
         vel = vel + acc * dt
         pos = pos + vel * dt
