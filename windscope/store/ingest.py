@@ -12,7 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -26,7 +26,7 @@ from windscope.errors import ClockSyncError, UnknownFormatError, WarehouseError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.detect import read_any
 from windscope.ingest.report import IngestReport, ReadResult
-from windscope.ingest.timebase import ClockEstimate, DeviceData, sync_flight
+from windscope.ingest.timebase import ClockEstimate, DeviceData, pool_drifts, sync_flight
 from windscope.physics import geodetic_to_enu
 from windscope.schemas.manifest import MANIFEST_NAME, ClockOverride, Vehicle, load_campaign
 from windscope.schemas.streams import SCHEMA_VERSION, STREAMS, reader_schema, stored_schema
@@ -432,9 +432,10 @@ def _sync(
     return estimates
 
 
-def _ingest_flight(
+def _read_flight(
     warehouse: Warehouse, plan: _FlightPlan, loose: bool, say: Progress, warnings: list[str]
-) -> dict[str, int]:
+) -> _FlightData:
+    """Read a flight's raw files and estimate its clocks (nothing is written yet)."""
     devices: dict[str, dict[str, pa.Table]] = {}
     reports: dict[str, IngestReport] = {}
     initial: dict[str, ClockModel | None] = {}
@@ -453,10 +454,19 @@ def _ingest_flight(
         warnings.extend(f"{plan.names[device]}: {w}" for w in result.report.warnings)
     say(f"{plan.campaign}/{plan.flight}: aligning clocks")
     estimates = _sync(plan, devices, initial, loose)
-    for estimate in estimates.values():
-        warnings.extend(f"{plan.campaign}/{plan.flight}/{estimate.device}: {w}" for w in estimate.warnings)
-    say(f"{plan.campaign}/{plan.flight}: writing")
-    return _commit_flight(warehouse, _FlightData(plan, devices, reports, estimates, raw), warnings)
+    return _FlightData(plan, devices, reports, estimates, raw)
+
+
+def _pooled(flights: list[_FlightData]) -> list[_FlightData]:
+    """The flights with each matched device's drift shared across the flights of its campaign."""
+    by_campaign: dict[str, list[_FlightData]] = {}
+    for data in flights:
+        by_campaign.setdefault(data.plan.campaign, []).append(data)
+    out: list[_FlightData] = []
+    for group in by_campaign.values():
+        pooled = pool_drifts({d.plan.flight: d.estimates for d in group})
+        out.extend(replace(d, estimates=pooled[d.plan.flight]) for d in group)
+    return out
 
 
 def _repair(warehouse: Warehouse, committed: set[tuple[str, str]]) -> list[str]:
@@ -539,6 +549,7 @@ def ingest(
             plans.extend((p, True) for p in loose_plans)
             skipped_files += skipped
         ingested, skipped_flights = [], []
+        pending: list[_FlightData] = []
         rows: dict[str, int] = {}
         files_ingested = 0
         for plan, is_loose in plans:
@@ -548,11 +559,19 @@ def ingest(
                 skipped_flights.append(f"{plan.campaign}/{plan.flight}")
                 skipped_files += len(hashes)
                 continue
-            for stream, n in _ingest_flight(wh, plan, is_loose, say, warnings).items():
-                rows[stream] = rows.get(stream, 0) + n
-            ingested.append(f"{plan.campaign}/{plan.flight}")
+            pending.append(_read_flight(wh, plan, is_loose, say, warnings))
             files_ingested += len(hashes)
             known |= set(hashes.values())
+        # Clock drifts are device properties: share them across this run's flights before anything is written.
+        for data in _pooled(pending):
+            for estimate in data.estimates.values():
+                warnings.extend(
+                    f"{data.plan.campaign}/{data.plan.flight}/{estimate.device}: {w}" for w in estimate.warnings
+                )
+            say(f"{data.plan.campaign}/{data.plan.flight}: writing")
+            for stream, n in _commit_flight(wh, data, warnings).items():
+                rows[stream] = rows.get(stream, 0) + n
+            ingested.append(f"{data.plan.campaign}/{data.plan.flight}")
     return IngestSummary(
         warehouse=wh.uri,
         flights_ingested=tuple(ingested),
@@ -640,14 +659,19 @@ def resync(
     with writer_lock(wh):
         catalog_rows = read_table(wh, CATALOG).to_pylist()
         clocks = read_table(wh, CLOCKS).to_pylist()
+        flights: list[_FlightData] = []
+        stored_rows: dict[tuple[str, str], dict[str, dict[str, Any]]] = {}
         for campaign, flight in sorted({(r["campaign"], r["flight"]) for r in catalog_rows}):
             say(f"{campaign}/{flight}: aligning clocks")
             rows = [r for r in catalog_rows if (r["campaign"], r["flight"]) == (campaign, flight)]
             stored = {r["device"]: r for r in clocks if (r["campaign"], r["flight"]) == (campaign, flight)}
-            data = _stored_flight(wh, campaign, flight, rows, stored)
+            stored_rows[(campaign, flight)] = stored
+            flights.append(_stored_flight(wh, campaign, flight, rows, stored))
+        for data in _pooled(flights):
+            campaign, flight = data.plan.campaign, data.plan.flight
             out[flight] = {d: e.to_dict() for d, e in sorted(data.estimates.items())}
             fresh = {d: _clock_row(campaign, flight, e) for d, e in data.estimates.items()}
-            if fresh != stored:
+            if fresh != stored_rows[(campaign, flight)]:
                 say(f"{campaign}/{flight}: rewriting utc_ns")
                 _commit_flight(wh, data, [])
     return out
