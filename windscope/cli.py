@@ -101,6 +101,146 @@ def info(
 
 
 @app.command()
+def sync(
+    campaign_dir: Annotated[Path | None, typer.Argument(help="campaign folder (with campaign.toml)")] = None,
+    warehouse: Annotated[str | None, typer.Option(help="re-estimate and record the clocks of a warehouse")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print {flight: {device: model}} as JSON")] = False,
+) -> None:
+    """Estimate every device's clock model per flight (offset, drift, uncertainty, method)."""
+    if (campaign_dir is None) == (warehouse is None):
+        raise typer.BadParameter("give a campaign folder or --warehouse WH (one of the two)")
+    with console.status("aligning clocks") as status:
+        if warehouse is not None:
+            from windscope.store.ingest import resync
+
+            estimates = resync(warehouse, progress=status.update)
+        else:
+            from windscope.ingest.timebase import sync_campaign
+            from windscope.schemas.manifest import load_campaign
+
+            assert campaign_dir is not None
+            found = sync_campaign(load_campaign(campaign_dir), progress=status.update)
+            estimates = {f: {d: e.to_dict() for d, e in devices.items()} for f, devices in found.items()}
+    if as_json:
+        _print_json(estimates)
+        return
+    table = Table("flight", "device", "offset s", "drift ppm", "+- ms", "method", "warnings")
+    for flight, devices in estimates.items():
+        for device, model in devices.items():
+            table.add_row(
+                flight,
+                device,
+                f"{model['offset_s']:.4f}",
+                f"{model['drift_ppm']:+.2f}",
+                f"{model['uncertainty_s'] * 1000:.1f}",
+                model["method"],
+                "; ".join(model["warnings"]),
+            )
+    out.print(table)
+
+
+@app.command()
+def ingest(
+    sources: Annotated[list[Path], typer.Argument(help="campaign folders, raw files or folders of raw files")],
+    warehouse: Annotated[str, typer.Option(help="warehouse path or URL (created when missing)")],
+    campaign: Annotated[str | None, typer.Option(help="campaign name (default: campaign.toml's)")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print the summary as JSON")] = False,
+) -> None:
+    """Archive raw logs losslessly and normalise them onto UTC; idempotent."""
+    from windscope.store.ingest import ingest as run_ingest
+
+    with console.status("ingesting") as status:
+        summary = run_ingest(sources, warehouse, campaign=campaign, progress=status.update)
+    if as_json:
+        _print_json(summary.to_dict())
+        return
+    out.print(
+        f"ingested {len(summary.flights_ingested)} flights ({summary.files_ingested} files), skipped "
+        f"{len(summary.flights_skipped)} already stored; rows: "
+        + ", ".join(f"{k} {v:,}" for k, v in summary.rows.items())
+    )
+    for warning in summary.warnings:
+        out.print(f"[yellow]warning:[/yellow] {warning}", highlight=False)
+
+
+@app.command()
+def catalog(
+    warehouse: Annotated[str, typer.Option(help="warehouse path or URL")],
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """Campaigns, flights, devices, durations, rows, clock models and ingest warnings of a warehouse."""
+    from windscope.store.catalog import catalog as read_catalog
+
+    listing = read_catalog(warehouse)
+    if as_json:
+        _print_json(listing)
+        return
+    table = Table("campaign", "flight", "duration s", "device", "format", "rows", "clock", "warnings")
+    for campaign_name, entry in listing["campaigns"].items():
+        for flight_id, flight in entry["flights"].items():
+            for device, info in flight["devices"].items():
+                clock = info.get("clock") or {}
+                table.add_row(
+                    campaign_name,
+                    flight_id,
+                    f"{flight.get('duration_s') or 0:.0f}",
+                    device,
+                    info.get("format", ""),
+                    f"{sum(info.get('rows', {}).values()):,}",
+                    f"{clock.get('method', '')} {clock.get('offset_s', 0):.3f} s" if clock else "",
+                    str(len(info.get("warnings", []))),
+                )
+    out.print(table)
+
+
+@app.command()
+def check(
+    warehouse: Annotated[str, typer.Option(help="warehouse path or URL")],
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """Verify every attachment's and table file's checksum; exit 1 with the list when anything is wrong."""
+    from windscope.store.check import check as run_check
+
+    result = run_check(warehouse)
+    if as_json:
+        _print_json(result.to_dict())
+    elif result.ok:
+        out.print(f"ok: {result.files} files verified")
+    else:
+        for problem in result.problems:
+            out.print(f"[red]problem:[/red] {problem}", highlight=False)
+    if not result.ok:
+        raise typer.Exit(1)
+
+
+@app.command()
+def export(
+    warehouse: Annotated[str, typer.Option(help="warehouse path or URL")],
+    out_dir: Annotated[Path, typer.Option("--out", help="dataset folder to write")],
+    flights: Annotated[list[str] | None, typer.Option("--flights", help="flight ids (default: all)")] = None,
+    streams: Annotated[list[str] | None, typer.Option("--streams", help="streams (default: all)")] = None,
+    version: Annotated[int | None, typer.Option(help="catalog table version to export (default: latest)")] = None,
+    formats: Annotated[str, typer.Option("--format", help="comma-separated: parquet, csv, mcap")] = "parquet",
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """Write a self-describing, reproducible dataset folder for another team."""
+    from windscope.store.export import export as run_export
+
+    summary = run_export(
+        warehouse,
+        out_dir,
+        flights=flights or None,
+        streams=streams or None,
+        version=version,
+        formats=tuple(f.strip() for f in formats.split(",") if f.strip()),
+    )
+    if as_json:
+        _print_json(summary.to_dict())
+    else:
+        out.print(f"wrote {len(summary.files)} files to {summary.out}")
+
+
+@app.command()
 def demo(
     out_dir: Annotated[Path, typer.Option("--out", help="folder for the campaign and its products")] = Path("demo-out"),
     quick: Annotated[bool, typer.Option(help="the three-flight quick campaign")] = False,

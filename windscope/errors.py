@@ -34,7 +34,7 @@ class ManifestError(WindscopeError):
         self.path = str(path)
         self.key = key
         self.problem = problem
-        super().__init__(f"{self.path}: key '{key}': {problem}")
+        super().__init__(f"{self.path}: key '{key}': {problem}" if key else f"{self.path}: {problem}")
 
 
 class FormatError(WindscopeError):

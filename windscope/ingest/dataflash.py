@@ -743,12 +743,16 @@ def _params(tables: dict[str, pa.Table], d0_ns: int) -> list[dict[str, Any]]:
     return [{"device_ns": device_ns, "name": parm.column("Name"), "value": _f64(parm, "Value")}]
 
 
+_FORMAT_RECORDS = frozenset({"FMT", "UNIT", "MULT", "FMTU"})
+
+
 def _first_device_ns(tables: dict[str, pa.Table]) -> int:
-    """The first logging time in the file (old-style GPS TimeMS is GPS time, so GPS rows use their own rule)."""
+    """The first logging time of data in the file (old-style GPS TimeMS is GPS time, so GPS rows use their own
+    rule; the format-describing UNIT, MULT and FMTU records carry no time of the data and are left out)."""
     gps_keys = {id(table) for _, table in _instances(tables, "GPS")}
     firsts = []
-    for table in tables.values():
-        if not table.num_rows:
+    for name, table in tables.items():
+        if not table.num_rows or name in _FORMAT_RECORDS:
             continue
         if id(table) in gps_keys:
             firsts.append(int(_gps_columns(table)[0].min()))

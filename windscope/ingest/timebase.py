@@ -514,15 +514,19 @@ def pool_drifts(flights: Mapping[str, Mapping[str, ClockEstimate]]) -> dict[str,
             if model.method in POOLED_METHODS and model.pivot_ns is not None and model.drift_uncertainty_ppm > 0:
                 by_device.setdefault(device, []).append((flight, model))
     for device, entries in by_device.items():
-        if len(entries) < 2:
-            continue
+        # Flights too short to measure a drift receive the pooled one but do not vote.
         drifts = np.array([m.drift_ppm for _, m in entries])
         sigmas = np.array([m.drift_uncertainty_ppm for _, m in entries])
-        used = np.ones(len(entries), dtype=bool)
+        voters = sigmas < DRIFT_PRIOR_PPM
+        if voters.sum() < (2 if voters.all() else 1):
+            continue
+        used = voters.copy()
         for _ in range(3):
             w = used / sigmas**2
             pooled = float((w * drifts).sum() / w.sum())
-            used = np.abs(drifts - pooled) <= 4 * sigmas
+            used = voters & (np.abs(drifts - pooled) <= 4 * sigmas)
+            if not used.any():  # every flight disagrees with every other: keep them all rather than none
+                used = voters.copy()
         pooled_sigma = float(1.0 / np.sqrt((used / sigmas**2).sum()))
         for (flight, model), alone, alone_sigma in zip(entries, drifts, sigmas, strict=True):
             assert model.pivot_ns is not None
