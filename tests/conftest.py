@@ -25,3 +25,13 @@ def quick_campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("quick") / "campaign"
     simulate_campaign(root, quick_config(seed=1))
     return root
+
+
+@pytest.fixture(scope="session")
+def default_campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The default thesis-shaped campaign (18 flights, seed 1), simulated once (about 30 s)."""
+    from windscope.sim.config import default_config
+
+    root = tmp_path_factory.mktemp("default") / "campaign"
+    simulate_campaign(root, default_config(seed=1))
+    return root
