@@ -247,32 +247,49 @@ def demo(
     seed: Annotated[int, typer.Option(help="simulation seed")] = 1,
     as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
 ) -> None:
-    """Run every stage that exists on the embedded default: simulate a campaign, then describe its files."""
-    from windscope.ingest.summary import summarize
-    from windscope.schemas.manifest import load_campaign
+    """The main path on the embedded default: simulate a campaign, ingest and sync it, verify, export a dataset."""
     from windscope.sim.campaign import simulate_campaign
     from windscope.sim.config import load_config
+    from windscope.store.check import check as run_check
+    from windscope.store.export import export as run_export
+    from windscope.store.ingest import ingest as run_ingest
 
     campaign_dir = out_dir / "campaign"
-    if not (campaign_dir / "campaign.toml").exists():
-        with console.status("simulating") as status:
+    warehouse = str(out_dir / "warehouse")
+    timings: dict[str, float] = {}
+    with console.status("simulating") as status:
+        started = time.perf_counter()
+        if not (campaign_dir / "campaign.toml").exists():
             simulate_campaign(campaign_dir, load_config(None, quick=quick, seed=seed), progress=status.update)
-    campaign = load_campaign(campaign_dir)
-    files: dict[str, Any] = {}
-    table = Table("flight", "device", "format", "rows", "dropped")
-    for flight in campaign.flights:
-        for device, path in flight.files.items():
-            summary = summarize(path)
-            rows = sum(s["rows"] for s in summary["streams"].values())
-            dropped = sum(summary["report"]["dropped"].values())
-            files[str(path)] = {"flight": flight.id, "device": device, "format": summary["format"], "rows": rows}
-            table.add_row(flight.id, device, summary["format"], f"{rows:,}", str(dropped))
-    result = {"campaign": str(campaign_dir), "flights": len(campaign.flights), "files": files}
+        timings["simulate_s"] = time.perf_counter() - started
+        started = time.perf_counter()
+        summary = run_ingest([campaign_dir], warehouse, progress=status.update)
+        timings["ingest_and_sync_s"] = time.perf_counter() - started
+        status.update("verifying")
+        verdict = run_check(warehouse)
+        status.update("exporting")
+        exported = run_export(warehouse, out_dir / "dataset")
+    result = {
+        "campaign": str(campaign_dir),
+        "warehouse": warehouse,
+        "dataset": str(exported.out),
+        "flights_ingested": len(summary.flights_ingested),
+        "flights_already_stored": len(summary.flights_skipped),
+        "rows": summary.rows,
+        "check_ok": verdict.ok,
+        "seconds": {k: round(v, 1) for k, v in timings.items()},
+    }
     if as_json:
         _print_json(result)
     else:
-        out.print(table)
-        out.print(f"campaign {campaign.name}: {len(campaign.flights)} flights under {campaign_dir}")
+        out.print(
+            f"campaign {campaign_dir}: {result['flights_ingested']} flights ingested "
+            f"({result['flights_already_stored']} already stored) into {warehouse}; check "
+            f"{'ok' if verdict.ok else 'FAILED'}; dataset in {exported.out}"
+        )
+        out.print("next: windscope catalog --warehouse " + warehouse + " | windscope sync --warehouse " + warehouse)
+    if not verdict.ok:
+        raise typer.Exit(1)
 
 
 def main() -> None:
