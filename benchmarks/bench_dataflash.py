@@ -4,33 +4,28 @@ Targets (issue text): at least 50x pymavlink's messages per second on the real C
 log of at least 100 MB; peak memory of the decode at most 3x the file size; MB/s shown next to the plain
 read speed of the same file.
 
-Usage: ``.venv/bin/python benchmarks/bench_dataflash.py [--quick]`` (``--quick``: the real Copter log only).
-Appends a dated section to ``benchmarks/RESULTS.md``.
+Usage: ``.venv/bin/python benchmarks/bench_dataflash.py [--quick] [--repeats N]`` (``--quick``: the real Copter log
+only). Appends a dated section to ``benchmarks/RESULTS.md`` (``--json FILE``: hands it to ``run.py`` instead).
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime as dt
-import os
-import platform
-import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
+from common import Figure, add_arguments, judged, load_average, publish, timed
 from pymavlink import mavutil
 
 from windscope.ingest.dataflash import read_messages_with_report
 from windscope.sim.dataflash_writer import DataFlashWriter
 
 REAL_COPTER_LOG = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "arducopter-3.3-log171.bin"
-RESULTS = Path(__file__).resolve().parent / "RESULTS.md"
 SPEEDUP_TARGET = 50.0
 MEMORY_TARGET = 3.0
 BIG_LOG_MB = 110
@@ -183,15 +178,6 @@ def build_big_log(path: Path, target_mb: float = BIG_LOG_MB, seed: int = 7) -> P
     return path
 
 
-def _median_seconds(action: object, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        action()  # type: ignore[operator]
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
-
-
 def _pymavlink_pass(path: Path, limit: int | None) -> tuple[int, float]:
     start = time.perf_counter()
     log = mavutil.mavlink_connection(str(path))
@@ -217,39 +203,16 @@ def compare(path: Path, *, repeats: int = 5, pymavlink_limit: int | None = None,
     size = path.stat().st_size
     _, report = read_messages_with_report(path)
     messages = sum(report.records.values())
-    windscope_s = _median_seconds(lambda: read_messages_with_report(path), repeats)
+    windscope_s = timed(lambda: read_messages_with_report(path), repeats).median
     pymavlink_messages, pymavlink_s = _pymavlink_pass(path, pymavlink_limit)
-    plain_read_s = _median_seconds(path.read_bytes, repeats)
+    plain_read_s = timed(path.read_bytes, repeats).median
     return Figures(
         name or path.name, size, messages, windscope_s, pymavlink_messages, pymavlink_s, plain_read_s, peak_memory(path)
     )
 
 
-def _verdict(value: float, target: float, higher_is_better: bool) -> str:
-    if (value >= target) if higher_is_better else (value <= target):
-        return "met"
-    return f"missed by {abs(value - target):.2f}"
-
-
-def _machine() -> str:
-    cpu = "unknown CPU"
-    cpuinfo = Path("/proc/cpuinfo")
-    if cpuinfo.exists():
-        for line in cpuinfo.read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    memory_gb = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 1e9
-    return f"{cpu}, {os.cpu_count()} cores, {memory_gb:.1f} GB RAM, {platform.system()} {platform.release()}"
-
-
-def _versions() -> str:
-    names = ("numpy", "pyarrow", "pymavlink")
-    return f"Python {platform.python_version()}, " + ", ".join(f"{n} {metadata.version(n)}" for n in names)
-
-
 def render(figures: list[Figures], notes: list[str]) -> str:
-    """The table printed and appended to RESULTS.md."""
+    """The detail table and notes under the figures."""
     lines = [
         "| file | MB | messages | windscope msg/s | pymavlink msg/s | speedup (target >= 50x) | windscope MB/s | "
         "plain read MB/s | peak / file (target <= 3x) |",
@@ -259,23 +222,38 @@ def render(figures: list[Figures], notes: list[str]) -> str:
         mb = f.size_bytes / 1e6
         lines.append(
             f"| {f.name} | {mb:.1f} | {f.messages:,} | {f.windscope_rate:,.0f} | {f.pymavlink_rate:,.0f} | "
-            f"{f.speedup:.0f}x {_verdict(f.speedup, SPEEDUP_TARGET, True)} | {mb / f.windscope_s:.0f} | "
-            f"{mb / f.plain_read_s:.0f} | {f.memory_ratio:.2f}x {_verdict(f.memory_ratio, MEMORY_TARGET, False)} |"
+            f"{f.speedup:.0f}x | {mb / f.windscope_s:.0f} | {mb / f.plain_read_s:.0f} | {f.memory_ratio:.2f}x |"
         )
     return "\n".join([*lines, "", *(f"- {n}" for n in notes)])
 
 
+def judge(f: Figures) -> list[Figure]:
+    """The figures of one file with their verdicts; both files are full-size inputs, so both are judged."""
+    mb = f.size_bytes / 1e6
+    name = f"DataFlash decode, {f.name}"
+    return [
+        judged(f"{name}: speedup vs pymavlink", f.speedup, "x", op=">=", target=SPEEDUP_TARGET),
+        judged(f"{name}: peak memory / file size", f.memory_ratio, "x", op="<=", target=MEMORY_TARGET),
+        judged(f"{name}: windscope", f.windscope_rate, "msg/s"),
+        judged(f"{name}: pymavlink", f.pymavlink_rate, "msg/s"),
+        judged(f"{name}: windscope", mb / f.windscope_s, "MB/s"),
+        judged(f"{name}: plain read_bytes() (the I/O limit)", mb / f.plain_read_s, "MB/s"),
+    ]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="the real Copter log only (seconds)")
-    parser.add_argument("--repeats", type=int, default=5, help="windscope decode runs per file (median)")
+    add_arguments(parser, repeats=5)
     args = parser.parse_args()
+    load_at_start = load_average()
     figures = [compare(REAL_COPTER_LOG, repeats=args.repeats, name="real ArduCopter 3.3 log")]
     notes = [
         f"windscope: median of {args.repeats} decodes of every message to Arrow columns (file read included).",
         "pymavlink: one pass of mavlink_connection() + recv_match() + to_dict(), open and index included.",
     ]
-    if not args.quick:
+    if args.quick:
+        notes.append("--quick: the real log only; the simulated 110 MB log was not measured in this run.")
+    else:
         with tempfile.TemporaryDirectory() as tmp:
             big = build_big_log(Path(tmp) / "sim-copter.bin")
             figures.append(
@@ -292,15 +270,8 @@ def main() -> None:
         "a warm-up decode of a one-record log (pyarrow's one-time kernel and pool set-up, about 55 MB, is excluded), "
         "over the file size."
     )
-    table = render(figures, notes)
-    print(table)
-    stamp = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
-    section = (
-        f"\n## DataFlash decode\n\n{stamp}{' (--quick)' if args.quick else ''}. Machine: {_machine()}. "
-        f"{_versions()}.\n\n{table}\n"
-    )
-    with RESULTS.open("a") as out:
-        out.write(section)
+    notes.append("Command: `.venv/bin/python benchmarks/bench_dataflash.py`.")
+    publish(args, "DataFlash decode", [g for f in figures for g in judge(f)], render(figures, notes), load_at_start)
 
 
 if __name__ == "__main__":
