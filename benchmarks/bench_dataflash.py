@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from common import Figure, add_arguments, judged, load_average, publish, timed
+from common import Figure, judged, load_average, parse_arguments, publish, timed
 from pymavlink import mavutil
 
 from windscope.ingest.dataflash import read_messages_with_report
@@ -243,8 +243,7 @@ def judge(f: Figures) -> list[Figure]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_arguments(parser, repeats=5)
-    args = parser.parse_args()
+    args = parse_arguments(parser, repeats=5, quick_repeats=3)
     load_at_start = load_average()
     figures = [compare(REAL_COPTER_LOG, repeats=args.repeats, name="real ArduCopter 3.3 log")]
     notes = [

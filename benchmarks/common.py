@@ -208,19 +208,36 @@ def figure_table(figures: Sequence[Figure]) -> str:
     return "\n".join(rows)
 
 
-def add_arguments(parser: argparse.ArgumentParser, *, repeats: int) -> None:
-    """The options every script takes: ``--quick``, ``--repeats``, ``--json``, ``--results``."""
+def parse_arguments(parser: argparse.ArgumentParser, *, repeats: int, quick_repeats: int) -> argparse.Namespace:
+    """Add the options every script takes (``--quick``, ``--repeats``, ``--json``, ``--results``) and parse them.
+
+    Args:
+        parser: the script's parser, with its own options already added.
+        repeats: runs per timed figure by default.
+        quick_repeats: runs per timed figure by default with ``--quick``.
+
+    Returns:
+        The options; ``repeats`` is filled in from the defaults when not given.
+    """
     parser.add_argument("--quick", action="store_true", help="small inputs: seconds, targets not judged")
-    parser.add_argument("--repeats", type=int, default=repeats, help="runs per timed figure (the median is kept)")
+    parser.add_argument(
+        "--repeats", type=int, help=f"runs per timed figure, median kept (default {repeats}, quick {quick_repeats})"
+    )
     parser.add_argument("--json", type=Path, help="write figures and section here (run.py) instead of RESULTS.md")
     parser.add_argument("--results", type=Path, default=RESULTS, help="the RESULTS.md a standalone run appends to")
+    args = parser.parse_args()
+    if args.repeats is None:
+        args.repeats = quick_repeats if args.quick else repeats
+    if args.repeats < 1:
+        parser.error("--repeats must be at least 1")
+    return args
 
 
 def publish(args: argparse.Namespace, title: str, figures: Sequence[Figure], details: str, load_at_start: str) -> None:
     """Print the figures and details, then hand them to run.py (``--json``) or append them to RESULTS.md.
 
     Args:
-        args: the parsed options of :func:`add_arguments`.
+        args: the options of :func:`parse_arguments`.
         title: the section title (``DataFlash decode``).
         figures: every figure of the script, with verdicts.
         details: markdown detail (tables, notes, command) shown under the figures.
