@@ -2,21 +2,21 @@
 
 Target (issue 4): the first ingest, clock alignment included, under 30 s on 2 cores; the second ingest a no-op.
 
-Usage: ``.venv/bin/python benchmarks/bench_ingest.py [--campaign DIR]`` (default: simulate the default campaign,
-seed 1, into a temporary folder first; the simulation is not timed). Appends a dated section to
-``benchmarks/RESULTS.md``.
+Usage: ``.venv/bin/python benchmarks/bench_ingest.py [--campaign DIR] [--quick] [--repeats N]`` (default: simulate
+the default campaign, seed 1, or with ``--quick`` the quick one, into a temporary folder first; the simulation is
+not timed). Each repeat ingests into a fresh warehouse. Appends a dated section to ``benchmarks/RESULTS.md``
+(``--json FILE``: hands it to ``run.py`` instead).
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime as dt
-import os
-import platform
-import resource
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
+
+from common import Timing, judged, load_average, parse_arguments, peak_rss_bytes, publish, reset_peak_rss, rss_bytes
 
 from windscope.sim.campaign import simulate_campaign
 from windscope.sim.config import load_config
@@ -24,66 +24,109 @@ from windscope.store.check import check
 from windscope.store.export import export
 from windscope.store.ingest import ingest
 
-RESULTS = Path(__file__).resolve().parent / "RESULTS.md"
 TARGET_S = 30.0
 
 
-def _since(started: float, label: str) -> float:
-    elapsed = time.perf_counter() - started
-    print(f"{label}: {elapsed:.2f} s")
-    return elapsed
+@dataclass(frozen=True)
+class IngestRun:
+    """One pass over a fresh warehouse: seconds of each step, what they did, the first ingest's peak RSS growth."""
+
+    first_s: float
+    second_s: float
+    check_s: float
+    export_s: float
+    flights: int
+    rows: int
+    second_was_noop: bool
+    files_skipped: int
+    check_ok: bool
+    files_hashed: int
+    first_peak_bytes: int
+
+
+def ingest_once(campaign: Path, scratch: Path) -> IngestRun:
+    """First ingest, second ingest, check and parquet export of ``campaign`` into a new warehouse under ``scratch``."""
+    warehouse = str(scratch / "warehouse")
+    reset_peak_rss()
+    base = rss_bytes()
+    started = time.perf_counter()
+    summary = ingest([campaign], warehouse)
+    first_s = time.perf_counter() - started
+    first_peak = peak_rss_bytes() - base
+    started = time.perf_counter()
+    again = ingest([campaign], warehouse)
+    second_s = time.perf_counter() - started
+    started = time.perf_counter()
+    checked = check(warehouse)
+    check_s = time.perf_counter() - started
+    started = time.perf_counter()
+    export(warehouse, scratch / "export")
+    export_s = time.perf_counter() - started
+    return IngestRun(
+        first_s,
+        second_s,
+        check_s,
+        export_s,
+        len(summary.flights_ingested),
+        sum(summary.rows.values()),
+        not again.flights_ingested,
+        again.files_skipped,
+        checked.ok,
+        checked.files,
+        first_peak,
+    )
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--campaign", type=Path, help="an existing campaign folder (default: simulate one)")
-    args = parser.parse_args()
+    args = parse_arguments(parser, repeats=3, quick_repeats=1)
     with tempfile.TemporaryDirectory() as scratch:
         campaign = args.campaign
         if campaign is None:
             campaign = Path(scratch) / "campaign"
-            print("simulating the default campaign (seed 1)...")
-            simulate_campaign(campaign, load_config(None, quick=False, seed=1))
+            print(f"simulating the {'quick' if args.quick else 'default'} campaign (seed 1)...")
+            simulate_campaign(campaign, load_config(None, quick=args.quick, seed=1))
         raw = [p for p in (campaign / "raw").rglob("*") if p.is_file()]
         raw_mb = sum(p.stat().st_size for p in raw) / 1e6
-        warehouse = str(Path(scratch) / "warehouse")
-        started = time.perf_counter()
-        summary = ingest([campaign], warehouse)
-        first_s = _since(started, "first ingest")
-        started = time.perf_counter()
-        again = ingest([campaign], warehouse)
-        second_s = _since(started, "second ingest")
-        started = time.perf_counter()
-        checked = check(warehouse)
-        check_s = _since(started, "check")
-        started = time.perf_counter()
-        export(warehouse, Path(scratch) / "export")
-        export_s = _since(started, "export parquet")
-        rows = sum(summary.rows.values())
-        peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    verdict = "met" if first_s < TARGET_S else "NOT met"
-    noop = "no-op" if not again.flights_ingested else "NOT a no-op"
-    stamp = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
-    section = [
-        "",
-        "## Warehouse ingest (default simulated campaign)",
-        "",
-        f"{stamp}. Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-        f"Python {platform.python_version()}.",
-        "",
-        "| step | seconds | notes |",
-        "|---|---|---|",
-        f"| first ingest with sync (target < {TARGET_S:.0f} s) | {first_s:.1f} {verdict} | "
-        f"{len(summary.flights_ingested)} flights, {len(raw)} raw files, {raw_mb:.1f} MB, {rows:,} rows |",
-        f"| second ingest | {second_s:.2f} | {noop}, {again.files_skipped} files skipped |",
-        f"| check | {check_s:.2f} | ok={checked.ok}, {checked.files} files hashed |",
-        f"| export (parquet) | {export_s:.2f} | |",
-        "",
-        f"- Peak RSS of the whole run: {peak_mb:.0f} MB. Command: `.venv/bin/python benchmarks/bench_ingest.py`.",
+        load_at_start = load_average()
+        runs = []
+        for repeat in range(args.repeats):
+            run_dir = Path(scratch) / f"run-{repeat}"
+            run_dir.mkdir()
+            runs.append(ingest_once(campaign, run_dir))
+            print(f"run {repeat + 1}: first ingest {runs[-1].first_s:.2f} s")
+    first, second, checked, exported = (
+        Timing(tuple(getattr(r, step) for r in runs)) for step in ("first_s", "second_s", "check_s", "export_s")
+    )
+    last = runs[-1]
+    name = "quick campaign" if args.quick else "default campaign"
+    if args.campaign is not None:
+        name = f"campaign {args.campaign}"
+    quick = args.quick
+    figures = [
+        judged(f"ingest + sync of the {name}, first ingest", first.median, "s", op="<", target=TARGET_S, quick=quick),
+        judged(f"ingest of the {name}, second ingest (no-op)", second.median, "s"),
+        judged(f"check of the {name} warehouse", checked.median, "s"),
+        judged(f"parquet export of the {name} warehouse", exported.median, "s"),
+        judged(f"ingest + sync of the {name}: peak RSS growth", max(r.first_peak_bytes for r in runs) / 1e6, "MB"),
     ]
-    with RESULTS.open("a", encoding="utf-8") as handle:
-        handle.write("\n".join(section) + "\n")
-    print("\n".join(section))
+    details = "\n".join(
+        [
+            f"- Input: {last.flights} flights, {len(raw)} raw files, {raw_mb:.1f} MB, {last.rows:,} rows.",
+            f"- First ingest (sync, Delta tables, MCAP archives, catalog): {first.spread()}.",
+            f"- Second ingest: {second.spread()}; {'no-op' if last.second_was_noop else 'NOT a no-op'}, "
+            f"{last.files_skipped} files skipped.",
+            f"- Check: {checked.spread()}; ok={last.check_ok}, {last.files_hashed} files hashed.",
+            f"- Export (parquet): {exported.spread()}.",
+            "- Peak RSS growth: VmHWM during the first ingest minus VmRSS before it (VmHWM reset through "
+            "/proc/self/clear_refs), the largest of the runs; the simulation beforehand is not counted.",
+            f"- Command: `.venv/bin/python benchmarks/bench_ingest.py{' --quick' if args.quick else ''}`.",
+        ]
+    )
+    if quick:
+        details += "\n- --quick: the 30 s target is for the default campaign and is not judged on this input."
+    publish(args, "Warehouse ingest", figures, details, load_at_start)
 
 
 if __name__ == "__main__":

@@ -52,7 +52,9 @@ class Figure:
         if self.value is None:
             return "-"
         magnitude = abs(self.value)
-        digits = 0 if magnitude >= 100 else 1 if magnitude >= 10 else 2 if magnitude >= 0.1 else 6
+        if 0 < magnitude < 0.1:
+            return f"{self.value:.3g} {self.unit}".rstrip()
+        digits = 0 if magnitude >= 100 else 1 if magnitude >= 10 else 2
         return f"{self.value:,.{digits}f} {self.unit}".rstrip()
 
 
