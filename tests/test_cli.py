@@ -1,0 +1,52 @@
+"""The command line: thin wrappers, JSON output, one-line errors with a non-zero exit."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+WINDSCOPE = shutil.which("windscope", path=str(Path(sys.executable).parent))
+
+
+def _run(*args: str) -> subprocess.CompletedProcess[str]:
+    assert WINDSCOPE is not None, "the windscope console script is not installed in this environment"
+    return subprocess.run([WINDSCOPE, *args], check=False, capture_output=True, text=True, timeout=600)
+
+
+def test_info_describes_a_raw_log(quick_campaign: Path) -> None:
+    path = next((quick_campaign / "raw").rglob("*.BIN"))
+    done = _run("info", str(path), "--json")
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    assert summary["format"] == "dataflash"
+    assert summary["streams"]["imu"]["rate_hz"] == 25.0
+    assert summary["utc_start"].startswith("2021-09-12T17:59")
+    assert summary["records"]["IMU[0]"] == summary["streams"]["imu"]["rows"]
+    human = _run("info", str(path))
+    assert "dataflash" in human.stdout and "imu" in human.stdout
+
+
+def test_errors_are_one_line_and_exit_1(tmp_path: Path) -> None:
+    garbage = tmp_path / "garbage.bin"
+    garbage.write_bytes(b"\x00\x01not a log at all" * 10)
+    done = _run("info", str(garbage))
+    assert done.returncode == 1
+    assert done.stderr.count("\n") == 1 and done.stderr.startswith("error:")
+    assert "garbage.bin at byte 0: unrecognised content" in done.stderr
+    missing = _run("catalog", "--warehouse", str(tmp_path / "nowhere"))
+    assert missing.returncode == 1 and "no windscope warehouse here" in missing.stderr
+    usage = _run("info")
+    assert usage.returncode == 2 and "Missing argument" in usage.stderr
+
+
+def test_quick_demo_runs_end_to_end(tmp_path: Path) -> None:
+    done = _run("demo", "--quick", "--out", str(tmp_path / "demo"), "--json")
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)
+    assert result["flights_ingested"] == 3 and result["check_ok"] is True
+    assert result["rows"]["imu"] > 1000 and result["rows"]["wind_ref"] > 1000
+    again = _run("demo", "--quick", "--out", str(tmp_path / "demo"), "--json")
+    assert json.loads(again.stdout)["flights_already_stored"] == 3
