@@ -269,7 +269,7 @@ def main() -> None:
         "a warm-up decode of a one-record log (pyarrow's one-time kernel and pool set-up, about 55 MB, is excluded), "
         "over the file size."
     )
-    notes.append("Command: `.venv/bin/python benchmarks/bench_dataflash.py`.")
+    notes.append(f"Command: `.venv/bin/python benchmarks/bench_dataflash.py{' --quick' if args.quick else ''}`.")
     publish(args, "DataFlash decode", [g for f in figures for g in judge(f)], render(figures, notes), load_at_start)
 
 

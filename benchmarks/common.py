@@ -87,11 +87,6 @@ def judged(
     return Figure(name, value, unit, target_text, f"missed by {abs(value - target):.2f} {unit}".rstrip())
 
 
-def not_measured(name: str, target: str, reason: str) -> Figure:
-    """A planned figure that this run could not measure (never a made-up number)."""
-    return Figure(name, None, "", target, f"not measured: {reason}")
-
-
 @dataclass(frozen=True)
 class Timing:
     """Wall-clock seconds of repeated runs of one action."""
