@@ -10,16 +10,24 @@ the airspeed (the drone's velocity relative to the air) and the aerodynamic forc
 
 from __future__ import annotations
 
+from typing import TypeVar
+
 import numpy as np
 import numpy.typing as npt
+import polars as pl
 
 __all__ = [
+    "AIR_DENSITY",
     "GRAVITY",
     "RPM_TO_RAD_S",
+    "acceleration_from_specific_force",
+    "airspeed_constant_drag",
     "drag_global",
     "enu_to_geodetic",
     "euler_from_matrix",
     "geodetic_to_enu",
+    "rotate_z",
+    "rotate_z_expr",
     "rotation_matrix",
     "thrust_from_rpm",
     "thrust_quasi_static",
@@ -30,8 +38,10 @@ __all__ = [
 
 GRAVITY = 9.80665
 RPM_TO_RAD_S = 2.0 * np.pi / 60.0
+AIR_DENSITY = 1.225
 
 Array = npt.NDArray[np.float64]
+_Column = TypeVar("_Column", Array, pl.Expr)
 
 
 def wrap_angle(angle: npt.ArrayLike) -> Array:
@@ -94,6 +104,56 @@ def drag_global(R: Array, thrust: npt.ArrayLike, acc: Array, mass: float) -> Arr
     drag = R[..., :, 2] * f - mass * np.asarray(acc, dtype=np.float64)
     drag[..., 2] -= mass * GRAVITY
     return drag
+
+
+def acceleration_from_specific_force(R: Array, specific_force: Array) -> Array:
+    """Acceleration in the global frame from an IMU's body-frame specific force: ``R f - [0, 0, g]``.
+
+    An accelerometer at rest reads ``+g`` up in the body frame, so gravity is removed after the rotation.
+    """
+    acc = to_global(R, specific_force)
+    acc[..., 2] -= GRAVITY
+    return acc
+
+
+def _rotated(x: _Column, y: _Column, cos: _Column | float, sin: _Column | float) -> tuple[_Column, _Column]:
+    # The single definition behind rotate_z and rotate_z_expr (numpy arrays and polars expressions alike).
+    return x * cos - y * sin, x * sin + y * cos
+
+
+def rotate_z(x: npt.ArrayLike, y: npt.ArrayLike, alpha: npt.ArrayLike) -> tuple[Array, Array]:
+    """Rotate horizontal vector components by ``alpha`` (rad, counter-clockwise) about global z (eqs 6.6-6.10).
+
+    This is the rotation augmentation of the thesis: rotating the global frame's data by ``alpha`` turns
+    ``(x, y)`` into ``(x cos a - y sin a, x sin a + y cos a)`` and adds ``alpha`` to the yaw.
+    """
+    a = np.asarray(alpha, dtype=np.float64)
+    return _rotated(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64), np.cos(a), np.sin(a))
+
+
+def rotate_z_expr(x: pl.Expr, y: pl.Expr, alpha: pl.Expr | float) -> tuple[pl.Expr, pl.Expr]:
+    """:func:`rotate_z` as polars expressions (``alpha`` a column expression or a constant)."""
+    if isinstance(alpha, pl.Expr):
+        return _rotated(x, y, alpha.cos(), alpha.sin())
+    return _rotated(x, y, float(np.cos(alpha)), float(np.sin(alpha)))
+
+
+def airspeed_constant_drag(
+    drag_e: npt.ArrayLike, drag_n: npt.ArrayLike, *, rho: float = AIR_DENSITY, s_cd: float = 1.0
+) -> tuple[Array, Array]:
+    """Horizontal airspeed by the constant-drag law (eq 4.1), from the horizontal drag.
+
+    ``|V_a| = sqrt(2 |D| / (rho S C_D))`` along ``D / |D|`` (drag points along the airspeed); zero drag gives
+    zero airspeed. The wind is then ``p_dot - V_a`` (eq 2.6). Only the horizontal drag is used because only the
+    horizontal wind is estimated and the vertical drag estimate carries the whole thrust error.
+    """
+    d_e = np.asarray(drag_e, dtype=np.float64)
+    d_n = np.asarray(drag_n, dtype=np.float64)
+    magnitude = np.hypot(d_e, d_n)
+    speed = np.sqrt(2.0 * magnitude / (rho * s_cd))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(magnitude > 0.0, speed / magnitude, 0.0)
+    return d_e * scale, d_n * scale
 
 
 _WGS84_A = 6_378_137.0
