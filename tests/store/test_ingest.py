@@ -68,12 +68,13 @@ def test_interrupted_flight_is_flagged_by_check_and_removed_by_next_ingest(
     crashed = imu.set_column(1, stored_schema("imu").field("flight"), pa.array(["crashed"] * imu.num_rows))
     write_partition(wh, "imu", crashed, "quick-sim", "crashed")
     result = check(root)
-    assert not result.ok
-    assert any("uncommitted: table imu holds rows of quick-sim/crashed" in p for p in result.problems)
+    assert result.ok, result.problems  # a leftover of an uncommitted flight is not damage
+    assert any("uncommitted: table imu holds rows of quick-sim/crashed" in p for p in result.leftovers)
     assert ("quick-sim", "crashed") not in committed_flights(wh)
     summary = ingest([quick_campaign], str(root))
     assert summary.repaired == ("quick-sim/crashed",)
     assert check(root).ok
+    assert check(root).leftovers == ()
 
 
 def test_a_second_writer_is_refused_while_the_lock_is_held(quick_campaign: Path, tmp_path: Path) -> None:
@@ -83,8 +84,9 @@ def test_a_second_writer_is_refused_while_the_lock_is_held(quick_campaign: Path,
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
         os.write(fd, b"4242")
-        with pytest.raises(WarehouseError, match=r"locked by another windscope writer \(pid 4242\)"):
-            ingest([quick_campaign], str(root))
+        busy = r"locked by another windscope writer \(pid 4242\), still after waiting 0.2 s"
+        with pytest.raises(WarehouseError, match=busy):
+            ingest([quick_campaign], str(root), lock_wait_s=0.2)
     finally:
         os.close(fd)
 

@@ -2,22 +2,39 @@
 
 Delta does not checksum its data files, so ingest records the sha256 of every data file it commits (and of each
 flight's archive) in the ``files`` table. ``check`` re-hashes them all, re-hashes every attachment of every archive
-against the catalog's sha256 of that raw file, and lists:
+against the catalog's sha256 of that raw file, and sorts what it finds into two lists.
+
+**Problems** (damage to committed data: ``ok`` is False, the CLI exits 1):
 
 - *missing*: a file the Delta log (or the catalog) refers to is gone;
 - *altered*: its bytes no longer have the recorded sha256;
-- *unrecorded*: a live data file with no recorded checksum;
-- *uncommitted*: rows of a flight that never reached the catalog (a crashed ingest; the next ingest removes them);
-- *orphaned*: a file in a table or archive folder that no Delta commit and no catalog flight accounts for.
+- *unrecorded*: a live data file of a committed flight with no recorded checksum;
+- *orphaned*: a file in a table or archive folder that no Delta commit, no catalog flight and no interrupted
+  write accounts for (something put there by hand, or a write of a committed flight that was interrupted).
+
+**Leftovers** (what a killed ingest leaves of flights that never reached the catalog: ``ok`` stays True, they are
+listed in ``leftovers``, and the next ``windscope ingest`` deletes them before it writes anything):
+
+- *uncommitted* rows: partitions of a flight that is not in the catalog (the catalog rows are the commit point);
+- data files no commit added, inside the ``campaign=/flight=`` folder of a flight not in the catalog (a Delta write
+  killed before its commit), in any table including ``catalog`` and ``files``;
+- ``*.partial`` files under ``archive/`` and ``campaigns/`` (an archive or campaign-facts write killed before its
+  rename);
+- the archive of a flight that is not in the catalog but has uncommitted rows (ingest writes the archive after the
+  tables and before the catalog);
+- a warehouse holding only the lock file and such leftovers, with no catalog yet (its first ingest was killed).
+
+The rule follows from the write order (data before commit, every table before the catalog, temporary names before
+renames): a kill can add files and uncommitted rows, never remove or change a committed file, so anything a
+reader of committed flights would see and that does not verify is a problem.
 """
 
 from __future__ import annotations
 
 import hashlib
-import json
-from dataclasses import dataclass
+import os
+from dataclasses import dataclass, field
 from typing import Any
-from urllib.parse import unquote
 
 import pyarrow.fs as pafs
 
@@ -26,58 +43,95 @@ from windscope.schemas.streams import STREAMS
 from windscope.store.archive import read_attachments
 from windscope.store.catalog import open_warehouse
 from windscope.store.layout import CATALOG, CLOCKS, FILES, Warehouse
-from windscope.store.tables import file_sha256, open_table, partition_files, read_table
+from windscope.store.tables import (
+    file_sha256,
+    open_table,
+    partition_files,
+    partition_of,
+    read_table,
+    unlogged_files,
+)
 
-__all__ = ["CheckResult", "check"]
+__all__ = ["CheckResult", "check", "leftover_archives", "partial_files", "uncommitted_flights"]
 
-_LOG = "_delta_log"
+_PARTIAL = ".partial"
 
 
 @dataclass(frozen=True)
 class CheckResult:
-    """The outcome of :func:`check`: ``ok`` when ``problems`` is empty; ``files`` counts files hashed."""
+    """The outcome of :func:`check`: ``ok`` when ``problems`` is empty; ``files`` counts files hashed.
+
+    ``leftovers`` lists what interrupted ingests left of uncommitted flights (see the module docstring): harmless,
+    and removed by the next ingest.
+    """
 
     ok: bool
     problems: tuple[str, ...]
     files: int
+    leftovers: tuple[str, ...] = field(default=())
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able dict (``windscope check --json``)."""
-        return {"ok": self.ok, "problems": list(self.problems), "files": self.files}
+        return {"ok": self.ok, "problems": list(self.problems), "files": self.files, "leftovers": list(self.leftovers)}
 
 
 def _listing(fs: pafs.FileSystem, root: str) -> set[str]:
-    """Files under ``root`` (relative paths), outside the Delta log and without temporary files."""
+    """Files under ``root`` (relative paths)."""
     try:
         infos = fs.get_file_info(pafs.FileSelector(root, recursive=True, allow_not_found=True))
     except OSError:
         return set()
-    out = set()
-    for info in infos:
-        if info.type == pafs.FileType.File:
-            relative = info.path[len(root) + 1 :]
-            if not relative.startswith(_LOG + "/"):
-                out.add(relative)
-    return out
+    return {info.path[len(root) + 1 :] for info in infos if info.type == pafs.FileType.File}
 
 
-def _logged_paths(wh: Warehouse, name: str) -> set[str]:
-    """Every data file any commit of the table ever added (commit files stay; we never clean the log)."""
-    log = f"{wh.table_path(name)}/{_LOG}"
-    paths = set()
-    for info in wh.fs.get_file_info(pafs.FileSelector(log, allow_not_found=True)):
-        if info.type != pafs.FileType.File or not info.path.endswith(".json"):
-            continue
-        with wh.fs.open_input_stream(info.path) as handle:
-            for line in handle.read().decode("utf-8").splitlines():
-                action = json.loads(line) if line.strip() else {}
-                if "add" in action:
-                    paths.add(unquote(action["add"]["path"]))
-    return paths
+def uncommitted_flights(wh: Warehouse, committed: set[tuple[str, str]]) -> set[tuple[str, str]]:
+    """Flights with rows (live partitions) in some stream or bookkeeping table but no catalog rows."""
+    leftovers: set[tuple[str, str]] = set()
+    for name in (*STREAMS, CLOCKS, FILES):
+        dt = open_table(wh, name)
+        if dt is not None:
+            leftovers |= {(p["campaign"], p["flight"]) for p in dt.partitions()} - committed
+    return leftovers
+
+
+def partial_files(wh: Warehouse) -> list[str]:
+    """Temporary ``*.partial`` files of archive and campaign-facts writes that never reached their rename."""
+    return sorted(
+        f"{folder}/{path}"
+        for folder in ("archive", "campaigns")
+        for path in _listing(wh.fs, wh.path(folder))
+        if path.endswith(_PARTIAL)
+    )
+
+
+def leftover_archives(wh: Warehouse, uncommitted: set[tuple[str, str]]) -> list[str]:
+    """Archive keys of flights that have uncommitted rows (their ingest was killed after writing the archive)."""
+    keys = (wh.archive_key(c, f) for c, f in sorted(uncommitted))
+    return [key for key in keys if wh.fs.get_file_info(wh.path(key)).type == pafs.FileType.File]
+
+
+def _unlogged(
+    wh: Warehouse, name: str, committed: set[tuple[str, str]], problems: list[str], leftovers: list[str]
+) -> None:
+    for path in unlogged_files(wh, name):
+        flight = partition_of(path)
+        where = f"{wh.table_path(name)}/{path}"
+        if flight is not None and flight not in committed:
+            leftovers.append(
+                f"uncommitted: {where} is a data file of {flight[0]}/{flight[1]} from a write killed before its "
+                "commit; the next `windscope ingest` into this warehouse removes it"
+            )
+        else:
+            problems.append(f"orphaned: {where} is in no commit of table {name}; delete it")
 
 
 def _check_table(
-    wh: Warehouse, name: str, recorded: dict[tuple[str, str], str], committed: set[tuple[str, str]], problems: list[str]
+    wh: Warehouse,
+    name: str,
+    recorded: dict[tuple[str, str], str],
+    committed: set[tuple[str, str]],
+    problems: list[str],
+    leftovers: list[str],
 ) -> int:
     dt = open_table(wh, name)
     if dt is None:
@@ -101,21 +155,20 @@ def _check_table(
             problems.append(f"unrecorded: {where} has no recorded sha256; re-ingest flight {flight[1]}")
         elif sha != expected:
             problems.append(f"altered: {where} sha256 {sha[:12]}... differs from the recorded {expected[:12]}...")
-    problems.extend(
+    leftovers.extend(
         f"uncommitted: table {name} holds rows of {c}/{f}, which never reached the catalog (an interrupted "
         "ingest); the next `windscope ingest` into this warehouse removes them"
         for c, f in sorted(uncommitted)
-    )
-    logged = _logged_paths(wh, name)
-    problems.extend(
-        f"orphaned: {wh.table_path(name)}/{path} is in no commit of table {name}; delete it"
-        for path in sorted(_listing(wh.fs, wh.table_path(name)) - logged)
     )
     return hashed
 
 
 def _check_archives(
-    wh: Warehouse, recorded: dict[tuple[str, str], str], catalog_rows: list[dict[str, Any]], problems: list[str]
+    wh: Warehouse,
+    recorded: dict[tuple[str, str], str],
+    catalog_rows: list[dict[str, Any]],
+    problems: list[str],
+    leftovers: list[str],
 ) -> int:
     hashed = 0
     raw_sha = {(r["campaign"], r["flight"], r["path"]): r["sha256"] for r in catalog_rows}
@@ -146,10 +199,17 @@ def _check_archives(
             elif actual != wanted.pop(name):
                 problems.append(f"altered: attachment {name!r} of {where} no longer has its catalog sha256")
         problems.extend(f"missing: raw file {name!r} is not attached to {where}" for name in sorted(wanted))
+    interrupted = set(leftover_archives(wh, uncommitted_flights(wh, set(flights)))) | set(partial_files(wh))
+    leftovers.extend(
+        f"uncommitted: {wh.path(key)} was being written by an interrupted ingest; the next `windscope ingest` into "
+        "this warehouse removes it"
+        for key in sorted(interrupted)
+    )
     archive_root = wh.path("archive")
+    accounted = {k.removeprefix("archive/") for k in expected_keys | interrupted}
     problems.extend(
         f"orphaned: {archive_root}/{path} belongs to no flight in the catalog; delete it"
-        for path in sorted(_listing(wh.fs, archive_root) - {k.removeprefix("archive/") for k in expected_keys})
+        for path in sorted(_listing(wh.fs, archive_root) - accounted)
     )
     return hashed
 
@@ -157,20 +217,28 @@ def _check_archives(
 def check(warehouse: str | Warehouse, storage_options: dict[str, str] | None = None) -> CheckResult:
     """Verify every table data file and archive attachment (CLI: ``windscope check --warehouse WH``).
 
-    The CLI exits 1 and lists the problems when there are any.
-
+    The CLI exits 1 and lists the problems when there are any; leftovers of interrupted ingests do not fail it.
 
     Returns:
         A :class:`CheckResult` listing every problem found (empty when the warehouse is intact).
 
     Raises:
-        WarehouseError: no warehouse at that location.
+        WarehouseError: no warehouse at that location (a folder holding the lock file of a first ingest that was
+            killed before any flight reached the catalog is a warehouse: it passes, with leftovers).
     """
-    wh = open_warehouse(warehouse, storage_options)
+    wh = warehouse if isinstance(warehouse, Warehouse) else Warehouse.at(warehouse, storage_options)
+    first_ingest_killed = wh.is_local and os.path.isfile(wh.lock_path) and open_table(wh, CATALOG) is None
+    if not first_ingest_killed:
+        open_warehouse(wh)
     catalog_rows = read_table(wh, CATALOG).to_pylist()
     committed = {(r["campaign"], r["flight"]) for r in catalog_rows}
     recorded = {(r["table"], r["path"]): r["sha256"] for r in read_table(wh, FILES).to_pylist()}
     problems: list[str] = []
-    hashed = sum(_check_table(wh, name, recorded, committed, problems) for name in (*STREAMS, CLOCKS))
-    hashed += _check_archives(wh, recorded, catalog_rows, problems)
-    return CheckResult(ok=not problems, problems=tuple(problems), files=hashed)
+    leftovers: list[str] = []
+    if first_ingest_killed:
+        leftovers.append(f"{wh.uri}: no flight committed yet (the first ingest into it was interrupted)")
+    hashed = sum(_check_table(wh, name, recorded, committed, problems, leftovers) for name in (*STREAMS, CLOCKS))
+    for name in (*STREAMS, CLOCKS, FILES, CATALOG):
+        _unlogged(wh, name, committed, problems, leftovers)
+    hashed += _check_archives(wh, recorded, catalog_rows, problems, leftovers)
+    return CheckResult(ok=not problems, problems=tuple(problems), files=hashed, leftovers=tuple(leftovers))

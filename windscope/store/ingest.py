@@ -32,15 +32,18 @@ from windscope.schemas.manifest import MANIFEST_NAME, ClockOverride, Vehicle, lo
 from windscope.schemas.streams import SCHEMA_VERSION, STREAMS, reader_schema, stored_schema
 from windscope.store.archive import RawFile, read_attachments, write_archive
 from windscope.store.catalog import open_warehouse
+from windscope.store.check import leftover_archives, partial_files, uncommitted_flights
 from windscope.store.layout import CATALOG, CLOCKS, FILES, Warehouse
-from windscope.store.lock import writer_lock
+from windscope.store.lock import DEFAULT_WAIT_S, writer_lock
 from windscope.store.tables import (
     BOOK_SCHEMAS,
     delete_flights,
     file_sha256,
     open_table,
     partition_files,
+    partition_of,
     read_table,
+    unlogged_files,
     write_partition,
 )
 
@@ -469,16 +472,26 @@ def _pooled(flights: list[_FlightData]) -> list[_FlightData]:
     return out
 
 
-def _repair(warehouse: Warehouse, committed: set[tuple[str, str]]) -> list[str]:
-    """Delete what a crashed ingest left of flights that never reached the catalog."""
-    leftovers: set[tuple[str, str]] = set()
-    names = [*STREAMS, CLOCKS, FILES]
-    for name in names:
-        dt = open_table(warehouse, name)
-        if dt is not None:
-            leftovers |= {(p["campaign"], p["flight"]) for p in dt.partitions()} - committed
-    for name in names:
+def _repair(warehouse: Warehouse, committed: set[tuple[str, str]], locked: bool) -> list[str]:
+    """Delete what killed ingests left of flights that never reached the catalog (see :mod:`windscope.store.check`).
+
+    Archives go first: check accepts an uncommitted archive only while its flight still has uncommitted rows, so
+    a repair killed half-way leaves nothing that check would call damage. Files no commit references are only
+    deleted under the writer lock: without it they may belong to another writer's commit in progress.
+    """
+    leftovers = uncommitted_flights(warehouse, committed)
+    if locked:
+        for key in (*leftover_archives(warehouse, leftovers), *partial_files(warehouse)):
+            warehouse.fs.delete_file(warehouse.path(key))
+    for name in (*STREAMS, CLOCKS, FILES):
         delete_flights(warehouse, name, leftovers)
+    if locked:
+        for name in (*STREAMS, CLOCKS, FILES, CATALOG):
+            for path in unlogged_files(warehouse, name):
+                flight = partition_of(path)
+                if flight is not None and flight not in committed:
+                    leftovers.add(flight)
+                    warehouse.fs.delete_file(f"{warehouse.table_path(name)}/{path}")
     return [f"{c}/{f}" for c, f in sorted(leftovers)]
 
 
@@ -507,6 +520,7 @@ def ingest(
     campaign: str | None = None,
     progress: Progress | None = None,
     storage_options: dict[str, str] | None = None,
+    lock_wait_s: float = DEFAULT_WAIT_S,
 ) -> IngestSummary:
     """Archive and normalise raw files into a warehouse; idempotent (CLI: ``windscope ingest SOURCES --warehouse WH``).
 
@@ -521,23 +535,26 @@ def ingest(
         campaign: campaign name (overrides campaign.toml's; default ``loose`` for loose files).
         progress: called with a short message per file and step.
         storage_options: deltalake storage options for object stores.
+        lock_wait_s: how long to wait for another writer to release the warehouse's lock; a second ingest started
+            meanwhile then skips the flights the first one committed.
 
     Returns:
         An :class:`IngestSummary`.
 
     Raises:
-        WarehouseError: a source is missing, or another process holds the warehouse's lock.
+        WarehouseError: a source is missing, or another process still holds the warehouse's lock after
+            ``lock_wait_s``.
         ClockSyncError: a device of a flight can be put on UTC neither by its own time nor an override.
     """
     say = progress or (lambda _message: None)
     wh = Warehouse.at(warehouse, storage_options)
     manifests, loose_files, root = _collect([Path(s) for s in sources])
     warnings: list[str] = []
-    with writer_lock(wh) as locked:
+    with writer_lock(wh, wait_s=lock_wait_s, on_wait=say) as locked:
         if not locked:
             warnings.append("object-store warehouse: no writer lock; do not run two ingests into it at once")
         committed = committed_flights(wh)
-        repaired = _repair(wh, committed)
+        repaired = _repair(wh, committed, locked)
         catalog = read_table(wh, CATALOG)
         known = set(catalog["sha256"].to_pylist())
         plans: list[tuple[_FlightPlan, bool]] = []
@@ -638,7 +655,11 @@ def _stored_flight(
 
 
 def resync(
-    warehouse: str, *, progress: Progress | None = None, storage_options: dict[str, str] | None = None
+    warehouse: str,
+    *,
+    progress: Progress | None = None,
+    storage_options: dict[str, str] | None = None,
+    lock_wait_s: float = DEFAULT_WAIT_S,
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """Re-estimate every committed flight's clocks from the stored tables (CLI: ``windscope sync --warehouse WH``).
 
@@ -646,17 +667,23 @@ def resync(
     tables (and their archive channels) rewritten from ``device_ns``, which is never altered; flights whose
     models are unchanged are not written, so a resync of a synchronised warehouse adds no Delta versions.
 
+    Args:
+        warehouse: local path or URL of the warehouse.
+        progress: called with a short message per flight and step.
+        storage_options: deltalake storage options for object stores.
+        lock_wait_s: how long to wait for another writer to release the warehouse's lock.
+
     Returns:
         ``{flight: {device: ClockEstimate.to_dict()}}`` (the ``windscope sync --json`` shape).
 
     Raises:
-        WarehouseError: no warehouse there, or it is locked by another writer.
+        WarehouseError: no warehouse there, or another writer still holds its lock after ``lock_wait_s``.
     """
 
     say = progress or (lambda _message: None)
     wh = open_warehouse(warehouse, storage_options)
     out: dict[str, dict[str, dict[str, Any]]] = {}
-    with writer_lock(wh):
+    with writer_lock(wh, wait_s=lock_wait_s, on_wait=say):
         catalog_rows = read_table(wh, CATALOG).to_pylist()
         clocks = read_table(wh, CLOCKS).to_pylist()
         flights: list[_FlightData] = []

@@ -11,10 +11,13 @@ writing a flight again, after a crash or with new files, leaves exactly one copy
 from __future__ import annotations
 
 import hashlib
+import json
 from collections.abc import Iterable
+from urllib.parse import unquote
 
 import pyarrow as pa
 import pyarrow.compute as pc
+import pyarrow.fs as pafs
 from deltalake import DeltaTable, write_deltalake
 from deltalake.exceptions import TableNotFoundError
 
@@ -27,14 +30,18 @@ __all__ = [
     "delete_flights",
     "file_sha256",
     "flight_predicate",
+    "logged_paths",
     "open_table",
     "partition_files",
+    "partition_of",
     "read_table",
     "table_schema",
+    "unlogged_files",
     "write_partition",
 ]
 
 _READ_CHUNK = 1 << 20
+_LOG = "_delta_log"
 
 
 def _string(name: str, doc: str, nullable: bool = False) -> pa.Field:
@@ -213,3 +220,51 @@ def file_sha256(warehouse: Warehouse, path: str) -> tuple[str, int]:
             digest.update(chunk)
             size += len(chunk)
     return digest.hexdigest(), size
+
+
+def logged_paths(warehouse: Warehouse, name: str) -> set[str]:
+    """Every data file any commit of the table ever added (commit files stay: the log is never cleaned)."""
+    log = f"{warehouse.table_path(name)}/{_LOG}"
+    paths = set()
+    for info in warehouse.fs.get_file_info(pafs.FileSelector(log, allow_not_found=True)):
+        if info.type != pafs.FileType.File or not info.path.endswith(".json"):
+            continue
+        with warehouse.fs.open_input_stream(info.path) as handle:
+            for line in handle.read().decode("utf-8").splitlines():
+                action = json.loads(line) if line.strip() else {}
+                if "add" in action:
+                    paths.add(unquote(action["add"]["path"]))
+    return paths
+
+
+def unlogged_files(warehouse: Warehouse, name: str) -> list[str]:
+    """Files in a table's folder (outside its Delta log) that no commit ever added, relative to the folder.
+
+    A Delta write puts its data files in place first and commits them last, so a write killed in between leaves
+    such files (under their final name, or a ``#N`` staging name); no reader ever sees them.
+    """
+    root = warehouse.table_path(name)
+    try:
+        infos = warehouse.fs.get_file_info(pafs.FileSelector(root, recursive=True, allow_not_found=True))
+    except OSError:
+        return []
+    present = {
+        info.path[len(root) + 1 :]
+        for info in infos
+        if info.type == pafs.FileType.File and not info.path[len(root) + 1 :].startswith(_LOG + "/")
+    }
+    return sorted(present - logged_paths(warehouse, name))
+
+
+def partition_of(relative: str) -> tuple[str, str] | None:
+    """The (campaign, flight) of a path inside a table's ``campaign=.../flight=.../`` folders, if it is in one."""
+    parts = relative.split("/")
+    if len(parts) != len(PARTITION_COLUMNS) + 1:
+        return None
+    values = []
+    for column, part in zip(PARTITION_COLUMNS, parts, strict=False):
+        key, sep, value = part.partition("=")
+        if key != column or not sep:
+            return None
+        values.append(unquote(value))
+    return values[0], values[1]

@@ -1,0 +1,227 @@
+"""Crash safety: ingest SIGKILLed at random moments, concurrent ingests, stale locks.
+
+Every kill is followed by ``check`` (it must pass: a kill leaves only uncommitted leftovers, never damage to
+committed data) and by a complete re-ingest, whose tables must equal those of an uninterrupted ingest of the same
+campaign. Ingest runs in a child process driven by ``_DRIVER``, which prints each progress message with a time
+stamp, so every kill is attributed to the phase it interrupted.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pyarrow.compute as pc
+import pytest
+
+from windscope.schemas.streams import STREAMS
+from windscope.sim.campaign import simulate_campaign
+from windscope.sim.config import quick_config
+from windscope.store.check import check
+from windscope.store.ingest import IngestSummary, ingest
+from windscope.store.layout import CATALOG, CLOCKS, FILES, Warehouse
+from windscope.store.tables import read_table
+
+_DRIVER = """
+import sys, time
+start = float(sys.argv[4])
+def say(message):
+    print(f"{time.monotonic() - start:.3f} {message}", flush=True)
+say("started")
+from windscope.store.ingest import ingest
+ingest([sys.argv[1]], sys.argv[2], campaign=sys.argv[3] or None, progress=say)
+say("done")
+"""
+
+_SEED = 6
+
+
+@dataclass(frozen=True)
+class _Run:
+    """One ingest child process: its exit code and its time-stamped progress lines."""
+
+    returncode: int
+    lines: tuple[tuple[float, str], ...]
+
+    @property
+    def phase(self) -> str:
+        """The step the process was in when it ended (the last progress message, without the flight's name)."""
+        if not self.lines:
+            return "starting python"
+        last = self.lines[-1][1]
+        return last.split(": ", 1)[1].split()[0] if ": " in last else last.split()[0]
+
+
+def _spawn(campaign: Path, warehouse: Path, name: str = "") -> tuple[subprocess.Popen[str], float]:
+    start = time.monotonic()
+    command = [sys.executable, "-c", _DRIVER, str(campaign), str(warehouse), name, repr(start)]
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), start
+
+
+def _finish(process: subprocess.Popen[str]) -> _Run:
+    out, err = process.communicate(timeout=120)
+    if process.returncode not in (0, -signal.SIGKILL):
+        pytest.fail(f"ingest failed with {process.returncode}:\n{err}")
+    lines = []
+    for line in out.splitlines():
+        stamp, _, message = line.partition(" ")
+        lines.append((float(stamp), message))
+    return _Run(process.returncode, tuple(lines))
+
+
+def _killed_after(campaign: Path, warehouse: Path, delay: float) -> _Run:
+    process, start = _spawn(campaign, warehouse)
+    time.sleep(max(0.0, start + delay - time.monotonic()))
+    process.send_signal(signal.SIGKILL)
+    return _finish(process)
+
+
+def _logical(root: Path) -> dict[str, Any]:
+    """Every table's rows (sorted) per committed flight, and each archive's sha256: what must survive a crash."""
+    wh = Warehouse.at(root)
+    content: dict[str, Any] = {}
+    for name in (*STREAMS, CLOCKS, CATALOG):
+        rows = read_table(wh, name).to_pylist()
+        content[name] = sorted(json.dumps(row, sort_keys=True, default=str) for row in rows)
+    files = read_table(wh, FILES)
+    archives = files.filter(pc.equal(files["table"], "archive"))
+    content["archives"] = sorted(zip(archives["path"].to_pylist(), archives["sha256"].to_pylist(), strict=True))
+    return content
+
+
+@pytest.fixture(scope="module")
+def reference(quick_warehouse: tuple[Path, IngestSummary]) -> dict[str, Any]:
+    return _logical(quick_warehouse[0])
+
+
+@pytest.fixture(scope="module")
+def timing(quick_campaign: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[float, float]:
+    """(seconds until ingest holds the lock, seconds until it is done): medians of three uninterrupted children."""
+    runs = [_finish(_spawn(quick_campaign, tmp_path_factory.mktemp("timing") / "wh")[0]) for _ in range(3)]
+    locked = sorted(next(stamp for stamp, message in run.lines if "reading" in message) for run in runs)
+    done = sorted(run.lines[-1][0] for run in runs)
+    return locked[1], done[1]
+
+
+def _kill_delays(count: int, locked: float, done: float) -> list[float]:
+    """Seeded delays: a few right at the start and just before the end, most while ingest holds the lock."""
+    rng = random.Random(_SEED)
+    edges = [0.0, locked * 0.5, locked + 0.01, done * 0.98, done * 0.99, done * 0.995]
+    return edges + [rng.uniform(locked, done) for _ in range(count - len(edges))]
+
+
+def _leftover_kind(leftover: str) -> str:
+    if "no flight committed yet" in leftover:
+        return "first ingest, no catalog yet"
+    if "holds rows of" in leftover:
+        return "uncommitted rows"
+    if "killed before its commit" in leftover:
+        return "Delta data file before its commit"
+    return "archive or facts file of an uncommitted flight"
+
+
+def _crash_and_recover(
+    quick_campaign: Path, reference: dict[str, Any], tmp_path: Path, timing: tuple[float, float], kills: int
+) -> tuple[Counter[str], Counter[str]]:
+    """Kill, check, re-ingest and compare, once per delay; returns kills per phase and leftovers per kind."""
+    phases: Counter[str] = Counter()
+    kinds: Counter[str] = Counter()
+    for index, delay in enumerate(_kill_delays(kills, *timing)):
+        root = tmp_path / f"wh{index}"
+        run = _killed_after(quick_campaign, root, delay)
+        phases["finished before the kill" if run.returncode == 0 else run.phase] += 1
+        if root.exists():
+            result = check(root)
+            assert result.ok, (delay, run.phase, result.problems)
+            kinds.update({_leftover_kind(leftover) for leftover in result.leftovers})
+        else:
+            assert run.phase in ("starting python", "started"), "ingest wrote something outside the warehouse"
+        ingest([quick_campaign], str(root))
+        after = check(root)
+        assert after.ok and not after.leftovers, (delay, run.phase, after)
+        assert _logical(root) == reference, (delay, run.phase)
+    print(f"\n{kills} kills by phase: {dict(phases)}; leftovers found by check: {dict(kinds)}")
+    return phases, kinds
+
+
+def test_ingest_killed_at_random_moments_recovers_to_the_uninterrupted_tables(
+    quick_campaign: Path, reference: dict[str, Any], tmp_path: Path, timing: tuple[float, float]
+) -> None:
+    phases, kinds = _crash_and_recover(quick_campaign, reference, tmp_path, timing, kills=30)
+    inside = sum(n for phase, n in phases.items() if phase not in ("starting python", "started"))
+    assert inside - phases["finished before the kill"] >= 20
+    assert phases["writing"] >= 8
+    assert kinds["uncommitted rows"] >= 3
+
+
+@pytest.mark.slow
+def test_ingest_killed_fifty_times_recovers(
+    quick_campaign: Path, reference: dict[str, Any], tmp_path: Path, timing: tuple[float, float]
+) -> None:
+    phases, _ = _crash_and_recover(quick_campaign, reference, tmp_path, timing, kills=56)
+    inside = sum(n for phase, n in phases.items() if phase not in ("starting python", "started"))
+    assert inside - phases["finished before the kill"] >= 50
+
+
+def test_two_ingests_of_one_campaign_at_once_equal_one_ingest(
+    quick_campaign: Path, reference: dict[str, Any], tmp_path: Path
+) -> None:
+    root = tmp_path / "wh"
+    runs = [_finish(process) for process, _ in [_spawn(quick_campaign, root), _spawn(quick_campaign, root)]]
+    assert [run.returncode for run in runs] == [0, 0]
+    messages = [[message for _, message in run.lines] for run in runs]
+    assert sum(any("already in the warehouse" in m for m in ms) for ms in messages) == 1
+    assert check(root).ok
+    assert _logical(root) == reference
+
+
+def test_two_ingests_of_different_campaigns_at_once_equal_them_one_after_the_other(
+    quick_campaign: Path, tmp_path: Path
+) -> None:
+    other = tmp_path / "other"
+    simulate_campaign(other, quick_config(seed=2))
+    sequential = tmp_path / "sequential"
+    ingest([quick_campaign], str(sequential))
+    ingest([other], str(sequential), campaign="other")
+    together = tmp_path / "together"
+    first, _ = _spawn(quick_campaign, together)
+    second, _ = _spawn(other, together, "other")
+    assert [_finish(first).returncode, _finish(second).returncode] == [0, 0]
+    assert check(together).ok
+    assert _logical(together) == _logical(sequential)
+
+
+def test_a_lock_left_by_a_killed_ingest_does_not_block_the_next(
+    quick_campaign: Path, reference: dict[str, Any], tmp_path: Path
+) -> None:
+    root = tmp_path / "wh"
+    process, _ = _spawn(quick_campaign, root)
+    assert process.stdout is not None
+    while "reading" not in process.stdout.readline():  # the lock is taken before the first file is read
+        pass
+    holder = int((root / ".windscope.lock").read_text())
+    assert holder == process.pid
+    process.kill()
+    process.communicate(timeout=60)
+    assert (root / ".windscope.lock").read_text() == str(holder), "the killed process could not clean up"
+    fd = os.open(root / ".windscope.lock", os.O_RDWR)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # the kernel released the dead process's lock
+        fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+    started = time.monotonic()
+    summary = ingest([quick_campaign], str(root), lock_wait_s=0.0)
+    assert time.monotonic() - started < 60
+    assert len(summary.flights_ingested) == 3
+    assert _logical(root) == reference
