@@ -153,10 +153,14 @@ def run_script(
             parts = (stopped.stdout or "", stopped.stderr or "")
             output = "".join(p if isinstance(p, str) else p.decode(errors="replace") for p in parts)
         seconds = time.perf_counter() - started
-        appended = _appended_section(before)
-        if scratch_results.exists():
-            appended += scratch_results.read_text(encoding="utf-8")
-            scratch_results.unlink()
+        appended = ""
+        if not takes_json:
+            # Only a script that cannot hand its figures over writes a section; touching RESULTS.md otherwise could
+            # take away a section someone else's script is appending at the same time.
+            appended = _appended_section(before)
+            if scratch_results.exists():
+                appended += scratch_results.read_text(encoding="utf-8")
+                scratch_results.unlink()
         document = json.loads(handed.read_text(encoding="utf-8")) if takes_json and handed.exists() else None
     tail = "\n".join(output.strip().splitlines()[-15:])
     print(tail, flush=True)
