@@ -8,6 +8,8 @@ Layout of ``OUT``::
     schema.json                  fields, types, units, frames and meaning of every exported column
     datacard.md                  campaign, vehicle, stations, time base (clock models and methods), licence
     manifest.json                every file's sha256 and rows, the warehouse table versions used, windscope version
+    data/<view>.parquet          the feature views (state, features, examples) when they exist and no streams are chosen
+    splits.json                  examples and flights per split, when the examples view is exported
 
 No wall-clock time is written anywhere and Parquet writer settings are fixed, so exporting the same warehouse
 version twice gives identical bytes.
@@ -18,12 +20,13 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 from deltalake import DeltaTable
@@ -32,6 +35,7 @@ from windscope import __version__
 from windscope.atomic import atomic_write_text
 from windscope.errors import WarehouseError
 from windscope.schemas.streams import SCHEMA_VERSION, STREAMS
+from windscope.schemas.views import SPLITS, VIEWS, examples_schema, features_schema, state_schema
 from windscope.store.catalog import open_warehouse
 from windscope.store.layout import CATALOG, CLOCKS, Warehouse
 from windscope.store.tables import open_table, table_schema
@@ -83,24 +87,42 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _schema_document(streams: Sequence[str]) -> dict[str, Any]:
+def _fields(schema: pa.Schema) -> list[dict[str, Any]]:
+    return [
+        {
+            "name": f.name,
+            "type": str(f.type),
+            "nullable": f.nullable,
+            **{k.decode(): v.decode() for k, v in sorted((f.metadata or {}).items())},
+        }
+        for f in schema
+    ]
+
+
+def _schema_document(streams: Sequence[str], views: Mapping[str, pa.Schema]) -> dict[str, Any]:
     out: dict[str, Any] = {"schema_version": SCHEMA_VERSION, "streams": {}}
     for stream in streams:
         schema = table_schema(stream)
         meta = {k.decode(): v.decode() for k, v in (schema.metadata or {}).items()}
-        out["streams"][stream] = {
-            "doc": meta.get("doc", ""),
-            "fields": [
-                {
-                    "name": f.name,
-                    "type": str(f.type),
-                    "nullable": f.nullable,
-                    **{k.decode(): v.decode() for k, v in sorted((f.metadata or {}).items())},
-                }
-                for f in schema
-            ],
-        }
+        out["streams"][stream] = {"doc": meta.get("doc", ""), "fields": _fields(schema)}
+    if views:
+        out["views"] = {view: {"fields": _fields(schema)} for view, schema in sorted(views.items())}
     return out
+
+
+def _view_rows(dt: DeltaTable, view: str, flights: set[tuple[str, str]]) -> pa.Table:
+    """A view's rows of the chosen flights in a fixed order, with the view's schema (units in field metadata)."""
+    table = dt.to_pyarrow_dataset().to_table()
+    stations = [name.removeprefix("wind_e_") for name in table.schema.names if name.startswith("wind_e_")]
+    schema = {"state": state_schema(stations), "features": features_schema(), "examples": examples_schema()}[view]
+    table = table.select(schema.names).cast(schema)
+    if table.num_rows:
+        pairs = zip(table["campaign"].to_pylist(), table["flight"].to_pylist(), strict=True)
+        table = table.filter(pa.array([pair in flights for pair in pairs]))
+    keys = (
+        ["campaign", "flight", "start_utc_ns", "rotation"] if view == "examples" else ["campaign", "flight", "utc_ns"]
+    )
+    return table.sort_by([(key, "ascending") for key in keys])
 
 
 def _datacard(
@@ -243,6 +265,25 @@ def export(
             )
         if "csv" in formats:
             pacsv.write_csv(table, out / "data" / f"{stream}.csv")
+    view_schemas: dict[str, pa.Schema] = {}
+    splits: dict[str, dict[str, Any]] = {}
+    for view in VIEWS if streams is None else ():
+        view_dt = _table_at(wh, view, as_of_ms)
+        if view_dt is None:
+            continue
+        table = _view_rows(view_dt, view, chosen)
+        versions[view], written[view], view_schemas[view] = int(view_dt.version()), table.num_rows, table.schema
+        if "parquet" in formats:
+            pq.write_table(table, out / "data" / f"{view}.parquet", compression="zstd", version="2.6")
+        if "csv" in formats:
+            pacsv.write_csv(table, out / "data" / f"{view}.csv")
+        if view == "examples":
+            for split in SPLITS:
+                rows = table.filter(pc.equal(table["split"], split))
+                pairs = zip(rows["campaign"].to_pylist(), rows["flight"].to_pylist(), strict=True)
+                splits[split] = {"examples": rows.num_rows, "flights": sorted({f"{c}/{f}" for c, f in pairs})}
+    if splits:
+        atomic_write_text(out / "splits.json", json.dumps(splits, indent=2, sort_keys=True) + "\n")
     clocks_dt = _table_at(wh, CLOCKS, as_of_ms)
     clocks = _rows(clocks_dt, CLOCKS, chosen) if clocks_dt is not None else table_schema(CLOCKS).empty_table()
     if clocks_dt is not None:
@@ -257,7 +298,8 @@ def export(
     for campaign in sorted({c for c, _ in chosen}):
         with wh.fs.open_input_stream(wh.path(wh.campaign_key(campaign))) as source:
             facts[campaign] = json.loads(source.read().decode("utf-8"))
-    atomic_write_text(out / "schema.json", json.dumps(_schema_document(sorted(written)), indent=2) + "\n")
+    document = _schema_document(sorted(set(written) - set(view_schemas)), view_schemas)
+    atomic_write_text(out / "schema.json", json.dumps(document, indent=2) + "\n")
     atomic_write_text(out / "datacard.md", _datacard(facts, clocks, sorted(chosen), written))
     entries: list[dict[str, Any]] = []
     for path in sorted(p for p in out.rglob("*") if p.is_file()):
