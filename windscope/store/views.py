@@ -1,9 +1,10 @@
 """Feature views of a warehouse: ``state``, ``features`` and ``examples`` (CLI: ``windscope views --warehouse WH``).
 
 Each view is a Delta table ``WH/tables/<view>/`` partitioned by campaign and flight, holding committed flights only
-(those in the catalog). :func:`materialise_views` rewrites all three, one Delta commit each (a new table version,
-whose commit metadata records the catalog version and the parameters it was built from). Flights are processed one
-at a time and streamed to Delta, so memory is bounded by the largest flight, not by the campaign.
+(those in the catalog). :func:`materialise_views` rewrites all three; the commit metadata records the catalog
+version and the parameters they were built from. Flights are processed one at a time and committed a few flights
+per commit (the first replaces the table, the rest append; the last carries ``"final": true``), so memory is
+bounded by a few flights, not by the campaign; a run is complete when its last commit lands.
 
 ``state`` (one row per interval of a UTC grid at ``rate_hz``, per flight; a flight's grid never reaches another
 flight). Interval ``k`` is ``[utc_ns - T/2, utc_ns + T/2)``; the grid's phase is the reference station's sample phase,
@@ -101,6 +102,7 @@ _HOVER_SPEED = 1.0
 _MIN_FLIGHTS_FOR_TEST = 4
 _ROTORS = 4
 _AIRBORNE_WEIGHT_FRACTION = 0.5
+_FLIGHTS_PER_COMMIT = 6
 
 # Horizontal vector pairs of the views that rotate with the global frame (eqs 6.6-6.10); yaw gains alpha.
 # Station winds (wind_e_<station>, wind_n_<station>) rotate too; body-frame columns, vertical components, roll,
@@ -634,20 +636,52 @@ def _examples(
 
 
 def _write_view(
-    wh: Warehouse, name: str, schema: pa.Schema, batches: Iterator[pa.RecordBatch], metadata: Mapping[str, str]
+    wh: Warehouse, name: str, schema: pa.Schema, flights: Iterator[list[pa.RecordBatch]], metadata: Mapping[str, str]
 ) -> int:
-    write_deltalake(
-        wh.table_uri(name),
-        pa.RecordBatchReader.from_batches(schema, batches),
-        partition_by=PARTITION_COLUMNS,
-        mode="overwrite",
-        schema_mode="overwrite",
-        storage_options=wh.storage_options or None,
-        commit_properties=CommitProperties(custom_metadata=dict(metadata)),
-    )
+    """Replace a view by the flights' batches; returns the table version that completes it.
+
+    deltalake's partitioned writer keeps every open partition in memory until the commit (several MB each), so the
+    flights are committed ``_FLIGHTS_PER_COMMIT`` at a time: the first commit replaces the table, the others
+    append. The commit metadata says which part of how many flights each commit is.
+    """
+    chunk: list[pa.RecordBatch] = []
+    done = 0
+    part = 0
+
+    def commit(final: bool) -> None:
+        nonlocal part
+        part += 1
+        info = {**metadata, "windscope.views_part": json.dumps({"part": part, "flights": done, "final": final})}
+        write_deltalake(
+            wh.table_uri(name),
+            pa.Table.from_batches(chunk, schema=schema),
+            partition_by=PARTITION_COLUMNS,
+            mode="overwrite" if part == 1 else "append",
+            schema_mode="overwrite" if part == 1 else None,
+            storage_options=wh.storage_options or None,
+            commit_properties=CommitProperties(custom_metadata=info),
+        )
+        chunk.clear()
+
+    pending = 0
+    for batches in flights:
+        chunk.extend(batches)
+        done += 1
+        pending += 1
+        if pending == _FLIGHTS_PER_COMMIT:
+            commit(final=False)
+            pending = 0
+    if pending or part == 0:
+        commit(final=True)
     dt = open_table(wh, name)
     assert dt is not None  # just written
     return int(dt.version())
+
+
+def _per_flight(table: pa.Table) -> Iterator[list[pa.RecordBatch]]:
+    frame = _frame(table)
+    for _, rows in frame.group_by(["campaign", "flight"], maintain_order=True):
+        yield _batches(rows, table.schema)
 
 
 def _batches(frame: pl.DataFrame, schema: pa.Schema) -> list[pa.RecordBatch]:
@@ -736,7 +770,7 @@ def materialise_views(
     written: list[str] = []
     s_schema = state_schema(stations)
 
-    def state_batches() -> Iterator[pa.RecordBatch]:
+    def state_batches() -> Iterator[list[pa.RecordBatch]]:
         for c, f in flights:
             say(f"state {c}/{f}")
             state = _flight_state(streams, campaigns[c], f, period, stations)
@@ -745,7 +779,7 @@ def materialise_views(
                 continue
             rows["state"] += state.height
             written.append(f"{c}/{f}")
-            yield from _batches(state, s_schema)
+            yield _batches(state, s_schema)
 
     versions = {"state": _write_view(wh, "state", s_schema, state_batches(), metadata)}
     seconds["state"] = round(time.perf_counter() - clock, 3)
@@ -756,7 +790,7 @@ def materialise_views(
     errors: dict[str, list[Array]] = {}
     f_schema = features_schema()
 
-    def feature_batches() -> Iterator[pa.RecordBatch]:
+    def feature_batches() -> Iterator[list[pa.RecordBatch]]:
         for c, f in flights:
             where = (pc.field("campaign") == c) & (pc.field("flight") == f)
             state = _frame(state_dataset.to_table(filter=where))
@@ -772,7 +806,7 @@ def materialise_views(
                     errors.setdefault(name, []).append(_column(features, name)[airborne])
             stations_here = campaigns[c].stations
             windows.append(_flight_windows(state, features, stations_here[0] if stations_here else None, window))
-            yield from _batches(features, f_schema)
+            yield _batches(features, f_schema)
 
     versions["features"] = _write_view(wh, "features", f_schema, feature_batches(), metadata)
     seconds["features"] = round(time.perf_counter() - clock - seconds["state"], 3)
@@ -800,7 +834,7 @@ def materialise_views(
         wh,
         "examples",
         examples_schema(),
-        iter(examples.sort_by([("campaign", "ascending"), ("flight", "ascending")]).to_batches()),
+        _per_flight(examples),
         metadata,
     )
     seconds["examples"] = round(time.perf_counter() - clock - seconds["state"] - seconds["features"], 3)
