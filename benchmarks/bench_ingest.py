@@ -11,6 +11,8 @@ not timed). Each repeat ingests into a fresh warehouse. Appends a dated section 
 from __future__ import annotations
 
 import argparse
+import subprocess
+import sys
 import tempfile
 import time
 from dataclasses import dataclass
@@ -18,8 +20,6 @@ from pathlib import Path
 
 from common import Timing, judged, load_average, parse_arguments, peak_rss_bytes, publish, reset_peak_rss, rss_bytes
 
-from windscope.sim.campaign import simulate_campaign
-from windscope.sim.config import load_config
 from windscope.store.check import check
 from windscope.store.export import export
 from windscope.store.ingest import ingest
@@ -42,6 +42,7 @@ class IngestRun:
     check_ok: bool
     files_hashed: int
     first_peak_bytes: int
+    first_peak_total: int
 
 
 def ingest_once(campaign: Path, scratch: Path) -> IngestRun:
@@ -52,7 +53,8 @@ def ingest_once(campaign: Path, scratch: Path) -> IngestRun:
     started = time.perf_counter()
     summary = ingest([campaign], warehouse)
     first_s = time.perf_counter() - started
-    first_peak = peak_rss_bytes() - base
+    first_peak_total = peak_rss_bytes()
+    first_peak = first_peak_total - base
     started = time.perf_counter()
     again = ingest([campaign], warehouse)
     second_s = time.perf_counter() - started
@@ -74,6 +76,7 @@ def ingest_once(campaign: Path, scratch: Path) -> IngestRun:
         checked.ok,
         checked.files,
         first_peak,
+        first_peak_total,
     )
 
 
@@ -86,7 +89,13 @@ def main() -> None:
         if campaign is None:
             campaign = Path(scratch) / "campaign"
             print(f"simulating the {'quick' if args.quick else 'default'} campaign (seed 1)...")
-            simulate_campaign(campaign, load_config(None, quick=args.quick, seed=1))
+            # In another process: the simulation's freed heap would otherwise stay resident here and hide the
+            # ingest's own peak memory.
+            windscope = Path(sys.executable).parent / "windscope"
+            quick_flag = ["--quick"] if args.quick else []
+            subprocess.run(
+                [windscope, "simulate", campaign, "--seed", "1", *quick_flag], check=True, capture_output=True
+            )
         raw = [p for p in (campaign / "raw").rglob("*") if p.is_file()]
         raw_mb = sum(p.stat().st_size for p in raw) / 1e6
         load_at_start = load_average()
@@ -110,6 +119,9 @@ def main() -> None:
         judged(f"check of the {name} warehouse", checked.median, "s"),
         judged(f"parquet export of the {name} warehouse", exported.median, "s"),
         judged(f"ingest + sync of the {name}: peak RSS growth", max(r.first_peak_bytes for r in runs) / 1e6, "MB"),
+        judged(
+            f"ingest + sync of the {name}: peak RSS of the process", max(r.first_peak_total for r in runs) / 1e6, "MB"
+        ),
     ]
     details = "\n".join(
         [
@@ -120,7 +132,8 @@ def main() -> None:
             f"- Check: {checked.spread()}; ok={last.check_ok}, {last.files_hashed} files hashed.",
             f"- Export (parquet): {exported.spread()}.",
             "- Peak RSS growth: VmHWM during the first ingest minus VmRSS before it (VmHWM reset through "
-            "/proc/self/clear_refs), the largest of the runs; the simulation beforehand is not counted.",
+            "/proc/self/clear_refs), the largest of the runs; the process's peak RSS (imports included) beside it. "
+            "The campaign is simulated in another process, so its heap is not counted (nor left resident here).",
             f"- Command: `.venv/bin/python benchmarks/bench_ingest.py{' --quick' if args.quick else ''}`.",
         ]
     )
