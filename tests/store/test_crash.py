@@ -12,6 +12,7 @@ import fcntl
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -21,16 +22,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import pyarrow as pa
 import pyarrow.compute as pc
 import pytest
 
-from windscope.schemas.streams import STREAMS
+from windscope.schemas.streams import STREAMS, stored_schema
 from windscope.sim.campaign import simulate_campaign
-from windscope.sim.config import quick_config
+from windscope.sim.config import default_config, quick_config
 from windscope.store.check import check
-from windscope.store.ingest import IngestSummary, ingest
+from windscope.store.ingest import IngestSummary, committed_flights, ingest
 from windscope.store.layout import CATALOG, CLOCKS, FILES, Warehouse
-from windscope.store.tables import read_table
+from windscope.store.tables import delete_flights, read_table, write_partition
 
 _DRIVER = """
 import sys, time
@@ -225,3 +227,64 @@ def test_a_lock_left_by_a_killed_ingest_does_not_block_the_next(
     assert time.monotonic() - started < 60
     assert len(summary.flights_ingested) == 3
     assert _logical(root) == reference
+
+
+def test_a_delta_write_or_archive_write_killed_before_its_commit_is_a_leftover_that_ingest_removes(
+    quick_campaign: Path, quick_warehouse: tuple[Path, IngestSummary], reference: dict[str, Any], tmp_path: Path
+) -> None:
+    root = Path(shutil.copytree(quick_warehouse[0], tmp_path / "wh"))
+    wh = Warehouse.at(root)
+    imu = read_table(wh, "imu", flights=[("quick-sim", "2021-09-12_f1")])
+    crashed = imu.set_column(1, stored_schema("imu").field("flight"), pa.array(["crashed"] * imu.num_rows))
+    write_partition(wh, "imu", crashed, "quick-sim", "crashed")
+    # What a kill between a Delta write's data files and its commit leaves: the files, no commit naming them.
+    log = sorted((root / "tables" / "imu" / "_delta_log").glob("*.json"))
+    log[-1].unlink()
+    partition = root / "tables" / "imu" / "campaign=quick-sim" / "flight=crashed"
+    data_file = next(partition.glob("*.parquet"))
+    (partition / f"{data_file.name}#1").write_bytes(data_file.read_bytes()[:100])  # an object-store staging file
+    (root / "archive" / "quick-sim" / "crashed.mcap.partial").write_bytes(b"\x89MCAP0\r\n")
+    (root / "campaigns" / "quick-sim.json.partial").write_text("{")
+    result = check(root)
+    assert result.ok, result.problems
+    assert {_leftover_kind(leftover) for leftover in result.leftovers} == {
+        "Delta data file before its commit",
+        "archive or facts file of an uncommitted flight",
+    }
+    assert sum("killed before its commit" in leftover for leftover in result.leftovers) == 2
+    summary = ingest([quick_campaign], str(root))
+    assert summary.repaired == ("quick-sim/crashed",)
+    after = check(root)
+    assert after.ok and after.leftovers == (), after
+    assert not partition.exists() or not any(partition.iterdir())
+    assert _logical(root) == reference
+
+
+def test_an_unreferenced_file_in_a_committed_flight_is_still_damage(
+    quick_warehouse: tuple[Path, IngestSummary], tmp_path: Path
+) -> None:
+    root = Path(shutil.copytree(quick_warehouse[0], tmp_path / "wh"))
+    partition = root / "tables" / "gnss" / "campaign=quick-sim" / "flight=2021-09-12_f1"
+    (partition / "part-stray.parquet").write_bytes(b"x")
+    result = check(root)
+    assert not result.ok
+    assert any(
+        p.startswith("orphaned: ") and "part-stray.parquet is in no commit of table gnss" in p for p in result.problems
+    )
+
+
+@pytest.mark.slow
+def test_the_default_campaign_resumed_after_a_crash_gets_the_clocks_of_one_run(tmp_path: Path) -> None:
+    """A kill after the first flight's commit: the resumed run must pool drifts with the committed flight too."""
+    campaign = tmp_path / "campaign"
+    simulate_campaign(campaign, default_config(seed=1))
+    whole = tmp_path / "whole"
+    ingest([campaign], str(whole))
+    resumed = Path(shutil.copytree(whole, tmp_path / "resumed"))
+    flights = sorted(committed_flights(Warehouse.at(resumed)))
+    # Removing the catalog rows of the later flights is the state the kill leaves: their rows are uncommitted.
+    delete_flights(Warehouse.at(resumed), CATALOG, flights[1:])
+    assert check(resumed).ok
+    summary = ingest([campaign], str(resumed))
+    assert len(summary.flights_ingested) == len(flights) - 1
+    assert _logical(resumed) == _logical(whole)

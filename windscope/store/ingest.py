@@ -579,8 +579,20 @@ def ingest(
             pending.append(_read_flight(wh, plan, is_loose, say, warnings))
             files_ingested += len(hashes)
             known |= set(hashes.values())
-        # Clock drifts are device properties: share them across this run's flights before anything is written.
-        for data in _pooled(pending):
+        # Clock drifts are device properties: share them across the campaign's flights, the committed ones too, so
+        # that a campaign ingested in several runs (or resumed after a crash) gets the clocks of a single run.
+        campaigns = {data.plan.campaign for data in pending}
+        rewriting = {(data.plan.campaign, data.plan.flight) for data in pending}
+        neighbours = sorted(cf for cf in committed - rewriting if cf[0] in campaigns)
+        stored, stored_rows = _load_stored(wh, neighbours, say)
+        for data in _pooled(pending + stored):
+            key = (data.plan.campaign, data.plan.flight)
+            if key in stored_rows:
+                if not _unchanged(data, stored_rows):
+                    say(f"{key[0]}/{key[1]}: rewriting utc_ns (drifts pooled with this run's flights)")
+                    warnings.append(f"{key[0]}/{key[1]}: clock drifts re-pooled with the new flights; utc_ns rewritten")
+                    _commit_flight(wh, data, [])
+                continue
             for estimate in data.estimates.values():
                 warnings.extend(
                     f"{data.plan.campaign}/{data.plan.flight}/{estimate.device}: {w}" for w in estimate.warnings
@@ -654,6 +666,29 @@ def _stored_flight(
     return _FlightData(plan, devices, reports, estimates, raw)
 
 
+def _load_stored(
+    wh: Warehouse, flights: Sequence[tuple[str, str]], say: Progress
+) -> tuple[list[_FlightData], dict[tuple[str, str], dict[str, dict[str, Any]]]]:
+    """Committed flights rebuilt from the warehouse, with the ``clocks`` rows they were written with."""
+    catalog_rows = read_table(wh, CATALOG, flights=flights).to_pylist()
+    clocks = read_table(wh, CLOCKS, flights=flights).to_pylist()
+    loaded: list[_FlightData] = []
+    stored_rows: dict[tuple[str, str], dict[str, dict[str, Any]]] = {}
+    for campaign, flight in sorted(flights):
+        say(f"{campaign}/{flight}: aligning clocks")
+        rows = [r for r in catalog_rows if (r["campaign"], r["flight"]) == (campaign, flight)]
+        stored = {r["device"]: r for r in clocks if (r["campaign"], r["flight"]) == (campaign, flight)}
+        stored_rows[(campaign, flight)] = stored
+        loaded.append(_stored_flight(wh, campaign, flight, rows, stored))
+    return loaded, stored_rows
+
+
+def _unchanged(data: _FlightData, stored_rows: Mapping[tuple[str, str], Mapping[str, dict[str, Any]]]) -> bool:
+    campaign, flight = data.plan.campaign, data.plan.flight
+    fresh = {d: _clock_row(campaign, flight, e) for d, e in data.estimates.items()}
+    return fresh == stored_rows[(campaign, flight)]
+
+
 def resync(
     warehouse: str,
     *,
@@ -684,21 +719,11 @@ def resync(
     wh = open_warehouse(warehouse, storage_options)
     out: dict[str, dict[str, dict[str, Any]]] = {}
     with writer_lock(wh, wait_s=lock_wait_s, on_wait=say):
-        catalog_rows = read_table(wh, CATALOG).to_pylist()
-        clocks = read_table(wh, CLOCKS).to_pylist()
-        flights: list[_FlightData] = []
-        stored_rows: dict[tuple[str, str], dict[str, dict[str, Any]]] = {}
-        for campaign, flight in sorted({(r["campaign"], r["flight"]) for r in catalog_rows}):
-            say(f"{campaign}/{flight}: aligning clocks")
-            rows = [r for r in catalog_rows if (r["campaign"], r["flight"]) == (campaign, flight)]
-            stored = {r["device"]: r for r in clocks if (r["campaign"], r["flight"]) == (campaign, flight)}
-            stored_rows[(campaign, flight)] = stored
-            flights.append(_stored_flight(wh, campaign, flight, rows, stored))
+        flights, stored_rows = _load_stored(wh, sorted(committed_flights(wh)), say)
         for data in _pooled(flights):
             campaign, flight = data.plan.campaign, data.plan.flight
             out[flight] = {d: e.to_dict() for d, e in sorted(data.estimates.items())}
-            fresh = {d: _clock_row(campaign, flight, e) for d, e in data.estimates.items()}
-            if fresh != stored_rows[(campaign, flight)]:
+            if not _unchanged(data, stored_rows):
                 say(f"{campaign}/{flight}: rewriting utc_ns")
                 _commit_flight(wh, data, [])
     return out
