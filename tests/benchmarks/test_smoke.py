@@ -1,0 +1,111 @@
+"""Each benchmark script starts and ends on tiny input; the runner records a run. No timing is asserted."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
+
+
+def _run(script: str, *args: str | Path) -> subprocess.CompletedProcess[str]:
+    done = subprocess.run(
+        [sys.executable, str(BENCHMARKS / script), *map(str, args)], capture_output=True, text=True, check=False
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    return done
+
+
+def _figures(path: Path) -> dict[str, dict[str, object]]:
+    document = json.loads(path.read_text(encoding="utf-8"))
+    assert document["details"]
+    return {figure["name"]: figure for figure in document["figures"]}
+
+
+def test_dataflash_judges_the_real_log_even_with_quick(tmp_path: Path, real_data: Path) -> None:
+    _run("bench_dataflash.py", "--quick", "--repeats", "1", "--json", tmp_path / "f.json")
+    figures = _figures(tmp_path / "f.json")
+    speedup = figures["DataFlash decode, real ArduCopter 3.3 log: speedup vs pymavlink"]
+    assert speedup["target"] == ">= 50 x"
+    assert speedup["verdict"] == "met" or str(speedup["verdict"]).startswith("missed by ")
+
+
+def test_simulate_quick_is_not_judged_against_the_full_target(tmp_path: Path) -> None:
+    _run("bench_simulate.py", "--quick", "--json", tmp_path / "f.json")
+    figures = _figures(tmp_path / "f.json")
+    wall = figures["simulate the quick campaign (`windscope simulate DIR --seed 1 --quick`)"]
+    assert wall["target"] == "< 120 s"
+    assert wall["verdict"] == "not judged (--quick input)"
+    assert figures["simulate the quick campaign: peak RSS"]["value"] > 0  # type: ignore[operator]
+
+
+def test_ingest_on_an_existing_campaign(tmp_path: Path, quick_campaign: Path) -> None:
+    _run("bench_ingest.py", "--quick", "--campaign", quick_campaign, "--json", tmp_path / "f.json")
+    figures = _figures(tmp_path / "f.json")
+    first = figures[f"ingest + sync of the campaign {quick_campaign}, first ingest"]
+    assert first["verdict"] == "not judged (--quick input)"
+    assert "no-op, 14 files skipped" in json.loads((tmp_path / "f.json").read_text())["details"]
+
+
+def test_mcap_rewrites_archives_byte_identical(tmp_path: Path, quick_campaign: Path) -> None:
+    _run(
+        "bench_mcap.py",
+        "--quick",
+        "--rows",
+        "2000",
+        "--repeats",
+        "1",
+        "--campaign",
+        quick_campaign,
+        "--json",
+        tmp_path / "f.json",
+    )
+    details = json.loads((tmp_path / "f.json").read_text())["details"]
+    assert "byte-identical to the ingested ones: True" in details
+    assert "decoded values equal on every 997th row: True" in details
+
+
+def test_a_standalone_script_appends_a_dated_section(tmp_path: Path) -> None:
+    results = tmp_path / "RESULTS.md"
+    results.write_text("# kept\n", encoding="utf-8")
+    _run("bench_dataflash.py", "--quick", "--repeats", "1", "--results", results)
+    text = results.read_text(encoding="utf-8")
+    assert text.startswith("# kept\n")
+    assert "## DataFlash decode" in text
+    assert "Load average (1/5/15 min) at start:" in text
+    assert "cores" in text
+
+
+def test_runner_lists_unbuilt_stages_with_targets_and_no_number(tmp_path: Path) -> None:
+    results = tmp_path / "RESULTS.md"
+    _run("run.py", "--quick", "--repeats", "1", "--only", "dataflash", "models", "replay", "--results", results)
+    text = results.read_text(encoding="utf-8")
+    assert "## Benchmark run " in text
+    assert "| DataFlash decode, real ArduCopter 3.3 log: speedup vs pymavlink |" in text
+    assert (
+        "| GRU training, 50 epochs, rotated+reduced examples | - | compare: thesis 324 s (MATLAB, cluster) | "
+        "not measured: stage not built | - |"
+    ) in text
+    assert "| replay logging of a 10-minute flight | - |" in text
+    assert "### DataFlash decode (bench_dataflash.py)" in text
+
+
+def test_runner_rejects_an_unknown_script(tmp_path: Path) -> None:
+    done = subprocess.run(
+        [sys.executable, str(BENCHMARKS / "run.py"), "--only", "nonesuch", "--results", str(tmp_path / "R.md")],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert done.returncode == 2
+    assert "no benchmarks/bench_nonesuch.py" in done.stderr
+    assert not (tmp_path / "R.md").exists()
+
+
+@pytest.mark.parametrize("script", sorted(p.name for p in BENCHMARKS.glob("bench_*.py")))
+def test_every_script_starts(script: str) -> None:
+    assert "usage:" in _run(script, "--help").stdout
