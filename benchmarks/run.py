@@ -188,8 +188,8 @@ def render(runs: list[ScriptRun], unplanned: list[Figure], *, quick: bool, load_
         "",
         header(quick=quick, load_at_start=load_at_start),
         "",
-        f"Command: `make bench{' BENCH_ARGS=--quick' if quick else ''}` "
-        f"(`.venv/bin/python benchmarks/run.py{' --quick' if quick else ''}`); {seconds:.0f} s in all.",
+        f"Command: `.venv/bin/python benchmarks/run.py{''.join(' ' + a for a in sys.argv[1:])}` (what `make bench` "
+        f"runs); {seconds:.0f} s in all.",
         "",
         "| figure | value | target | verdict | script (s, load at its start) |",
         "|---|---|---|---|---|",
