@@ -102,7 +102,7 @@ _HOVER_SPEED = 1.0
 _MIN_FLIGHTS_FOR_TEST = 4
 _ROTORS = 4
 _AIRBORNE_WEIGHT_FRACTION = 0.5
-_FLIGHTS_PER_COMMIT = 6
+_FLIGHTS_PER_COMMIT = 12
 
 # Horizontal vector pairs of the views that rotate with the global frame (eqs 6.6-6.10); yaw gains alpha.
 # Station winds (wind_e_<station>, wind_n_<station>) rotate too; body-frame columns, vertical components, roll,
