@@ -81,11 +81,26 @@ def _finish(process: subprocess.Popen[str]) -> _Run:
     return _Run(process.returncode, tuple(lines))
 
 
-def _killed_after(campaign: Path, warehouse: Path, delay: float) -> _Run:
+def _killed_after(campaign: Path, warehouse: Path, anchor: str, delay: float) -> _Run:
+    """Kill an ingest ``delay`` seconds after its first progress message containing ``anchor`` ("": its start).
+
+    Counting from the child's own progress rather than from the spawn keeps the kills spread over the ingest
+    when other work on the machine slows the interpreter's start.
+    """
     process, start = _spawn(campaign, warehouse)
+    seen = []
+    if anchor:
+        assert process.stdout is not None
+        while line := process.stdout.readline():
+            seen.append(line)
+            if anchor in line:
+                break
+        start = time.monotonic()
     time.sleep(max(0.0, start + delay - time.monotonic()))
     process.send_signal(signal.SIGKILL)
-    return _finish(process)
+    run = _finish(process)
+    earlier = tuple((float(line.split(" ", 1)[0]), line.split(" ", 1)[1].rstrip("\n")) for line in seen)
+    return _Run(run.returncode, earlier + run.lines)
 
 
 def _logical(root: Path) -> dict[str, Any]:
@@ -108,18 +123,21 @@ def reference(quick_warehouse: tuple[Path, IngestSummary]) -> dict[str, Any]:
 
 @pytest.fixture(scope="module")
 def timing(quick_campaign: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[float, float]:
-    """(seconds until ingest holds the lock, seconds until it is done): medians of three uninterrupted children."""
+    """Seconds from holding the lock, and from the first write, to the end: medians of three uninterrupted runs."""
     runs = [_finish(_spawn(quick_campaign, tmp_path_factory.mktemp("timing") / "wh")[0]) for _ in range(3)]
-    locked = sorted(next(stamp for stamp, message in run.lines if "reading" in message) for run in runs)
-    done = sorted(run.lines[-1][0] for run in runs)
-    return locked[1], done[1]
+    working = sorted(run.lines[-1][0] - next(t for t, m in run.lines if "reading" in m) for run in runs)
+    writing = sorted(run.lines[-1][0] - next(t for t, m in run.lines if "writing" in m) for run in runs)
+    return working[1], writing[1]
 
 
-def _kill_delays(count: int, locked: float, done: float) -> list[float]:
-    """Seeded delays: a few right at the start and just before the end, most while ingest holds the lock."""
+def _kill_moments(count: int, working: float, writing: float) -> list[tuple[str, float]]:
+    """Seeded (anchor, delay) pairs: a few right at the start and just before the end, the others spread over
+    the whole locked run and (every other one) over its writes, where the interesting states are."""
     rng = random.Random(_SEED)
-    edges = [0.0, locked * 0.5, locked + 0.01, done * 0.98, done * 0.99, done * 0.995]
-    return edges + [rng.uniform(locked, done) for _ in range(count - len(edges))]
+    edges = [("", 0.0), ("started", 0.0), ("reading", 0.0), ("writing", writing * 0.97), ("writing", writing * 0.99)]
+    spans = [("reading", working), ("writing", writing)]
+    spread = [(spans[i % 2][0], rng.uniform(0.0, spans[i % 2][1])) for i in range(count - len(edges))]
+    return edges + spread
 
 
 def _leftover_kind(leftover: str) -> str:
@@ -138,9 +156,9 @@ def _crash_and_recover(
     """Kill, check, re-ingest and compare, once per delay; returns kills per phase and leftovers per kind."""
     phases: Counter[str] = Counter()
     kinds: Counter[str] = Counter()
-    for index, delay in enumerate(_kill_delays(kills, *timing)):
+    for index, (anchor, delay) in enumerate(_kill_moments(kills, *timing)):
         root = tmp_path / f"wh{index}"
-        run = _killed_after(quick_campaign, root, delay)
+        run = _killed_after(quick_campaign, root, anchor, delay)
         phases["finished before the kill" if run.returncode == 0 else run.phase] += 1
         if root.exists():
             result = check(root)
@@ -159,7 +177,7 @@ def _crash_and_recover(
 def test_ingest_killed_at_random_moments_recovers_to_the_uninterrupted_tables(
     quick_campaign: Path, reference: dict[str, Any], tmp_path: Path, timing: tuple[float, float]
 ) -> None:
-    phases, kinds = _crash_and_recover(quick_campaign, reference, tmp_path, timing, kills=30)
+    phases, kinds = _crash_and_recover(quick_campaign, reference, tmp_path, timing, kills=28)
     inside = sum(n for phase, n in phases.items() if phase not in ("starting python", "started"))
     assert inside - phases["finished before the kill"] >= 20
     assert phases["writing"] >= 8
@@ -170,7 +188,7 @@ def test_ingest_killed_at_random_moments_recovers_to_the_uninterrupted_tables(
 def test_ingest_killed_fifty_times_recovers(
     quick_campaign: Path, reference: dict[str, Any], tmp_path: Path, timing: tuple[float, float]
 ) -> None:
-    phases, _ = _crash_and_recover(quick_campaign, reference, tmp_path, timing, kills=56)
+    phases, _ = _crash_and_recover(quick_campaign, reference, tmp_path, timing, kills=54)
     inside = sum(n for phase, n in phases.items() if phase not in ("starting python", "started"))
     assert inside - phases["finished before the kill"] >= 50
 
