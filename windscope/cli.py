@@ -241,18 +241,64 @@ def export(
 
 
 @app.command()
+def views(
+    warehouse: Annotated[str, typer.Option(help="warehouse path or URL")],
+    histogram: Annotated[Path | None, typer.Option(help="folder for the body-drag histograms (PNG + Parquet)")] = None,
+    truth: Annotated[
+        list[Path] | None, typer.Option(help="simulated campaign folder(s), for the columns against the truth")
+    ] = None,
+    rate_hz: Annotated[float, typer.Option(help="resampling rate (the anemometer's)")] = 4.0,
+    cells: Annotated[int, typer.Option(help="cells per axis of the body-drag reduction grid")] = 300,
+    rotations: Annotated[int, typer.Option(help="rotations per window, the original included")] = 10,
+    window: Annotated[int, typer.Option(help="samples per example window")] = 10,
+    seed: Annotated[int, typer.Option(help="seed of the reduction's random choices")] = 0,
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """Materialise the state, features and examples views (Delta tables) of every committed flight."""
+    from windscope.schemas.manifest import load_campaign
+    from windscope.store.views import materialise_views
+
+    truth_dirs = {load_campaign(folder).name: folder for folder in truth or []}
+    with console.status("views") as status:
+        summary = materialise_views(
+            warehouse,
+            rate_hz=rate_hz,
+            cells=cells,
+            rotations=rotations,
+            window=window,
+            seed=seed,
+            histogram_dir=histogram,
+            truth_dirs=truth_dirs,
+            progress=status.update,
+        )
+    result = summary.to_dict()
+    if as_json:
+        _print_json(result)
+        return
+    out.print(
+        f"views of {result['flights']} flights in {result['seconds']:.1f} s: "
+        + ", ".join(f"{k} {v:,}" for k, v in result["rows"].items())
+    )
+    out.print("examples per split: " + ", ".join(f"{k} {v:,}" for k, v in result["splits"].items()))
+    for warning in result["warnings"]:
+        out.print(f"[yellow]warning:[/yellow] {warning}", highlight=False)
+
+
+@app.command()
 def demo(
     out_dir: Annotated[Path, typer.Option("--out", help="folder for the campaign and its products")] = Path("demo-out"),
     quick: Annotated[bool, typer.Option(help="the three-flight quick campaign")] = False,
     seed: Annotated[int, typer.Option(help="simulation seed")] = 1,
     as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
 ) -> None:
-    """The main path on the embedded default: simulate a campaign, ingest and sync it, verify, export a dataset."""
+    """The main path on the embedded default: simulate, ingest and sync, feature views, verify, export a dataset."""
+    from windscope.schemas.manifest import load_campaign
     from windscope.sim.campaign import simulate_campaign
     from windscope.sim.config import load_config
     from windscope.store.check import check as run_check
     from windscope.store.export import export as run_export
     from windscope.store.ingest import ingest as run_ingest
+    from windscope.store.views import materialise_views
 
     campaign_dir = out_dir / "campaign"
     warehouse = str(out_dir / "warehouse")
@@ -265,6 +311,14 @@ def demo(
         started = time.perf_counter()
         summary = run_ingest([campaign_dir], warehouse, progress=status.update)
         timings["ingest_and_sync_s"] = time.perf_counter() - started
+        started = time.perf_counter()
+        views_summary = materialise_views(
+            warehouse,
+            histogram_dir=out_dir / "histograms",
+            truth_dirs={load_campaign(campaign_dir).name: campaign_dir},
+            progress=status.update,
+        )
+        timings["views_s"] = time.perf_counter() - started
         status.update("verifying")
         verdict = run_check(warehouse)
         status.update("exporting")
@@ -276,6 +330,7 @@ def demo(
         "flights_ingested": len(summary.flights_ingested),
         "flights_already_stored": len(summary.flights_skipped),
         "rows": summary.rows,
+        "views": views_summary.to_dict(),
         "check_ok": verdict.ok,
         "seconds": {k: round(v, 1) for k, v in timings.items()},
     }
