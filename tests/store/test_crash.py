@@ -188,7 +188,7 @@ def test_ingest_killed_at_random_moments_recovers_to_the_uninterrupted_tables(
 def test_ingest_killed_fifty_times_recovers(
     quick_campaign: Path, reference: dict[str, Any], tmp_path: Path, timing: tuple[float, float]
 ) -> None:
-    phases, _ = _crash_and_recover(quick_campaign, reference, tmp_path, timing, kills=54)
+    phases, _ = _crash_and_recover(quick_campaign, reference, tmp_path, timing, kills=64)
     inside = sum(n for phase, n in phases.items() if phase not in ("starting python", "started"))
     assert inside - phases["finished before the kill"] >= 50
 
