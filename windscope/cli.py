@@ -206,6 +206,10 @@ def check(
         _print_json(result.to_dict())
     elif result.ok:
         out.print(f"ok: {result.files} files verified")
+        if result.leftovers:
+            out.print(f"{len(result.leftovers)} leftovers of interrupted ingests (the next ingest removes them):")
+            for leftover in result.leftovers:
+                out.print(f"  {leftover}", highlight=False)
     else:
         for problem in result.problems:
             out.print(f"[red]problem:[/red] {problem}", highlight=False)

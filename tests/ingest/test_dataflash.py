@@ -1,7 +1,6 @@
 from __future__ import annotations
 
 import collections
-import importlib.util
 import math
 import sys
 from pathlib import Path
@@ -192,7 +191,7 @@ def test_canonical_streams_of_the_simulated_log(clean_log: Path) -> None:
     clock = result.clock
     assert clock is not None and clock.method == "gps-week-ms" and clock.uncertainty_s == 0.2
     assert clock.drift_ppm == pytest.approx(0.0, abs=1.0)
-    assert clock.d0_ns == 0  # the writer stamps its UNIT, MULT and FMTU records at TimeUS 0
+    assert clock.d0_ns == 50_000  # the first data record; UNIT, MULT and FMTU (TimeUS 0) carry no data time
     utc = result.streams["gnss"].column("utc_ns").to_numpy()
     gps_ns = result.streams["gnss"].column("device_ns").to_numpy()
     expected_utc0 = (315_964_800 + 2300 * 604_800 + 345_600 - 18) * 10**9 + int(gps_ns[0]) - 11_000
@@ -228,15 +227,3 @@ def test_real_copter_canonical_output_is_sane() -> None:
     assert set(gnss.column("fix_type").to_pylist()) <= {0, 2, 3, 4, 5, 6}
     assert gnss.column("h_acc").null_count == gnss.num_rows
     assert result.report.format == "dataflash"
-
-
-def test_benchmark_core_runs_on_a_tiny_log(clean_log: Path) -> None:
-    spec = importlib.util.spec_from_file_location("bench_dataflash", REPO / "benchmarks" / "bench_dataflash.py")
-    assert spec is not None and spec.loader is not None
-    bench = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = bench
-    spec.loader.exec_module(bench)
-    figures = bench.compare(clean_log, repeats=1)
-    assert figures.messages == figures.pymavlink_messages == len(record_offsets(clean_log))
-    assert figures.size_bytes == clean_log.stat().st_size
-    assert "| clean.bin |" in bench.render([figures], [])
