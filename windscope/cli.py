@@ -346,7 +346,7 @@ def demo(
             f"({result['flights_already_stored']} already stored) into {warehouse}; check "
             f"{'ok' if verdict.ok else 'FAILED'}; dataset in {exported.out}"
         )
-        out.print("next: windscope catalog --warehouse " + warehouse + " | windscope sync --warehouse " + warehouse)
+        out.print(f"next: windscope catalog --warehouse {warehouse}   (or: windscope sync --warehouse {warehouse})")
     if not verdict.ok:
         raise typer.Exit(1)
 
