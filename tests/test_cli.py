@@ -50,3 +50,23 @@ def test_quick_demo_runs_end_to_end(tmp_path: Path) -> None:
     assert result["rows"]["imu"] > 1000 and result["rows"]["wind_ref"] > 1000
     again = _run("demo", "--quick", "--out", str(tmp_path / "demo"), "--json")
     assert json.loads(again.stdout)["flights_already_stored"] == 3
+
+
+def test_every_command_prints_for_people_without_a_traceback(quick_campaign: Path, tmp_path: Path) -> None:
+    warehouse = str(tmp_path / "wh")
+    commands = [
+        ("ingest", str(quick_campaign), "--warehouse", warehouse),
+        ("ingest", str(quick_campaign), "--warehouse", warehouse),
+        ("catalog", "--warehouse", warehouse),
+        ("check", "--warehouse", warehouse),
+        ("sync", str(quick_campaign)),
+        ("sync", "--warehouse", warehouse),
+        ("views", "--warehouse", warehouse, "--truth", str(quick_campaign), "--histogram", str(tmp_path / "h")),
+        ("export", "--warehouse", warehouse, "--out", str(tmp_path / "ds"), "--format", "parquet,csv"),
+    ]
+    for command in commands:
+        done = _run(*command)
+        assert done.returncode == 0, f"{command}: {done.stderr}"
+        assert "Traceback" not in done.stdout + done.stderr and done.stdout.strip(), command
+    assert "skipped 3 already stored" in _run(*commands[1]).stdout
+    assert (tmp_path / "h" / "drag_body_histogram.png").is_file()

@@ -279,11 +279,15 @@ def views(
     if as_json:
         _print_json(result)
         return
-    out.print(
-        f"views of {result['flights']} flights in {result['seconds']:.1f} s: "
-        + ", ".join(f"{k} {v:,}" for k, v in result["rows"].items())
-    )
+    rows = ", ".join(f"{k} {v:,}" for k, v in result["rows"].items())
+    out.print(f"views of {len(result['flights'])} flights in {result['seconds']['total']:.1f} s: {rows}")
     out.print("examples per split: " + ", ".join(f"{k} {v:,}" for k, v in result["splits"].items()))
+    for name, rmse in result["drag_rmse"].items():
+        out.print(
+            f"{name} vs true drag, RMSE (N): " + ", ".join(f"{k} {v:.3f}" for k, v in rmse.items() if k != "samples")
+        )
+    for path in result["histograms"]:
+        out.print(f"histogram: {path}", highlight=False)
     for warning in result["warnings"]:
         out.print(f"[yellow]warning:[/yellow] {warning}", highlight=False)
 
