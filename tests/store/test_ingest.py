@@ -129,3 +129,13 @@ def test_resync_rewrites_utc_from_device_ns_and_then_settles(
     resync(str(root))
     assert _versions(root) == settled
     assert check(root).ok
+
+
+def test_attachment_names_are_made_safe() -> None:
+    from windscope.store.layout import attachment_name
+
+    assert attachment_name("raw/2021-09-12/f1/00000008.BIN") == "raw/2021-09-12/f1/00000008.BIN"
+    assert attachment_name("../../etc/passwd") == "etc/passwd"
+    assert attachment_name("/abs/./x\\y") == "abs/x/y"
+    assert attachment_name("bad\nname\x1b[31m.txt") == "bad_name__31m.txt"
+    assert attachment_name("..") == "unnamed"

@@ -33,7 +33,7 @@ from windscope.schemas.streams import SCHEMA_VERSION, STREAMS, reader_schema, st
 from windscope.store.archive import RawFile, read_attachments, write_archive
 from windscope.store.catalog import open_warehouse
 from windscope.store.check import leftover_archives, partial_files, uncommitted_flights
-from windscope.store.layout import CATALOG, CLOCKS, FILES, Warehouse
+from windscope.store.layout import CATALOG, CLOCKS, FILES, Warehouse, attachment_name
 from windscope.store.lock import DEFAULT_WAIT_S, writer_lock
 from windscope.store.tables import (
     BOOK_SCHEMAS,
@@ -136,7 +136,9 @@ def _plans_from_manifest(manifest: Path, campaign_name: str | None) -> list[_Fli
             campaign=name,
             flight=flight.id,
             files=dict(flight.files),
-            names={d: p.relative_to(campaign.root.resolve()).as_posix() for d, p in flight.files.items()},
+            names={
+                d: attachment_name(p.relative_to(campaign.root.resolve()).as_posix()) for d, p in flight.files.items()
+            },
             stations={d: stations[d] for d in flight.files if d in stations},
             overrides=flight.clock_overrides,
             vehicle=campaign.vehicle,
@@ -228,7 +230,9 @@ def _loose_plans(
                 device = f"{result.report.format.replace('-', '_')}_{suffix}"
                 suffix += 1
             devices[device], cached[device] = path, result
-            names[device] = path.relative_to(root).as_posix() if root and path.is_relative_to(root) else path.name
+            names[device] = attachment_name(
+                path.relative_to(root).as_posix() if root and path.is_relative_to(root) else path.name
+            )
         plans.append(
             _FlightPlan(
                 campaign=campaign,

@@ -18,17 +18,32 @@ Layout::
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass, field
 from urllib.parse import urlparse
 
 import pyarrow.fs as pafs
 
-__all__ = ["CATALOG", "CLOCKS", "FILES", "PARTITION_COLUMNS", "Warehouse"]
+__all__ = ["CATALOG", "CLOCKS", "FILES", "PARTITION_COLUMNS", "Warehouse", "attachment_name"]
 
 CATALOG = "catalog"
 CLOCKS = "clocks"
 FILES = "files"
 PARTITION_COLUMNS = ["campaign", "flight"]
+
+
+_UNSAFE_CHARACTERS = re.compile(r"[^A-Za-z0-9._+-]")
+
+
+def attachment_name(relative_path: str) -> str:
+    """A raw file's name in the archive and catalog: its path relative to the campaign, made safe.
+
+    Every segment keeps only ``A-Z a-z 0-9 . _ + -`` (anything else becomes ``_``) and empty, ``.`` and ``..``
+    segments are dropped, so a tool that extracts attachments by name cannot write outside its own folder and
+    control characters never reach a terminal. The bytes are untouched; the sha256 identifies the file.
+    """
+    segments = [_UNSAFE_CHARACTERS.sub("_", part) for part in relative_path.replace("\\", "/").split("/")]
+    return "/".join(part for part in segments if part not in ("", ".", "..")) or "unnamed"
 
 
 def _normalise(location: str) -> str:
