@@ -48,6 +48,9 @@ def test_quick_demo_runs_end_to_end(tmp_path: Path) -> None:
     result = json.loads(done.stdout)
     assert result["flights_ingested"] == 3 and result["check_ok"] is True
     assert result["rows"]["imu"] > 1000 and result["rows"]["wind_ref"] > 1000
+    # The floor: the reference station is not the wind at the drone, nor the other station's wind.
+    assert 0.05 < result["floor"]["truth"]["rmse"] < 1.5 and result["floor"]["truth"]["n"] > 300
+    assert 0.05 < result["floor"]["stations"]["rmse"] < 1.5
     again = _run("demo", "--quick", "--out", str(tmp_path / "demo"), "--json")
     assert json.loads(again.stdout)["flights_already_stored"] == 3
 

@@ -292,6 +292,23 @@ def views(
         out.print(f"[yellow]warning:[/yellow] {warning}", highlight=False)
 
 
+def _campaign_floor(warehouse: str, campaign: Any, references: dict[str, str]) -> dict[str, Any]:
+    """The experimental floor of a campaign from its views: airborne rows, reference station vs truth and vs the
+    other station."""
+    import polars as pl
+
+    from windscope.models.metrics import experimental_floor
+    from windscope.store.layout import Warehouse
+
+    wh = Warehouse.at(warehouse)
+    state = pl.scan_delta(wh.table_uri("state"))
+    airborne = pl.scan_delta(wh.table_uri("features")).select("campaign", "flight", "utc_ns", "airborne")
+    flying = state.join(airborne, on=["campaign", "flight", "utc_ns"]).filter(pl.col("airborne")).collect()
+    reference = references.get(campaign.name, campaign.stations[0].id)
+    others = [s.id for s in campaign.stations if s.id != reference]
+    return experimental_floor(flying, reference, others[0] if others else None)
+
+
 @app.command()
 def demo(
     out_dir: Annotated[Path, typer.Option("--out", help="folder for the campaign and its products")] = Path("demo-out"),
@@ -327,6 +344,7 @@ def demo(
             progress=status.update,
         )
         timings["views_s"] = time.perf_counter() - started
+        floor = _campaign_floor(warehouse, load_campaign(campaign_dir), views_summary.to_dict()["reference"])
         status.update("verifying")
         verdict = run_check(warehouse)
         status.update("exporting")
@@ -339,6 +357,7 @@ def demo(
         "flights_already_stored": len(summary.flights_skipped),
         "rows": summary.rows,
         "views": views_summary.to_dict(),
+        "floor": floor,
         "check_ok": verdict.ok,
         "seconds": {k: round(v, 1) for k, v in timings.items()},
     }
@@ -350,6 +369,12 @@ def demo(
             f"({result['flights_already_stored']} already stored) into {warehouse}; check "
             f"{'ok' if verdict.ok else 'FAILED'}; dataset in {exported.out}"
         )
+        for against, errors in floor.items():
+            if errors.get("rmse") is not None:
+                out.print(
+                    f"floor ({against}): RMSE {errors['rmse']:.2f} m/s "
+                    f"(E {errors['rmse_e']:.2f}, N {errors['rmse_n']:.2f}) over {errors['n']:,} samples"
+                )
         out.print(f"next: windscope catalog --warehouse {warehouse}   (or: windscope sync --warehouse {warehouse})")
     if not verdict.ok:
         raise typer.Exit(1)
