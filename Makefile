@@ -23,8 +23,12 @@ lint: $(STAMP)
 	$(BIN)/ruff check windscope tests benchmarks
 	$(BIN)/mypy
 
+# CI (CI=true) also runs the slow suites (1,200 fuzz cases per format, the 64-kill crash test, about 5 more
+# minutes on 2 cores); locally they stay behind `pytest -m slow`.
+PYTEST_MARKERS := $(if $(CI),-m "slow or not slow",)
+
 test: lint
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q $(PYTEST_MARKERS)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py $(BENCH_ARGS)
