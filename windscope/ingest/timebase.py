@@ -8,17 +8,22 @@ start time. Where physics links two devices the model is then refined by signal 
   receiver's latency, so GPS week/ms alone misplaces its boot clock by tens to a couple of hundred ms. IMU
   specific force rotated to ENU by the logged attitude, minus gravity, and integrated over the intervals
   between GNSS epochs must equal the change of the rover's velocity over those intervals. The offset that
-  minimises the squared mismatch (an accelerometer bias is fitted alongside) is found on a 5 ms grid and
-  refined to sub-sample resolution by a parabola through the minimum.
-- **RPM logger vs flight controller**: rotor thrust ``k sum(omega^2)`` over each counting window must follow
-  the vertical specific force measured by the IMU over the same window (up to a gain and the mean vertical
-  drag, both fitted). A coarse scan over +-10 s finds the RTC's error; fine scans in segments of the flight
-  give offsets whose trend is the logger's drift.
+  minimises the squared mismatch (an accelerometer bias is fitted alongside, each axis weighted by its own
+  noise) is found on a 5 ms grid, then a 0.25 ms one, to sub-sample resolution.
+- **RPM logger vs flight controller**: the rotors' thrusts over each counting window must explain what the
+  IMU measured over the same window: the vertical specific force (their sum) and the roll, pitch and yaw
+  accelerations (their differences), up to fitted gains. A coarse scan over +-10 s finds the RTC's error, a
+  fine one the offset. The drift comes from the rotor commands the flight controller logs (RCOU): rich in fast
+  detail, and their constant lead over the measured speeds (the motors' response) does not bias a slope.
+- **Drift per device**: a crystal's error belongs to the device, and one flight of 4 Hz rotor data constrains
+  it poorly, so :func:`pool_drifts` combines a device's drift over the campaign's flights and moves each
+  flight's offset so that its best-known moment keeps its UTC.
 
-Manual overrides from ``campaign.toml`` replace any estimate. The uncertainty of a matched offset comes
-from the curvature of the cost at its minimum; ``confidence`` maps it to [0, 1]. A flight that gives too
-little signal is reported in ``warnings`` and keeps the best model it has. Raw stamps are never changed:
-the models only say how to map them to UTC.
+Manual overrides from ``campaign.toml`` replace any estimate. Offsets are found by grid searches refined with a
+quadratic vertex; their uncertainty comes from leaving out contiguous blocks of samples in turn (a block
+jackknife: neighbouring residuals are correlated, so the cost's curvature would be optimistic), and
+``confidence`` maps it to [0, 1]. A flight that gives too little signal is reported in ``warnings`` and keeps the
+best model it has. Raw stamps are never changed: the models only say how to map them to UTC.
 """
 
 from __future__ import annotations
