@@ -72,14 +72,22 @@ def _table_at(wh: Warehouse, name: str, as_of_ms: int | None) -> DeltaTable | No
     return None
 
 
+_KEY_SEPARATOR = "\x1f"  # cannot occur in campaign or flight ids
+
+
+def _flight_keys(table: pa.Table) -> pa.ChunkedArray:
+    return pc.binary_join_element_wise(table["campaign"], table["flight"], _KEY_SEPARATOR)
+
+
+def _of_flights(table: pa.Table, flights: set[tuple[str, str]]) -> pa.Table:
+    """The rows of the chosen (campaign, flight) pairs, as one column operation."""
+    wanted = pa.array(sorted(f"{c}{_KEY_SEPARATOR}{f}" for c, f in flights), type=pa.string())
+    return table.filter(pc.is_in(_flight_keys(table), value_set=wanted))
+
+
 def _rows(dt: DeltaTable, name: str, flights: set[tuple[str, str]]) -> pa.Table:
     schema = table_schema(name)
-    table = dt.to_pyarrow_dataset().to_table().select(schema.names).cast(schema)
-    if table.num_rows:
-        keep = [
-            (c, f) in flights for c, f in zip(table["campaign"].to_pylist(), table["flight"].to_pylist(), strict=True)
-        ]
-        table = table.filter(pa.array(keep))
+    table = _of_flights(dt.to_pyarrow_dataset().to_table().select(schema.names).cast(schema), flights)
     return table.sort_by([(key, "ascending") for key in _SORT if key in schema.names])
 
 
@@ -115,10 +123,7 @@ def _view_rows(dt: DeltaTable, view: str, flights: set[tuple[str, str]]) -> pa.T
     table = dt.to_pyarrow_dataset().to_table()
     stations = [name.removeprefix("wind_e_") for name in table.schema.names if name.startswith("wind_e_")]
     schema = {"state": state_schema(stations), "features": features_schema(), "examples": examples_schema()}[view]
-    table = table.select(schema.names).cast(schema)
-    if table.num_rows:
-        pairs = zip(table["campaign"].to_pylist(), table["flight"].to_pylist(), strict=True)
-        table = table.filter(pa.array([pair in flights for pair in pairs]))
+    table = _of_flights(table.select(schema.names).cast(schema), flights)
     keys = (
         ["campaign", "flight", "start_utc_ns", "rotation"] if view == "examples" else ["campaign", "flight", "utc_ns"]
     )
@@ -280,8 +285,9 @@ def export(
         if view == "examples":
             for split in SPLITS:
                 rows = table.filter(pc.equal(table["split"], split))
-                pairs = zip(rows["campaign"].to_pylist(), rows["flight"].to_pylist(), strict=True)
-                splits[split] = {"examples": rows.num_rows, "flights": sorted({f"{c}/{f}" for c, f in pairs})}
+                names = pc.unique(_flight_keys(rows)).to_pylist()
+                flights_of_split = sorted(str(k).replace(_KEY_SEPARATOR, "/") for k in names)
+                splits[split] = {"examples": rows.num_rows, "flights": flights_of_split}
     if splits:
         atomic_write_text(out / "splits.json", json.dumps(splits, indent=2, sort_keys=True) + "\n")
     clocks_dt = _table_at(wh, CLOCKS, as_of_ms)
