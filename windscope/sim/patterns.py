@@ -156,22 +156,22 @@ def _hover(plan: PatternPlan, seconds: float, dt: float, rng: np.random.Generato
 
 
 def _altitude_steps(n: int, dt: float, rng: np.random.Generator, altitude: float) -> Array:
-    """Climbs and descents of half a metre to a metre every 30-60 s, as pilots reposition (and as clocks need)."""
-    target = np.full(n, 0.0)
+    """Climbs and descents of half a metre to a metre every 30-60 s, as pilots reposition (and as clocks need).
+
+    Each change of level is flown at the climb rate; changes are 30 s apart and last at most a second or so,
+    so every ramp ends before the next begins.
+    """
+    out = np.zeros(n)
+    t = np.arange(n) * dt
     level = 0.0
     k = int(rng.uniform(10.0, 30.0) / dt)
     while k < n:
         step = rng.uniform(0.5, 1.0) * (1.0 if level <= 0.0 else -1.0)
-        level = float(np.clip(level + step, 2.0 - altitude, 5.0 - altitude))
-        target[k:] = level
+        new_level = float(np.clip(level + step, 2.0 - altitude, 5.0 - altitude))
+        ramp = np.clip((t[k:] - t[k] + dt) * CLIMB_RATE, 0.0, abs(new_level - level))
+        out[k:] = level + np.sign(new_level - level) * ramp
+        level = new_level
         k += int(rng.uniform(30.0, 60.0) / dt)
-    # Move between levels at the climb rate rather than jumping.
-    out = np.empty(n)
-    current = 0.0
-    max_step = CLIMB_RATE * dt
-    for i in range(n):
-        current += float(np.clip(target[i] - current, -max_step, max_step))
-        out[i] = current
     return out
 
 
