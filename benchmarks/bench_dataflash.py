@@ -25,7 +25,7 @@ from pymavlink import mavutil
 from windscope.ingest.dataflash import read_messages_with_report
 from windscope.sim.dataflash_writer import DataFlashWriter
 
-REAL_COPTER_LOG = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "arducopter-3.3-log171.bin"
+REAL_COPTER_LOG = Path(__file__).resolve().parents[1] / "tests" / "data" / "real" / "arducopter-3.3-log171.bin"
 SPEEDUP_TARGET = 50.0
 MEMORY_TARGET = 3.0
 BIG_LOG_MB = 110

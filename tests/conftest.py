@@ -1,4 +1,4 @@
-"""Shared fixtures: the real logs of ../shared/data/real and one quick simulated campaign per session."""
+"""Shared fixtures: the real logs of tests/data/real and one quick simulated campaign per session."""
 
 from __future__ import annotations
 
@@ -9,13 +9,13 @@ import pytest
 from windscope.sim.campaign import simulate_campaign
 from windscope.sim.config import quick_config
 
-REAL_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
+REAL_DATA = Path(__file__).resolve().parent / "data" / "real"
 
 
 @pytest.fixture(scope="session")
 def real_data() -> Path:
     if not REAL_DATA.is_dir():
-        pytest.fail(f"real logs not found at {REAL_DATA}: the repository expects ../shared/data/real beside it")
+        pytest.fail(f"real logs not found at {REAL_DATA}: they are part of the repository (tests/data/real)")
     return REAL_DATA
 
 

@@ -16,7 +16,7 @@ from windscope.ingest.dataflash import read, read_messages, read_messages_with_r
 from windscope.schemas.streams import reader_schema
 from windscope.sim.dataflash_writer import DataFlashWriter
 
-REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "real"
+REAL = Path(__file__).resolve().parents[1] / "data" / "real"
 COPTER = REAL / "arducopter-3.3-log171.bin"
 PLANE = REAL / "arduplane-truncated-64k.BIN"
 REPO = Path(__file__).resolve().parents[2]

@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from windscope.errors import UnknownFormatError
 from windscope.ingest.detect import detect, read_any
 
-REAL = Path("/work/shared/data/real")
+REAL = Path(__file__).resolve().parents[1] / "data" / "real"
 
 
 @pytest.mark.parametrize(

@@ -12,7 +12,7 @@ from windscope.ingest import ubx
 from windscope.schemas.streams import reader_schema
 from windscope.sim.ubx_writer import write_nav_pvt
 
-REAL = Path("/work/shared/data/real/ublox-mixed.ubx")
+REAL = Path(__file__).resolve().parents[1] / "data" / "real" / "ublox-mixed.ubx"
 N = 30
 FRAME = 100
 T0 = 1_626_890_531_250_000_000

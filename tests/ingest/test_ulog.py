@@ -15,7 +15,7 @@ from windscope.ingest import ulog
 from windscope.ingest.report import ReadResult
 from windscope.schemas.streams import reader_schema
 
-REAL = Path("/work/shared/data/real/px4-sample.ulg")
+REAL = Path(__file__).resolve().parents[1] / "data" / "real" / "px4-sample.ulg"
 
 _STRUCT_CODES = {"uint64_t": "Q", "int32_t": "i", "float": "f", "uint8_t": "B", "double": "d"}
 

@@ -15,7 +15,7 @@ from windscope.errors import ManifestError
 from windscope.ingest import dataflash, gill, mapped, ubx
 from windscope.sim.dataflash_writer import DataFlashWriter
 
-PLANE = Path("/work/shared/data/real/arduplane-truncated-64k.BIN")
+PLANE = Path(__file__).resolve().parents[1] / "data" / "real" / "arduplane-truncated-64k.BIN"
 
 
 def test_gill_faults_match_the_simulator_truth(quick_campaign: Path) -> None:
