@@ -10,7 +10,7 @@ from windscope.schemas.streams import STREAMS
 from windscope.store.layout import CATALOG, CLOCKS, FILES, Warehouse
 from windscope.store.tables import open_table, read_table
 
-__all__ = ["catalog", "open_warehouse", "table_versions"]
+__all__ = ["catalog", "committed_flights", "open_warehouse", "table_versions"]
 
 _NS = 1e9
 
@@ -28,6 +28,14 @@ def open_warehouse(warehouse: str | Warehouse, storage_options: dict[str, str] |
             f"`windscope ingest CAMPAIGN_DIR --warehouse {wh.uri}`"
         )
     return wh
+
+
+def committed_flights(warehouse: Warehouse) -> set[tuple[str, str]]:
+    """The (campaign, flight) pairs whose catalog rows exist: the flights that are part of the warehouse."""
+    dt = open_table(warehouse, CATALOG)
+    if dt is None:
+        return set()
+    return {(p["campaign"], p["flight"]) for p in dt.partitions()}
 
 
 def table_versions(wh: Warehouse, names: list[str]) -> dict[str, int]:
