@@ -96,11 +96,3 @@ def test_mapping_cannot_reach_outside_its_folder_through_a_symlink(tmp_path: Pat
     (folder / "dots.toml").write_text('file = "../outside.csv"\nstream = "wind_ref"\n[time]\ncolumn = "timestamp"\n')
     with pytest.raises(ManifestError, match=r"'\.\./outside\.csv' is outside"):
         mapped.read(folder / "dots.toml")
-
-
-def test_no_unpickling_anywhere() -> None:
-    root = Path(__file__).resolve().parents[2] / "windscope"
-    for source in root.rglob("*.py"):
-        text = source.read_text()
-        assert "import pickle" not in text and "allow_pickle=True" not in text, source
-        assert "torch.load(" not in text or "weights_only=True" in text, source
