@@ -101,11 +101,11 @@ def test_a_device_without_time_needs_an_override(quick_campaign: Path, tmp_path:
 def test_pooling_shares_a_device_drift_and_keeps_the_pivot_time() -> None:
     def estimate(drift: float, sigma: float, pivot_s: float) -> ClockEstimate:
         model = ClockModel(
-            1_000_000_000_000,
-            drift,
-            0,
-            0.002,
-            "thrust-vs-specific-force",
+            offset_ns=1_000_000_000_000,
+            drift_ppm=drift,
+            d0_ns=0,
+            uncertainty_s=0.002,
+            method="thrust-vs-specific-force",
             drift_uncertainty_ppm=sigma,
             pivot_ns=int(pivot_s * 1e9),
         )

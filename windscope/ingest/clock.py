@@ -14,10 +14,14 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["ClockModel"]
+__all__ = ["VERDICTS", "ClockModel"]
 
 
-@dataclass(frozen=True)
+#: The verdicts a clock estimate can carry (``ClockModel.verdict``), in the order of trust.
+VERDICTS = ("ok", "prior", "weak", "ambiguous", "rejected-drift", "none")
+
+
+@dataclass(frozen=True, kw_only=True)
 class ClockModel:
     """``utc_ns = device_ns + offset_ns + drift_ppm * 1e-6 * (device_ns - d0_ns)``.
 
@@ -27,6 +31,19 @@ class ClockModel:
     sharply the data constrained it (1 for a device with its own absolute time). Where the drift was
     estimated, ``drift_uncertainty_ppm`` is its one-sigma error and ``pivot_ns`` the device time at which the
     offset is best known (mid-flight), so a better drift can later be applied without moving that point.
+
+    ``verdict`` says how far the model can be trusted (one of :data:`VERDICTS`):
+
+    - ``"ok"``: the device's own absolute time, or a physics match whose cost curve had one sharp minimum
+      inside the prior; the uncertainty is honest;
+    - ``"prior"``: no usable physics match; the device's own clock (RTC start, logger stamps) is kept with
+      its own uncertainty;
+    - ``"weak"``: the physics match was too flat to sharpen the prior; the prior was kept and a warning given;
+    - ``"ambiguous"``: the cost curve had rival minima of similar depth inside the prior; the prior was kept
+      and a warning given;
+    - ``"rejected-drift"``: the offset is fine but the measured drift was outside the physical bound of a
+      crystal (±200 ppm); the pooled or prior drift was kept and a warning given;
+    - ``"none"``: no absolute time at all (``utc_ns = device_ns``).
     """
 
     offset_ns: int
@@ -38,6 +55,7 @@ class ClockModel:
     note: str = ""
     drift_uncertainty_ppm: float = 0.0
     pivot_ns: int | None = None
+    verdict: str = "ok"
 
     @property
     def offset_s(self) -> float:

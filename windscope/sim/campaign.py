@@ -308,7 +308,9 @@ def simulate_campaign(root: str | Path, config: SimConfig, progress: Progress | 
         # Pixhawk: boot clock, first record a few seconds after boot, drifting crystal.
         d0_px = int(rng.uniform(2.5, 4.5) * 1e6) * 1000
         px_drift = base_drift["pixhawk"] + float(rng.normal(0.0, clk.drift_per_flight_ppm))
-        px_clock = ClockModel(start_ns - d0_px, px_drift, d0_px, 0.0, "truth")
+        px_clock = ClockModel(
+            offset_ns=start_ns - d0_px, drift_ppm=px_drift, d0_ns=d0_px, uncertainty_s=0.0, method="truth"
+        )
         latency = float(rng.uniform(*clk.gps_latency_s))
         solution = gnss_solution(rng, track, site, config.rates.gps, config.noise)
         px_logs = pixhawk_logs(
@@ -341,7 +343,7 @@ def simulate_campaign(root: str | Path, config: SimConfig, progress: Progress | 
         power_on = start_ns + int(rng.uniform(0.5, 3.0) * 1e9)
         d0_rpm = config.rates.rpm_window_ms * 1_000_000
         rpm_drift = base_drift["rpm"] + float(rng.normal(0.0, clk.drift_per_flight_ppm))
-        rpm_clock = ClockModel(power_on, rpm_drift, d0_rpm, 0.0, "truth")
+        rpm_clock = ClockModel(offset_ns=power_on, drift_ppm=rpm_drift, d0_ns=d0_rpm, uncertainty_s=0.0, method="truth")
         stamps, counts = rpm_counts(rng, track, rpm_clock, config.rates, end_ns)
         rtc_start = int(np.floor((power_on + rng.uniform(-1, 1) * clk.rpm_rtc_error_s * 1e9) / 1e9))
         rpm_path = folder / f"RPM{index + 1:05d}.CSV"

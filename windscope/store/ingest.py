@@ -28,10 +28,11 @@ from windscope.ingest.detect import read_any
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.timebase import ClockEstimate, DeviceData, pool_drifts, sync_flight
 from windscope.physics import geodetic_to_enu
+from windscope.schemas.campaign import LOOSE_SOURCE, CampaignFacts, FlightFacts
 from windscope.schemas.manifest import MANIFEST_NAME, ClockOverride, Vehicle, load_campaign
 from windscope.schemas.streams import SCHEMA_VERSION, STREAMS, reader_schema, stored_schema
 from windscope.store.archive import RawFile, read_attachments, write_archive
-from windscope.store.catalog import open_warehouse
+from windscope.store.catalog import campaign_facts, open_warehouse
 from windscope.store.check import leftover_archives, partial_files, uncommitted_flights
 from windscope.store.layout import CATALOG, CLOCKS, FILES, Warehouse, attachment_name
 from windscope.store.lock import DEFAULT_WAIT_S, writer_lock
@@ -75,7 +76,7 @@ class IngestSummary:
 
 @dataclass
 class _FlightPlan:
-    """Everything needed to ingest one flight; ``facts`` is the campaign-level JSON kept in the warehouse."""
+    """Everything needed to ingest one flight; ``facts`` are the campaign's facts kept in the warehouse."""
 
     campaign: str
     flight: str
@@ -85,7 +86,7 @@ class _FlightPlan:
     overrides: Mapping[str, ClockOverride]
     vehicle: Vehicle
     origin: tuple[float, float, float] | None
-    facts: dict[str, Any]
+    facts: CampaignFacts
     pattern: str = ""
     notes: str = ""
     cached: dict[str, ReadResult] = field(default_factory=dict)
@@ -104,31 +105,10 @@ def _sha256(path: Path) -> tuple[str, bytes]:
     return hashlib.sha256(data).hexdigest(), data
 
 
-def _campaign_facts(campaign: Any) -> dict[str, Any]:
-    return {
-        "name": campaign.name,
-        "licence": campaign.licence,
-        "description": campaign.description,
-        "site": asdict(campaign.site),
-        "vehicle": asdict(campaign.vehicle),
-        "stations": [asdict(s) for s in campaign.stations],
-        "flights": {
-            f.id: {
-                "pattern": f.pattern,
-                "notes": f.notes,
-                "clock_overrides": {d: asdict(o) for d, o in f.clock_overrides.items()},
-            }
-            for f in campaign.flights
-        },
-        "test_flights": list(campaign.test_flights),
-        "source": MANIFEST_NAME,
-    }
-
-
 def _plans_from_manifest(manifest: Path, campaign_name: str | None) -> list[_FlightPlan]:
     campaign = load_campaign(manifest)
     name = campaign_name or campaign.name
-    facts = _campaign_facts(campaign) | {"name": name}
+    facts = CampaignFacts.from_campaign(campaign, name)
     site = campaign.site
     stations = {s.id: s.north_offset_deg for s in campaign.stations}
     return [
@@ -200,17 +180,17 @@ def _loose_plans(
                 f"{entry[0].name} has no absolute time of its own: it is a flight by itself with utc_ns = device_ns; "
                 "put it in a campaign.toml with a clock override to align it"
             )
-    facts: dict[str, Any] = {
-        "name": campaign,
-        "licence": "unspecified",
-        "description": f"loose files, no {MANIFEST_NAME}",
-        "site": None,
-        "vehicle": asdict(vehicle),
-        "stations": [],
-        "flights": {},
-        "test_flights": [],
-        "source": "grouped by time overlap",
-    }
+    facts = CampaignFacts(
+        name=campaign,
+        licence="unspecified",
+        description=f"loose files, no {MANIFEST_NAME}",
+        site=None,
+        vehicle=vehicle,
+        stations=(),
+        flights={},
+        test_flights=(),
+        source=LOOSE_SOURCE,
+    )
     plans = []
     used_ids: set[str] = set()
     for group in groups:
@@ -370,13 +350,14 @@ def _commit_flight(warehouse: Warehouse, data: _FlightData, warnings: list[str])
             )
     pose_device = max(positions, key=lambda d: positions[d].num_rows, default=None)
     attitude_device = next((d for d in sorted(on_utc) if on_utc[d].get("attitude") is not None), None)
+    campaign_document = plan.facts.to_dict()
     facts = {
         "campaign": c,
         "flight": f,
         "pattern": plan.pattern,
         "notes": plan.notes,
-        "vehicle": json.dumps(plan.facts.get("vehicle"), sort_keys=True),
-        "stations": json.dumps(plan.facts.get("stations"), sort_keys=True),
+        "vehicle": json.dumps(campaign_document["vehicle"], sort_keys=True),
+        "stations": json.dumps(campaign_document["stations"], sort_keys=True),
         "site_origin": json.dumps(origin),
         "windscope_version": __version__,
     }
@@ -392,7 +373,7 @@ def _commit_flight(warehouse: Warehouse, data: _FlightData, warnings: list[str])
         stations=frozenset(plan.stations),
     )
     files_rows.append({"campaign": c, "flight": f, "table": "archive", "path": key, "size_bytes": size, "sha256": sha})
-    _write_json(warehouse, warehouse.campaign_key(c), plan.facts)
+    _write_json(warehouse, warehouse.campaign_key(c), campaign_document)
     write_partition(warehouse, FILES, pa.Table.from_pylist(files_rows, schema=BOOK_SCHEMAS[FILES]), c, f)
     catalog_rows = []
     for device in sorted(data.raw):
@@ -434,7 +415,16 @@ def _sync(
     for device in data:
         if device not in estimates:
             first = min((int(t["device_ns"][0].as_py()) for t in devices[device].values() if t.num_rows), default=0)
-            identity = ClockModel(0, 0.0, first, float("inf"), "none", 0.0, "no absolute time: utc_ns = device_ns")
+            identity = ClockModel(
+                offset_ns=0,
+                drift_ppm=0.0,
+                d0_ns=first,
+                uncertainty_s=float("inf"),
+                method="none",
+                confidence=0.0,
+                note="no absolute time: utc_ns = device_ns",
+                verdict="none",
+            )
             estimates[device] = ClockEstimate(device, identity, None, ("no clock: a clock override is needed",))
     return estimates
 
@@ -621,13 +611,9 @@ def _stored_flight(
     wh: Warehouse, campaign: str, flight: str, catalog_rows: list[dict[str, Any]], clock_rows: dict[str, dict[str, Any]]
 ) -> _FlightData:
     """A committed flight rebuilt from the warehouse: reader tables, reports, raw bytes from the archive."""
-    with wh.fs.open_input_stream(wh.path(wh.campaign_key(campaign))) as handle:
-        facts = json.loads(handle.read().decode("utf-8"))
-    vehicle_facts = dict(facts["vehicle"])
-    vehicle = Vehicle(**(vehicle_facts | {"spin": tuple(vehicle_facts["spin"])}))
-    flight_facts = (facts.get("flights") or {}).get(flight, {})
-    overrides = {d: ClockOverride(**o) for d, o in flight_facts.get("clock_overrides", {}).items()}
-    station_offsets = {s["id"]: s["north_offset_deg"] for s in facts.get("stations") or []}
+    facts = campaign_facts(wh, campaign)
+    flight_facts = facts.flights.get(flight, FlightFacts(pattern="", notes=""))
+    station_offsets = {s.id: s.north_offset_deg for s in facts.stations}
     devices: dict[str, dict[str, pa.Table]] = {row["device"]: {} for row in catalog_rows}
     for stream in _DATA_STREAMS:
         table = read_table(wh, stream, flights=[(campaign, flight)])
@@ -647,25 +633,25 @@ def _stored_flight(
         report = json.loads(row["report"])
         report["corrupt_ranges"] = [tuple(r) for r in report["corrupt_ranges"]]
         reports[row["device"]] = IngestReport(**report)
-    site = facts.get("site")
+    site = facts.site
     plan = _FlightPlan(
         campaign=campaign,
         flight=flight,
         files={},
         names={row["device"]: row["path"] for row in catalog_rows},
         stations={d: station_offsets.get(d, 0.0) for d, r in raw.items() if r.format == "gill"},
-        overrides=overrides,
-        vehicle=vehicle,
-        origin=None if site is None else (site["lat"], site["lon"], site["alt"]),
+        overrides=flight_facts.clock_overrides,
+        vehicle=facts.vehicle,
+        origin=None if site is None else (site.lat, site.lon, site.alt),
         facts=facts,
-        pattern=flight_facts.get("pattern", ""),
-        notes=flight_facts.get("notes", ""),
+        pattern=flight_facts.pattern,
+        notes=flight_facts.notes,
     )
     initial = {
         d: None if clock_rows.get(d, {}).get("initial") is None else ClockModel(**json.loads(clock_rows[d]["initial"]))
         for d in devices
     }
-    loose = facts.get("source") != MANIFEST_NAME
+    loose = not facts.from_manifest
     estimates = _sync(plan, devices, initial, loose)
     return _FlightData(plan, devices, reports, estimates, raw)
 
