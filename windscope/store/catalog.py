@@ -6,11 +6,12 @@ import json
 from typing import Any
 
 from windscope.errors import WarehouseError
+from windscope.schemas.campaign import CampaignFacts
 from windscope.schemas.streams import STREAMS
 from windscope.store.layout import CATALOG, CLOCKS, FILES, Warehouse
 from windscope.store.tables import open_table, read_table
 
-__all__ = ["catalog", "committed_flights", "open_warehouse", "table_versions"]
+__all__ = ["campaign_facts", "campaigns_facts", "catalog", "committed_flights", "open_warehouse", "table_versions"]
 
 _NS = 1e9
 
@@ -28,6 +29,44 @@ def open_warehouse(warehouse: str | Warehouse, storage_options: dict[str, str] |
             f"`windscope ingest CAMPAIGN_DIR --warehouse {wh.uri}`"
         )
     return wh
+
+
+def campaign_facts(
+    warehouse: str | Warehouse, campaign: str, storage_options: dict[str, str] | None = None
+) -> CampaignFacts:
+    """The facts ingest kept of one campaign (``WH/campaigns/<campaign>.json``), typed and checked.
+
+    Raises:
+        WarehouseError: no warehouse there, no facts for that campaign, or a damaged facts file (the message names
+            the file and the key).
+    """
+    wh = warehouse if isinstance(warehouse, Warehouse) else open_warehouse(warehouse, storage_options)
+    where = wh.path(wh.campaign_key(campaign))
+    try:
+        with wh.fs.open_input_stream(where) as source:
+            text = source.read().decode("utf-8")
+    except FileNotFoundError:
+        raise WarehouseError(
+            f"{where}: no campaign facts for campaign {campaign!r}; re-ingest the campaign to write them"
+        ) from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise WarehouseError(f"{where}: campaign facts cannot be read ({err}); re-ingest the campaign") from None
+    try:
+        document = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise WarehouseError(f"{where}: campaign facts are not JSON ({err}); re-ingest the campaign") from None
+    return CampaignFacts.from_dict(document, where)
+
+
+def campaigns_facts(
+    warehouse: str | Warehouse, storage_options: dict[str, str] | None = None
+) -> dict[str, CampaignFacts]:
+    """The facts of every campaign that has a flight in the catalog, by campaign name (sorted)."""
+    wh = open_warehouse(warehouse, storage_options)
+    dt = open_table(wh, CATALOG)
+    assert dt is not None  # open_warehouse checked
+    names = sorted({p["campaign"] for p in dt.partitions()})
+    return {name: campaign_facts(wh, name) for name in names}
 
 
 def committed_flights(warehouse: Warehouse) -> set[tuple[str, str]]:

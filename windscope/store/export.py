@@ -34,9 +34,10 @@ from deltalake import DeltaTable
 from windscope import __version__
 from windscope.atomic import atomic_write_text
 from windscope.errors import WarehouseError
+from windscope.schemas.campaign import CampaignFacts
 from windscope.schemas.streams import SCHEMA_VERSION, STREAMS
 from windscope.schemas.views import SPLITS, VIEWS, examples_schema, features_schema, state_schema
-from windscope.store.catalog import open_warehouse
+from windscope.store.catalog import campaign_facts, open_warehouse
 from windscope.store.layout import CATALOG, CLOCKS, Warehouse
 from windscope.store.tables import open_table, table_schema
 
@@ -131,23 +132,23 @@ def _view_rows(dt: DeltaTable, view: str, flights: set[tuple[str, str]]) -> pa.T
 
 
 def _datacard(
-    facts: dict[str, dict[str, Any]], clocks: pa.Table, flights: list[tuple[str, str]], rows: dict[str, int]
+    facts: Mapping[str, CampaignFacts], clocks: pa.Table, flights: list[tuple[str, str]], rows: dict[str, int]
 ) -> str:
     lines = ["# Dataset card", ""]
     for name, fact in sorted(facts.items()):
-        lines += [f"## Campaign {name}", "", fact.get("description") or "", "", f"- Licence: {fact.get('licence')}"]
-        if fact.get("site"):
-            site = fact["site"]
-            lines.append(f"- Site origin (local ENU frame): lat {site['lat']}, lon {site['lon']}, alt {site['alt']} m")
-        vehicle = fact.get("vehicle") or {}
+        lines += [f"## Campaign {name}", "", fact.description, "", f"- Licence: {fact.licence}"]
+        if fact.site is not None:
+            site = fact.site
+            lines.append(f"- Site origin (local ENU frame): lat {site.lat}, lon {site.lon}, alt {site.alt} m")
+        vehicle = fact.vehicle
         lines.append(
-            f"- Vehicle: {vehicle.get('name')}, {vehicle.get('mass_kg')} kg, "
-            f"{vehicle.get('rotor_count')} rotors, thrust constant {vehicle.get('thrust_constant')}"
+            f"- Vehicle: {vehicle.name}, {vehicle.mass_kg} kg, "
+            f"{vehicle.rotor_count} rotors, thrust constant {vehicle.thrust_constant}"
         )
-        for station in fact.get("stations") or []:
+        for station in fact.stations:
             lines.append(
-                f"- Station {station['id']}: {station['model']} at ENU {station['position']} m, "
-                f"north offset {station['north_offset_deg']} deg"
+                f"- Station {station.id}: {station.model} at ENU {list(station.position)} m, "
+                f"north offset {station.north_offset_deg} deg"
             )
         lines.append("")
     lines += ["## Flights", ""]
@@ -300,10 +301,7 @@ def export(
             target.parent.mkdir(parents=True, exist_ok=True)
             with wh.fs.open_input_stream(wh.path(wh.archive_key(campaign, flight))) as source:
                 target.write_bytes(source.read())
-    facts = {}
-    for campaign in sorted({c for c, _ in chosen}):
-        with wh.fs.open_input_stream(wh.path(wh.campaign_key(campaign))) as source:
-            facts[campaign] = json.loads(source.read().decode("utf-8"))
+    facts = {campaign: campaign_facts(wh, campaign) for campaign in sorted({c for c, _ in chosen})}
     document = _schema_document(sorted(set(written) - set(view_schemas)), view_schemas)
     atomic_write_text(out / "schema.json", json.dumps(document, indent=2) + "\n")
     atomic_write_text(out / "datacard.md", _datacard(facts, clocks, sorted(chosen), written))
