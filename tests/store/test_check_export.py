@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -10,10 +12,17 @@ from pathlib import Path
 
 import duckdb
 import duckdb_extension_delta
+import numpy as np
 import polars as pl
+import pyarrow as pa
+import pyarrow.csv as pacsv
+import pyarrow.parquet as pq
 import pytest
+from mcap.reader import make_reader
+from polars.testing import assert_frame_equal
 
 from windscope.errors import WarehouseError
+from windscope.schemas.mcap import MESSAGES, message_class
 from windscope.store.catalog import catalog
 from windscope.store.check import check
 from windscope.store.export import export
@@ -155,3 +164,169 @@ def test_export_errors_name_the_bad_choice(quick_warehouse: tuple[Path, IngestSu
         export(root, tmp_path / "o", streams=["wind"])
     with pytest.raises(WarehouseError, match="catalog version 99 does not exist"):
         export(root, tmp_path / "o", version=99)
+
+
+def _sorted_frame(table: pa.Table) -> pl.DataFrame:
+    keys = [k for k in ("campaign", "flight", "source", "utc_ns", "device_ns") if k in table.column_names]
+    return pl.from_arrow(table).sort(keys, maintain_order=True)  # type: ignore[return-value]
+
+
+def test_every_exported_format_holds_the_warehouse_values(
+    quick_warehouse: tuple[Path, IngestSummary], tmp_path: Path
+) -> None:
+    wh = Warehouse.at(quick_warehouse[0])
+    out = tmp_path / "ds"
+    summary = export(wh, out, formats=("parquet", "csv", "mcap"))
+    assert {"imu", "gnss", "wind_ref", "rotors"} <= set(summary.rows)
+    for stream in summary.rows:
+        stored = read_table(wh, stream)
+        parquet = pq.read_table(out / "data" / f"{stream}.parquet")
+        assert parquet.schema.equals(stored.schema), stream
+        assert_frame_equal(_sorted_frame(parquet), _sorted_frame(stored), check_exact=True)
+        # Empty strings stay strings and NaN stays NaN: only an empty field is a null.
+        csv = pacsv.read_csv(
+            out / "data" / f"{stream}.csv",
+            convert_options=pacsv.ConvertOptions(
+                column_types=stored.schema, null_values=[""], strings_can_be_null=True, quoted_strings_can_be_null=False
+            ),
+        )
+        assert csv.column_names == stored.column_names, stream
+        assert_frame_equal(_sorted_frame(csv), _sorted_frame(stored.cast(csv.schema)), check_exact=True)
+    catalog_rows = read_table(wh, "catalog").to_pylist()
+    imu = read_table(wh, "imu")
+    for campaign, flight in {(row["campaign"], row["flight"]) for row in catalog_rows}:
+        exported = out / "archive" / campaign / f"{flight}.mcap"
+        assert exported.read_bytes() == (quick_warehouse[0] / wh.archive_key(campaign, flight)).read_bytes()
+        with exported.open("rb") as handle:
+            reader = make_reader(handle)
+            attachments = {a.name: hashlib.sha256(a.data).hexdigest() for a in reader.iter_attachments()}
+            imu_messages: dict[str, list[object]] = {}
+            for _, channel, message in reader.iter_messages():
+                if channel.topic.endswith("/imu"):
+                    imu_messages.setdefault(channel.metadata["device"], []).append(message)
+        # Every raw file of the flight, byte-exact (names are the ingest's business, the bytes are ours to check).
+        assert sorted(attachments.values()) == sorted(
+            row["sha256"] for row in catalog_rows if (row["campaign"], row["flight"]) == (campaign, flight)
+        )
+        assert imu_messages, flight
+        for device, messages in imu_messages.items():
+            decoded = [message_class("Imu").FromString(m.data) for m in messages]  # type: ignore[attr-defined]
+            assert [m.log_time for m in messages] == [d.utc_ns for d in decoded]  # type: ignore[attr-defined]
+            ours = pa.table({name: [getattr(d, name) for d in decoded] for name, _ in MESSAGES["Imu"]})
+            rows = imu.filter(
+                pa.compute.and_(pa.compute.equal(imu["flight"], flight), pa.compute.equal(imu["source"], device))
+            )
+            order = [("utc_ns", "ascending"), ("instance", "ascending")]
+            rows, ours = rows.sort_by(order), ours.sort_by(order)
+            assert rows.num_rows == ours.num_rows, (flight, device)
+            for name, _ in MESSAGES["Imu"]:
+                stored_values = rows[name].cast(ours.schema.field(name).type).to_numpy(zero_copy_only=False)
+                np.testing.assert_array_equal(ours[name].to_numpy(), stored_values, err_msg=f"{flight} {device} {name}")
+
+
+def _files_of(folder: Path) -> dict[str, bytes]:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_export_refuses_the_warehouse_and_other_folders_it_must_not_replace(
+    quick_warehouse: tuple[Path, IngestSummary], quick_campaign: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    root = Path(shutil.copytree(quick_warehouse[0], tmp_path / "wh"))
+    before = _files_of(root)
+    with pytest.raises(WarehouseError, match=r"refusing to export into the warehouse at .*choose an --out folder"):
+        export(root, root)
+    with pytest.raises(WarehouseError, match=r"refusing to export into the warehouse"):
+        export(root, root / "tables" / "dataset")
+    with pytest.raises(WarehouseError, match=r"refusing to export to a folder that holds the warehouse"):
+        export(root, tmp_path)
+    assert _files_of(root) == before and check(root).ok
+    with pytest.raises(WarehouseError, match=r"refusing to export into the campaign folder .*campaign\.toml"):
+        export(root, quick_campaign / "dataset")
+    with pytest.raises(WarehouseError, match=r"refusing to export to the file-system root"):
+        export(root, Path("/"))
+    home = tmp_path / "home"
+    home.mkdir()
+    monkeypatch.setenv("HOME", str(home))
+    with pytest.raises(WarehouseError, match=r"refusing to export to the home folder; choose a new or empty folder"):
+        export(root, Path("~"))
+    notes = tmp_path / "notes"
+    notes.mkdir()
+    (notes / "todo.txt").write_text("keep me")
+    with pytest.raises(WarehouseError, match=r"not empty and holds no windscope export \(manifest\.json\)"):
+        export(root, notes, overwrite=True)
+    assert (notes / "todo.txt").read_text() == "keep me"
+
+
+def test_an_earlier_export_is_replaced_only_with_overwrite(
+    quick_warehouse: tuple[Path, IngestSummary], tmp_path: Path
+) -> None:
+    out = tmp_path / "ds"
+    export(quick_warehouse[0], out, streams=["gnss"])
+    first = _files_of(out)
+    with pytest.raises(WarehouseError, match=r"holds an earlier windscope export; pass --overwrite to replace it"):
+        export(quick_warehouse[0], out, streams=["imu"])
+    assert _files_of(out) == first
+    export(quick_warehouse[0], out, streams=["imu"], overwrite=True)
+    assert "data/imu.parquet" in _files_of(out) and "data/gnss.parquet" not in _files_of(out)
+    (out / "data" / "mine.txt").write_text("added by hand")
+    with pytest.raises(WarehouseError, match=r"holds 1 file\(s\) that are not part of the earlier export \(first: "):
+        export(quick_warehouse[0], out, overwrite=True)
+    assert (out / "data" / "mine.txt").is_file()
+    assert [p.name for p in tmp_path.iterdir()] == ["ds"]  # no staging folder is left behind
+
+
+_KILLED_EXPORT = """
+import os, signal, sys
+import pyarrow.parquet as pq
+from windscope.store.export import export
+
+real_write_table = pq.write_table
+written = 0
+
+def write_then_die(*args, **kwargs):
+    global written
+    real_write_table(*args, **kwargs)
+    written += 1
+    if written == 2:
+        os.kill(os.getpid(), signal.SIGKILL)
+
+pq.write_table = write_then_die
+export(sys.argv[1], sys.argv[2], formats=("parquet", "csv", "mcap"), overwrite=True)
+"""
+
+
+def test_a_killed_export_leaves_the_earlier_one_intact(
+    quick_warehouse: tuple[Path, IngestSummary], tmp_path: Path
+) -> None:
+    out = tmp_path / "ds"
+    export(quick_warehouse[0], out, streams=["gnss"])
+    earlier = _files_of(out)
+    killed = subprocess.run(
+        [sys.executable, "-c", _KILLED_EXPORT, str(quick_warehouse[0]), str(out)],
+        check=False,
+        capture_output=True,
+        timeout=300,
+    )
+    assert killed.returncode == -9, killed.stderr
+    assert _files_of(out) == earlier
+    manifest = json.loads((out / "manifest.json").read_text())
+    for entry in manifest["files"]:
+        assert hashlib.sha256((out / entry["path"]).read_bytes()).hexdigest() == entry["sha256"]
+    leftovers = [p for p in tmp_path.iterdir() if p.name != "ds"]
+    assert len(leftovers) == 1 and leftovers[0].name.startswith(".ds.export-")  # the killed run's staging folder
+    export(quick_warehouse[0], out, overwrite=True)
+    assert [p.name for p in tmp_path.iterdir()] == ["ds"]  # the next export removes it
+
+
+def test_an_earlier_export_renamed_aside_by_a_killed_swap_comes_back(
+    quick_warehouse: tuple[Path, IngestSummary], tmp_path: Path
+) -> None:
+    out = tmp_path / "ds"
+    export(quick_warehouse[0], out, streams=["gnss"])
+    earlier = _files_of(out)
+    # Where no atomic exchange exists, the swap renames the earlier export aside first; a process id that cannot
+    # exist stands for the killed run.
+    os.rename(out, tmp_path / f".ds.export-{2**31 - 1}-x-replaced")
+    with pytest.raises(WarehouseError, match="holds an earlier windscope export"):
+        export(quick_warehouse[0], out, streams=["imu"])
+    assert _files_of(out) == earlier

@@ -13,13 +13,22 @@ Layout of ``OUT``::
 
 No wall-clock time is written anywhere and Parquet writer settings are fixed, so exporting the same warehouse
 version twice gives identical bytes.
+
+``OUT`` is never deleted blindly: an export refuses a folder that is not empty unless it holds an earlier export
+(its ``manifest.json`` lists every file there) and ``overwrite`` is given, and it refuses the file-system root, the
+home folder, and any folder equal to or inside a warehouse or a campaign folder. The dataset is written into a
+hidden sibling folder and swapped into place with one rename, so a killed export leaves the earlier one intact.
 """
 
 from __future__ import annotations
 
+import ctypes
+import errno
 import hashlib
 import json
+import os
 import shutil
+import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -183,6 +192,132 @@ def _datacard(
     return "\n".join(lines) + "\n"
 
 
+_MANIFEST = "manifest.json"
+_STAGING_MARK = ".export-"  # hidden sibling folders: ".<out name>.export-<pid>-<random>"
+
+
+def _is_warehouse(folder: Path) -> bool:
+    return (folder / CATALOG / "_delta_log").is_dir()
+
+
+def _earlier_export_files(out: Path) -> set[str] | None:
+    """The files an earlier export's manifest lists (its own name included), or None when there is no such
+    manifest or it is not a windscope export manifest."""
+    try:
+        manifest = json.loads((out / _MANIFEST).read_text(encoding="utf-8"))
+        listed = {str(entry["path"]) for entry in manifest["files"]}
+        manifest["windscope_version"]
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
+        return None
+    return listed | {_MANIFEST}
+
+
+def _refuse_precious_output(out: Path, wh: Warehouse) -> None:
+    """Raise when ``out`` is the root or home folder, a file, or equal to or inside a warehouse or campaign folder."""
+    resolved = out.resolve()
+    if resolved == Path(resolved.anchor):
+        raise WarehouseError(f"{out}: refusing to export to the file-system root; choose a new or empty folder")
+    if resolved == Path.home().resolve():
+        raise WarehouseError(
+            f"{out}: refusing to export to the home folder; choose a new or empty folder such as {resolved}/dataset"
+        )
+    warehouse_root = Path(wh.root).resolve() if wh.is_local else None
+    for folder in (resolved, *resolved.parents):
+        if folder == warehouse_root or _is_warehouse(folder):
+            raise WarehouseError(
+                f"{out}: refusing to export into the warehouse at {folder} (it would replace warehouse files); "
+                "choose an --out folder outside it"
+            )
+        if (folder / "campaign.toml").is_file():
+            raise WarehouseError(
+                f"{out}: refusing to export into the campaign folder {folder} (it has campaign.toml); "
+                "choose an --out folder outside it"
+            )
+    if warehouse_root is not None and warehouse_root.is_relative_to(resolved):
+        raise WarehouseError(
+            f"{out}: refusing to export to a folder that holds the warehouse {warehouse_root}; choose another --out"
+        )
+    if resolved.exists() and not resolved.is_dir():
+        raise WarehouseError(f"{out}: is a file, not a folder; choose a new or empty folder for the export")
+
+
+def _refuse_foreign_content(out: Path, overwrite: bool) -> None:
+    """Raise unless ``out`` is missing, empty, or holds exactly an earlier export and ``overwrite`` is on."""
+    resolved = out.resolve()
+    if not resolved.exists():
+        return
+    present = {p.relative_to(resolved).as_posix() for p in resolved.rglob("*") if not p.is_dir()}
+    if not present:
+        return
+    earlier = _earlier_export_files(resolved)
+    if earlier is None:
+        raise WarehouseError(
+            f"{out}: the folder is not empty and holds no windscope export ({_MANIFEST}); choose a new or empty folder"
+        )
+    foreign = sorted(present - earlier)
+    if foreign:
+        raise WarehouseError(
+            f"{out}: holds {len(foreign)} file(s) that are not part of the earlier export (first: {foreign[0]}); "
+            "move them away or choose another folder"
+        )
+    if not overwrite:
+        raise WarehouseError(f"{out}: holds an earlier windscope export; pass --overwrite to replace it")
+
+
+def _remove_dead_staging(out: Path) -> None:
+    """Remove the staging folders of earlier exports to ``out`` that were killed (their process is gone)."""
+    for folder in out.parent.glob(f".{out.name}{_STAGING_MARK}*"):
+        pid_text = folder.name.removeprefix(f".{out.name}{_STAGING_MARK}").split("-", 1)[0]
+        if not pid_text.isdigit() or not folder.is_dir():
+            continue
+        try:
+            os.kill(int(pid_text), 0)
+        except ProcessLookupError:
+            if folder.name.endswith("-replaced") and not out.exists():
+                os.rename(folder, out)  # killed between the two renames: the earlier export comes back
+            else:
+                shutil.rmtree(folder, ignore_errors=True)
+        except PermissionError:
+            continue  # another user's live process
+
+
+def _exchange(staging: Path, out: Path) -> bool:
+    """Swap two folders in one step (Linux ``renameat2(RENAME_EXCHANGE)``); False where that is unavailable."""
+    renameat2 = getattr(ctypes.CDLL(None, use_errno=True), "renameat2", None)
+    if renameat2 is None:
+        return False
+    at_cwd, rename_exchange = -100, 2
+    if renameat2(at_cwd, os.fsencode(staging), at_cwd, os.fsencode(out), rename_exchange) == 0:
+        return True
+    code = ctypes.get_errno()
+    if code in (errno.ENOSYS, errno.EINVAL, errno.EOPNOTSUPP):
+        return False
+    raise OSError(code, os.strerror(code), str(out))
+
+
+def _move_into_place(staging: Path, out: Path) -> None:
+    """Make the finished ``staging`` folder ``out``; an earlier export there is replaced and then removed."""
+    os.chmod(staging, 0o777 & ~_umask())
+    if not out.exists():
+        os.rename(staging, out)
+        return
+    if _exchange(staging, out):
+        shutil.rmtree(staging)  # now the earlier export
+        return
+    # Without an atomic exchange, the earlier export is renamed aside first: killed between the two renames, it is
+    # still whole in the hidden ".<name>.export-..." folder.
+    aside = staging.with_name(f"{staging.name}-replaced")
+    os.rename(out, aside)
+    os.rename(staging, out)
+    shutil.rmtree(aside)
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def export(
     warehouse: str | Warehouse,
     out: Path,
@@ -192,6 +327,7 @@ def export(
     version: int | None = None,
     formats: Sequence[str] = ("parquet",),
     storage_options: dict[str, str] | None = None,
+    overwrite: bool = False,
 ) -> ExportSummary:
     """Write a versioned dataset folder (CLI: ``windscope export --warehouse WH --out DIR [--flights ...]``).
 
@@ -206,12 +342,15 @@ def export(
         version: a catalog table version: export the flights and tables as they were then (None: latest).
         formats: any of ``parquet``, ``csv``, ``mcap``.
         storage_options: deltalake storage options for object stores.
+        overwrite: replace an earlier export in ``out`` (CLI ``--overwrite``); a folder holding anything else is
+            always refused.
 
     Returns:
         An :class:`ExportSummary`.
 
     Raises:
-        WarehouseError: no warehouse, an unknown flight, stream or format, or a version that does not exist.
+        WarehouseError: no warehouse, an unknown flight, stream or format, a version that does not exist, or an
+            output folder that the export must not replace (see the module docstring).
     """
     wh = open_warehouse(warehouse, storage_options)
     unknown = sorted(set(formats) - set(FORMATS))
@@ -243,10 +382,32 @@ def export(
             raise WarehouseError(
                 f"{wh.uri}: flight(s) {', '.join(missing)} not in the catalog; `windscope catalog` lists them"
             )
-    out = Path(out)
-    if out.exists():
-        shutil.rmtree(out)
-    (out / "data").mkdir(parents=True)
+    target = Path(out).expanduser().absolute()
+    _refuse_precious_output(target, wh)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    _remove_dead_staging(target)
+    _refuse_foreign_content(target, overwrite)
+    staging = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}{_STAGING_MARK}{os.getpid()}-"))
+    try:
+        summary = _write_dataset(wh, staging, catalog_dt, chosen, streams, as_of_ms, formats)
+        _move_into_place(staging, target)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return ExportSummary(out=str(target), files=summary.files, rows=summary.rows, table_versions=summary.table_versions)
+
+
+def _write_dataset(
+    wh: Warehouse,
+    out: Path,
+    catalog_dt: DeltaTable,
+    chosen: set[tuple[str, str]],
+    streams: Sequence[str] | None,
+    as_of_ms: int | None,
+    formats: Sequence[str],
+) -> ExportSummary:
+    """Write every file of the dataset into the (empty) folder ``out``."""
+    (out / "data").mkdir()
     versions = {CATALOG: int(catalog_dt.version())}
     written: dict[str, int] = {}
     wanted_streams = list(streams) if streams else list(STREAMS)
@@ -299,8 +460,9 @@ def export(
         for campaign, flight in sorted(chosen):
             target = out / "archive" / campaign / f"{flight}.mcap"
             target.parent.mkdir(parents=True, exist_ok=True)
-            with wh.fs.open_input_stream(wh.path(wh.archive_key(campaign, flight))) as source:
-                target.write_bytes(source.read())
+            source_path = wh.path(wh.archive_key(campaign, flight))
+            with wh.fs.open_input_stream(source_path) as source, target.open("wb") as sink:
+                shutil.copyfileobj(source, sink, 1 << 20)
     facts = {campaign: campaign_facts(wh, campaign) for campaign in sorted({c for c, _ in chosen})}
     document = _schema_document(sorted(set(written) - set(view_schemas)), view_schemas)
     atomic_write_text(out / "schema.json", json.dumps(document, indent=2) + "\n")
