@@ -18,7 +18,17 @@ import numpy as np
 import numpy.typing as npt
 import polars as pl
 
-__all__ = ["DIRECTION_MIN_SPEED", "experimental_floor", "wind_errors"]
+__all__ = [
+    "DIRECTION_MIN_SPEED",
+    "convection_wind",
+    "experimental_floor",
+    "moving_average",
+    "moving_window_rmse",
+    "power_spectrum",
+    "weibull_fit",
+    "weibull_pdf",
+    "wind_errors",
+]
 
 DIRECTION_MIN_SPEED = 0.5
 
@@ -72,3 +82,151 @@ def experimental_floor(state: pl.DataFrame, reference: str, other: str | None = 
     if other is not None and f"wind_e_{other}" in state.columns:
         floor["stations"] = wind_errors(state[ref_e], state[ref_n], state[f"wind_e_{other}"], state[f"wind_n_{other}"])
     return floor
+
+
+def moving_average(values: npt.ArrayLike, width: int) -> Array:
+    """Centred moving average over ``width`` samples, ignoring NaN; NaN where fewer than half the window is finite.
+
+    ``width`` 1 returns the values unchanged. Both signals compared are averaged the same way (thesis fig 5.20).
+    """
+    x = np.asarray(values, dtype=np.float64)
+    if width <= 1 or x.size == 0:
+        return x.copy()
+    finite = np.isfinite(x)
+    sums = np.concatenate([[0.0], np.cumsum(np.where(finite, x, 0.0))])
+    counts = np.concatenate([[0], np.cumsum(finite)])
+    half = width // 2
+    lo = np.clip(np.arange(x.size) - half, 0, x.size)
+    hi = np.clip(np.arange(x.size) - half + width, 0, x.size)
+    n = counts[hi] - counts[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = (sums[hi] - sums[lo]) / n
+    return np.where(n * 2 >= width, mean, np.nan)
+
+
+def moving_window_rmse(
+    est_e: npt.ArrayLike, est_n: npt.ArrayLike, true_e: npt.ArrayLike, true_n: npt.ArrayLike, width: int = 800
+) -> Array:
+    """Eq 7.1: RMSE over the ``width`` samples from each sample on (both axes pooled, NaN skipped).
+
+    NaN where the window holds fewer than half its samples or runs past the end.
+    """
+    e, n, te, tn = (np.asarray(a, dtype=np.float64) for a in (est_e, est_n, true_e, true_n))
+    squared = 0.5 * ((e - te) ** 2 + (n - tn) ** 2)
+    if squared.size < width:
+        return np.full(squared.size, np.nan)
+    finite = np.isfinite(squared)
+    sums = np.concatenate([[0.0], np.cumsum(np.where(finite, squared, 0.0))])
+    counts = np.concatenate([[0], np.cumsum(finite)])
+    out = np.full(squared.size, np.nan)
+    k = squared.size - width + 1
+    n_in = counts[width:] - counts[:k]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out[:k] = np.where(n_in * 2 >= width, np.sqrt((sums[width:] - sums[:k]) / n_in), np.nan)
+    return out
+
+
+def weibull_fit(speeds: npt.ArrayLike) -> tuple[float, float] | None:
+    """Maximum-likelihood Weibull shape ``k`` and scale ``lambda`` of positive wind speeds (thesis fig 5.21).
+
+    None with fewer than 10 positive finite samples. The shape solves
+    ``sum(x^k ln x) / sum(x^k) - 1/k = mean(ln x)`` (monotone in k, so bisection on a log scale converges).
+    """
+    x = np.asarray(speeds, dtype=np.float64)
+    x = x[np.isfinite(x) & (x > 0)]
+    if x.size < 10 or np.ptp(x) == 0:
+        return None
+    logs = np.log(x)
+    mean_log = float(logs.mean())
+    scaled = logs - logs.max()  # x^k / max^k keeps the powers finite for large k
+
+    def excess(k: float) -> float:
+        w = np.exp(k * scaled)
+        return float(np.sum(w * logs) / np.sum(w) - 1.0 / k - mean_log)
+
+    low, high = 1e-2, 1e2
+    for _ in range(100):
+        mid = np.sqrt(low * high)
+        if excess(mid) > 0:
+            high = mid
+        else:
+            low = mid
+    k = float(np.sqrt(low * high))
+    scale = float(np.mean(x**k) ** (1.0 / k))
+    return k, scale
+
+
+def weibull_pdf(speed: npt.ArrayLike, shape: float, scale: float) -> Array:
+    """The Weibull probability density at ``speed`` (0 below zero)."""
+    v = np.asarray(speed, dtype=np.float64)
+    z = np.clip(v, 0.0, None) / scale
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pdf = shape / scale * z ** (shape - 1.0) * np.exp(-(z**shape))
+    return np.where(v > 0, pdf, 0.0)
+
+
+def power_spectrum(values: npt.ArrayLike, rate_hz: float, segment: int = 256) -> tuple[Array, Array]:
+    """One-sided power spectral density (units^2/Hz) by Welch's method: Hann windows of ``segment`` samples,
+    half overlapping, over the finite stretches of the signal (a gap ends a stretch), each segment's mean removed.
+
+    Returns ``(frequencies, density)``; empty arrays when no stretch is ``segment`` samples long.
+    """
+    x = np.asarray(values, dtype=np.float64)
+    window = np.hanning(segment)
+    scale = 1.0 / (rate_hz * np.sum(window**2))
+    finite = np.isfinite(x)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], finite.astype(np.int8), [0]])))
+    total = np.zeros(segment // 2 + 1)
+    count = 0
+    for start, stop in zip(edges[::2], edges[1::2], strict=True):
+        for s in range(start, stop - segment + 1, segment // 2):
+            chunk = x[s : s + segment]
+            spectrum = np.abs(np.fft.rfft((chunk - chunk.mean()) * window)) ** 2 * scale
+            spectrum[1:-1] *= 2.0  # one-sided: fold the negative frequencies
+            total += spectrum
+            count += 1
+    if count == 0:
+        return np.zeros(0), np.zeros(0)
+    return np.asarray(np.fft.rfftfreq(segment, 1.0 / rate_hz), dtype=np.float64), total / count
+
+
+def convection_wind(
+    utc_ns: npt.ArrayLike,
+    station_e: npt.ArrayLike,
+    station_n: npt.ArrayLike,
+    drone_e: npt.ArrayLike,
+    drone_n: npt.ArrayLike,
+    station_position: tuple[float, float],
+    *,
+    mean_window: int = 240,
+    min_speed: float = DIRECTION_MIN_SPEED,
+) -> Array:
+    """The convection model (eq 5.10): the station's wind shifted in time by the drone's along-wind distance.
+
+    Taylor's frozen turbulence: a gust passing the station at ``t`` reaches a drone ``d`` metres further
+    downwind at ``t + d / U``, so the wind at the drone is ``V_station(t - d / U)``. ``U`` is the station's mean
+    wind over ``mean_window`` samples (centred) and ``d`` the drone's offset from the station projected on it.
+    The thesis prints eq 5.10 per axis (``dt_E = (p_DE - p_AE) / V_AwE``), which divides by a component that
+    passes through zero whenever the wind turns; the along-wind form is the same physics without that
+    singularity. Where the mean speed is below ``min_speed`` (no meaningful direction) the station is used
+    unshifted. Returns an array of shape (n, 2); NaN where the shifted time falls outside the station's record.
+    """
+    t = np.asarray(utc_ns, dtype=np.int64)
+    se, sn = np.asarray(station_e, dtype=np.float64), np.asarray(station_n, dtype=np.float64)
+    de = np.asarray(drone_e, dtype=np.float64) - station_position[0]
+    dn = np.asarray(drone_n, dtype=np.float64) - station_position[1]
+    mean_e, mean_n = moving_average(se, mean_window), moving_average(sn, mean_window)
+    speed = np.hypot(mean_e, mean_n)
+    moving = np.isfinite(speed) & (speed >= min_speed)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        delay_s = np.where(moving, (de * mean_e + dn * mean_n) / speed**2, 0.0)
+    seconds = (t - t[0]).astype(np.float64) / 1e9 if t.size else np.zeros(0)
+    known = np.isfinite(se) & np.isfinite(sn)
+    out = np.full((t.size, 2), np.nan)
+    if known.sum() < 2:
+        return out
+    at = seconds - np.nan_to_num(delay_s, nan=np.inf)
+    inside = (at >= seconds[known][0]) & (at <= seconds[known][-1])
+    for j, values in enumerate((se, sn)):
+        out[:, j] = np.where(inside, np.interp(at, seconds[known], values[known]), np.nan)
+    return out

@@ -1,0 +1,583 @@
+"""Evaluate a wind observer on a warehouse's views as the thesis does (CLI: ``windscope evaluate``).
+
+The observer is anything with ``predict(state, features) -> DataFrame(utc_ns, wind_e, wind_n)`` for one flight's
+view rows (a trained model folder loaded by :func:`windscope.models.load_model`, or a physics baseline). Scores
+follow the ``examples`` view, so that every model is judged on the same samples:
+
+- ``validation``: the validation examples (rotated windows of the learning flights, sec 6.3.3). Each flight is
+  rotated by each example's alpha (eqs 6.6-6.10: horizontal vectors turn, yaw gains alpha) and predicted whole;
+  the estimate at the example's target row is compared with the rotated reference station (and truth).
+- ``test`` and ``test/<flight>``: the test examples (complete, unrotated test flights).
+
+``against`` is ``reference`` (the model's reference station, else the campaign's first) and, where the true wind
+at the drone is known, ``truth``: from the ``state`` view when it was materialised with the simulator's truth,
+or from ``truth_dir`` (any campaign folder following the truth contract of DESIGN.md: ``truth/wind.parquet``
+with ``utc_ns, flight, wind_e, wind_n``), averaged onto the state grid as the views do.
+
+Floors on the same test samples (what no observer trained against a ground station can be expected to beat):
+each station taken as the wind at the drone (against truth), the convection model (eq 5.10: the reference
+station's wind shifted by the drone's along-wind distance; against truth and the reference), and, over every
+airborne row where two stations both report, one station against the other.
+
+Time-series statistics are over the test flights: RMSE versus a moving-average window (1 s to 300 s, both
+signals averaged alike, fig 5.20), eq 7.1's moving-window RMSE, speed distributions with Weibull fits (fig 5.21)
+and spectra. Every number the report shows is in ``metrics.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+import polars as pl
+
+from windscope.errors import CampaignError, WarehouseError
+from windscope.models.metrics import (
+    convection_wind,
+    moving_average,
+    weibull_fit,
+    wind_errors,
+)
+from windscope.physics import rotate_z_expr, wrap_angle
+from windscope.store.catalog import campaign_facts, open_warehouse
+from windscope.store.layout import Warehouse
+from windscope.store.tables import open_table
+
+__all__ = [
+    "AVERAGING_WINDOWS_S",
+    "METRICS_FILE",
+    "MOVING_RMSE_SAMPLES",
+    "TRUTH_COLUMNS",
+    "Estimator",
+    "Evaluation",
+    "FlightSeries",
+    "ModelInfo",
+    "evaluate_estimator",
+    "read_truth_dir",
+]
+
+METRICS_FILE = "metrics.json"
+AVERAGING_WINDOWS_S = (1, 2, 5, 10, 20, 30, 60, 100, 200, 300)
+MOVING_RMSE_SAMPLES = 800
+# Columns a truth file must have (DESIGN.md's truth contract); station columns are optional.
+TRUTH_COLUMNS = ("utc_ns", "flight", "wind_e", "wind_n")
+
+Array = npt.NDArray[np.float64]
+Progress = Callable[[str], None]
+
+# Horizontal vector pairs that turn with the global frame (eqs 6.6-6.10); station winds are added per frame.
+_ROTATED_PAIRS = (
+    ("pos_e", "pos_n"),
+    ("vel_e", "vel_n"),
+    ("acc_e", "acc_n"),
+    ("wind_true_e", "wind_true_n"),
+    ("drag_true_e", "drag_true_n"),
+    ("drag_e", "drag_n"),
+    ("drag_qs_e", "drag_qs_n"),
+    ("airspeed_cd_e", "airspeed_cd_n"),
+    ("wind_cd_e", "wind_cd_n"),
+    ("drag_err_e", "drag_err_n"),
+    ("drag_qs_err_e", "drag_qs_err_n"),
+)
+_KEYS = ("utc_ns", "campaign", "flight")
+_CONVECTION_MEAN_S = 60.0
+
+
+class Estimator(Protocol):
+    """What evaluation needs of an observer: wind estimates for one flight's ``state`` and ``features`` rows."""
+
+    def predict(self, state: pl.DataFrame, features: pl.DataFrame) -> pl.DataFrame:
+        """``utc_ns, wind_e, wind_n`` (m/s, ENU, toward), one row per estimated state row."""
+        ...
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """The facts of an observer that ``metrics.json`` records."""
+
+    id: str
+    kind: str
+    scope: str
+    rpm: bool
+    target: str = "station"
+    reference: str | None = None
+
+
+@dataclass(frozen=True)
+class FlightSeries:
+    """One flight on the ``state`` grid: the estimate and what it is compared with, each of shape (rows, 2).
+
+    ``scored`` marks the rows that are test examples' targets (the rows the metrics use); ``airborne`` the rows
+    with the drone in the air. ``truth`` is None without a known true wind; ``convection`` is NaN where the
+    reference station has no record at the shifted time.
+    """
+
+    campaign: str
+    flight: str
+    utc_ns: npt.NDArray[np.int64]
+    estimate: Array
+    reference: Array
+    truth: Array | None
+    convection: Array
+    stations: Mapping[str, Array]
+    scored: npt.NDArray[np.bool_]
+    airborne: npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """An evaluation: ``metrics`` is ``metrics.json``; the series and samples feed the report's figures."""
+
+    metrics: dict[str, Any]
+    test_series: tuple[FlightSeries, ...]
+    validation: Mapping[str, Array]
+    test: Mapping[str, Array]
+    rate_hz: float
+
+
+def read_truth_dir(folder: str | os.PathLike[str]) -> pl.DataFrame:
+    """The true wind of a campaign folder (``truth/wind.parquet``, or ``wind.parquet`` in ``folder`` itself).
+
+    Raises:
+        CampaignError: no truth file there, or one that lacks a column of :data:`TRUTH_COLUMNS` (named).
+    """
+    base = Path(folder)
+    path = next((p for p in (base / "truth" / "wind.parquet", base / "wind.parquet") if p.is_file()), None)
+    if path is None:
+        raise CampaignError(
+            f"{base}: no truth/wind.parquet (nor wind.parquet) here; give a campaign folder that follows the truth "
+            "contract (truth/wind.parquet with utc_ns, flight, wind_e, wind_n)"
+        )
+    try:
+        names = pl.read_parquet_schema(path)
+    except (OSError, pl.exceptions.PolarsError) as err:
+        raise CampaignError(f"{path}: not a readable Parquet file ({err})") from None
+    for column in TRUTH_COLUMNS:
+        if column not in names:
+            raise CampaignError(
+                f"{path}: truth file lacks column '{column}' (needed: {', '.join(TRUTH_COLUMNS)}; see DESIGN.md)"
+            )
+    stations = [c for c in names if c.startswith(("wind_e_", "wind_n_"))]
+    return pl.read_parquet(path, columns=[*TRUTH_COLUMNS, *stations]).with_columns(
+        pl.col("utc_ns").cast(pl.Int64), pl.col("flight").cast(pl.String)
+    )
+
+
+def _truth_on_grid(truth: pl.DataFrame, flight: str, utc_ns: npt.NDArray[np.int64]) -> Array | None:
+    """The mean true wind over each state interval ``[utc - T/2, utc + T/2)`` of one flight (the views' rule)."""
+    rows = truth.filter(pl.col("flight") == flight)
+    if rows.height == 0 or utc_ns.size < 2:
+        return None
+    period = int(np.median(np.diff(utc_ns)))
+    t0 = int(utc_ns[0])
+    binned = (
+        rows.with_columns(((pl.col("utc_ns") - t0 + period // 2) // period).alias("k"))
+        .group_by("k")
+        .agg(pl.col("wind_e").mean(), pl.col("wind_n").mean())
+    )
+    grid = pl.DataFrame({"k": (utc_ns - t0 + period // 2) // period})
+    joined = grid.join(binned, on="k", how="left", maintain_order="left")
+    return np.column_stack([_values(joined, "wind_e"), _values(joined, "wind_n")])
+
+
+def _values(frame: pl.DataFrame, name: str) -> Array:
+    if name not in frame.columns:
+        return np.full(frame.height, np.nan)
+    return frame[name].cast(pl.Float64).fill_null(np.nan).to_numpy()
+
+
+def _pair(frame: pl.DataFrame, e: str, n: str) -> Array:
+    return np.column_stack([_values(frame, e), _values(frame, n)])
+
+
+def _rotated(frame: pl.DataFrame, alpha: float) -> pl.DataFrame:
+    """The frame turned by ``alpha`` about the vertical: horizontal vectors rotate, yaw gains alpha."""
+    if alpha == 0.0:
+        return frame
+    stations = [(c, "wind_n_" + c[len("wind_e_") :]) for c in frame.columns if c.startswith("wind_e_")]
+    turned: list[pl.Expr] = []
+    for x, y in (*_ROTATED_PAIRS, *stations):
+        if x in frame.columns and y in frame.columns:
+            rx, ry = rotate_z_expr(pl.col(x), pl.col(y), alpha)
+            turned += [rx.alias(x), ry.alias(y)]
+    out = frame.with_columns(turned)
+    if "yaw" in out.columns:
+        out = out.with_columns(pl.Series("yaw", wrap_angle(_values(out, "yaw") + alpha)).fill_nan(None))
+    return out
+
+
+class _Views:
+    """The ``state``, ``features`` and ``examples`` views, one flight's rows on demand."""
+
+    def __init__(self, wh: Warehouse) -> None:
+        tables = {name: open_table(wh, name) for name in ("state", "features", "examples")}
+        missing = [name for name, dt in tables.items() if dt is None]
+        if missing:
+            raise WarehouseError(
+                f"{wh.uri}: no {', '.join(missing)} view yet; run `windscope views --warehouse {wh.uri}` first"
+            )
+        self._datasets = {name: dt.to_pyarrow_dataset() for name, dt in tables.items() if dt is not None}
+        self.examples = self._read("examples", None)
+        self.state_columns = list(self._datasets["state"].schema.names)
+        self.feature_columns = list(self._datasets["features"].schema.names)
+
+    def _read(self, name: str, key: tuple[str, str] | None) -> pl.DataFrame:
+        import pyarrow.compute as pc
+
+        where = None if key is None else (pc.field("campaign") == key[0]) & (pc.field("flight") == key[1])
+        frame = pl.from_arrow(self._datasets[name].to_table(filter=where))
+        assert isinstance(frame, pl.DataFrame)  # a Table always converts to a DataFrame
+        return frame
+
+    def flight(self, campaign: str, flight: str) -> tuple[pl.DataFrame, pl.DataFrame]:
+        """One flight's ``state`` and ``features`` rows, sorted by time."""
+        state = self._read("state", (campaign, flight)).sort("utc_ns")
+        features = self._read("features", (campaign, flight)).sort("utc_ns")
+        return state, features
+
+
+def _predict(estimator: Estimator, state: pl.DataFrame, features: pl.DataFrame) -> Array:
+    """The estimate on every row of ``state`` (NaN where the observer gave none)."""
+    estimates = estimator.predict(state, features)
+    joined = state.select("utc_ns").join(
+        estimates.select("utc_ns", "wind_e", "wind_n"), on="utc_ns", how="left", maintain_order="left"
+    )
+    return _pair(joined, "wind_e", "wind_n")
+
+
+def _errors(estimate: Array, against: Array) -> dict[str, Any]:
+    return wind_errors(estimate[:, 0], estimate[:, 1], against[:, 0], against[:, 1])
+
+
+def _score(samples: Mapping[str, Array]) -> dict[str, dict[str, Any]]:
+    """Errors of the estimate against the reference and, where any is known, the truth."""
+    scores = {"reference": _errors(samples["estimate"], samples["reference"])}
+    truth = samples.get("truth")
+    if truth is not None and np.isfinite(truth).any():
+        scores["truth"] = _errors(samples["estimate"], truth)
+    return scores
+
+
+def _concat(parts: Sequence[Mapping[str, Array]]) -> dict[str, Array]:
+    names = {k for p in parts for k in p}
+    return {k: np.concatenate([p[k] for p in parts if k in p]) if parts else np.zeros((0, 2)) for k in names}
+
+
+def _averaging_curves(
+    series: Sequence[FlightSeries], rate_hz: float, pairs: Mapping[str, tuple[str, str]]
+) -> dict[str, list[float | None]]:
+    """RMSE against each moving-average window (both signals averaged alike) over the scored rows of every flight.
+
+    ``pairs`` maps a curve's name to (estimate, against) among ``estimate``, ``reference``, ``truth``,
+    ``convection`` and ``station:<id>``.
+    """
+
+    def signal(s: FlightSeries, name: str) -> Array | None:
+        if name.startswith("station:"):
+            return s.stations.get(name.split(":", 1)[1])
+        value: Array | None = getattr(s, name)
+        return value
+
+    curves: dict[str, list[float | None]] = {}
+    for curve, (left, right) in pairs.items():
+        values: list[float | None] = []
+        for seconds in AVERAGING_WINDOWS_S:
+            width = max(1, round(seconds * rate_hz))
+            squared: list[Array] = []
+            for s in series:
+                a, b = signal(s, left), signal(s, right)
+                if a is not None and b is not None:
+                    d = _averaged(a, s.scored, width) - _averaged(b, s.scored, width)
+                    squared.append(0.5 * np.sum(d[s.scored] ** 2, axis=1))
+            values.append(_root_mean(squared))
+        if any(v is not None for v in values):
+            curves[curve] = values
+    return curves
+
+
+def _weibull(name: str, speeds: Array) -> dict[str, Any]:
+    fit = weibull_fit(speeds)
+    finite = speeds[np.isfinite(speeds)]
+    return {
+        "signal": name,
+        "shape_k": None if fit is None else fit[0],
+        "scale": None if fit is None else fit[1],
+        "mean_speed": float(finite.mean()) if finite.size else None,
+        "n": int(finite.size),
+    }
+
+
+def evaluate_estimator(
+    warehouse: str | Warehouse,
+    estimator: Estimator,
+    model: ModelInfo,
+    *,
+    truth_dir: str | os.PathLike[str] | None = None,
+    campaigns: Sequence[str] | None = None,
+    progress: Progress | None = None,
+) -> Evaluation:
+    """Score an observer on the validation and test examples of a warehouse's views, with the floors.
+
+    Args:
+        warehouse: the warehouse (its views materialised).
+        estimator: the observer.
+        model: its id, kind, scope, rpm, target and reference station (None: each campaign's first station).
+        truth_dir: a campaign folder with ``truth/wind.parquet`` (DESIGN.md's truth contract); None: the truth in
+            the ``state`` view, if the views were materialised with it.
+        campaigns: the campaigns to evaluate on (None: every campaign of the ``examples`` view).
+        progress: called with a line of text per step.
+
+    Returns:
+        An :class:`Evaluation`; its ``metrics`` are ``metrics.json``.
+
+    Raises:
+        WarehouseError: no views, no examples of the campaigns, or a reference station the campaign lacks.
+        CampaignError: a truth folder without a truth file, or a truth file lacking a column.
+    """
+    say = progress or (lambda _: None)
+    started = time.perf_counter()
+    wh = open_warehouse(warehouse)
+    views = _Views(wh)
+    examples = views.examples
+    if campaigns is not None:
+        examples = examples.filter(pl.col("campaign").is_in(list(campaigns)))
+    if examples.height == 0:
+        raise WarehouseError(f"{wh.uri}: the examples view has no examples to evaluate on; run `windscope views`")
+    truth_file = None if truth_dir is None else read_truth_dir(truth_dir)
+    references: dict[str, str] = {}
+    positions: dict[str, dict[str, tuple[float, float]]] = {}
+    for name in sorted(set(examples["campaign"].to_list())):
+        facts = campaign_facts(wh, name)
+        if not facts.stations:
+            raise WarehouseError(f"{wh.uri}: campaign {name} has no reference station to evaluate against")
+        reference = model.reference or facts.stations[0].id
+        if facts.station(reference) is None:
+            raise WarehouseError(
+                f"{wh.uri}: campaign {name} has no station {reference!r}; "
+                f"its stations: {', '.join(s.id for s in facts.stations)}"
+            )
+        references[name] = reference
+        positions[name] = {s.id: (s.position[0], s.position[1]) for s in facts.stations}
+
+    validation_parts: list[dict[str, Array]] = []
+    test_parts: dict[str, dict[str, Array]] = {}
+    series: list[FlightSeries] = []
+    pair_series: dict[str, list[tuple[Array, Array, npt.NDArray[np.bool_]]]] = {}
+    rates: list[float] = []
+    by_flight = examples.partition_by(["campaign", "flight"], as_dict=True, maintain_order=True)
+    for key, rows in sorted(by_flight.items(), key=lambda item: (str(item[0][0]), str(item[0][1]))):
+        campaign, flight = str(key[0]), str(key[1])
+        say(f"evaluating {campaign}/{flight}")
+        state, features = views.flight(campaign, flight)
+        utc = state["utc_ns"].to_numpy()
+        if utc.size > 1:
+            rates.append(1e9 / float(np.median(np.diff(utc))))
+        if truth_file is not None:
+            truth = _truth_on_grid(truth_file, flight, utc)
+            if truth is not None:
+                state = state.with_columns(
+                    pl.Series("wind_true_e", truth[:, 0]).fill_nan(None),
+                    pl.Series("wind_true_n", truth[:, 1]).fill_nan(None),
+                )
+        reference = references[campaign]
+        row_of = {int(t): i for i, t in enumerate(utc)}
+        airborne = features.select("utc_ns", "airborne")
+        airborne_rows = (
+            state.select("utc_ns")
+            .join(airborne, on="utc_ns", how="left", maintain_order="left")["airborne"]
+            .fill_null(False)
+            .to_numpy()
+        )
+        stations_here = [s for s in positions[campaign] if f"wind_e_{s}" in state.columns]
+        for other in stations_here:
+            if other == reference:
+                continue
+            mine = _pair(state, f"wind_e_{reference}", f"wind_n_{reference}")
+            theirs = _pair(state, f"wind_e_{other}", f"wind_n_{other}")
+            both = airborne_rows & np.isfinite(mine).all(axis=1) & np.isfinite(theirs).all(axis=1)
+            if both.any():
+                pair_series.setdefault(f"{reference}/{other}", []).append((mine, theirs, both))
+
+        for split in ("validation", "test"):
+            chosen = rows.filter(pl.col("split") == split)
+            if chosen.height == 0:
+                continue
+            for (rotation_alpha,), group in chosen.partition_by("alpha", as_dict=True, maintain_order=True).items():
+                alpha = float(rotation_alpha)
+                turned_state = _rotated(state, alpha)
+                turned_features = _rotated(features, alpha)
+                estimate = _predict(estimator, turned_state, turned_features)
+                at = np.array([row_of.get(int(t), -1) for t in group["target_utc_ns"].to_numpy()])
+                at = at[at >= 0]
+                samples = {
+                    "estimate": estimate[at],
+                    "reference": _pair(turned_state, f"wind_e_{reference}", f"wind_n_{reference}")[at],
+                    "truth": _pair(turned_state, "wind_true_e", "wind_true_n")[at],
+                }
+                if split == "validation":
+                    validation_parts.append(samples)
+                    continue
+                scored = np.zeros(utc.size, dtype=bool)
+                scored[at] = True
+                stations = {s: _pair(state, f"wind_e_{s}", f"wind_n_{s}") for s in stations_here}
+                convection = convection_wind(
+                    utc,
+                    stations[reference][:, 0],
+                    stations[reference][:, 1],
+                    _values(state, "pos_e"),
+                    _values(state, "pos_n"),
+                    positions[campaign][reference],
+                    mean_window=max(1, round(_CONVECTION_MEAN_S * (rates[-1] if rates else 4.0))),
+                )
+                truth_series = _pair(state, "wind_true_e", "wind_true_n")
+                s = FlightSeries(
+                    campaign=campaign,
+                    flight=flight,
+                    utc_ns=utc,
+                    estimate=estimate,
+                    reference=stations[reference],
+                    truth=truth_series if np.isfinite(truth_series).any() else None,
+                    convection=convection,
+                    stations=stations,
+                    scored=scored,
+                    airborne=airborne_rows,
+                )
+                series.append(s)
+                test_parts[flight if flight not in test_parts else f"{campaign}/{flight}"] = {
+                    **samples,
+                    "convection": convection[at],
+                    **{f"station:{k}": v[at] for k, v in stations.items()},
+                }
+
+    rate_hz = float(np.median(rates)) if rates else 4.0
+    validation = _concat(validation_parts)
+    test = _concat(list(test_parts.values()))
+    splits: dict[str, Any] = {}
+    if validation_parts:
+        splits["validation"] = _score(validation)
+    if test_parts:
+        splits["test"] = _score(test)
+        for flight, samples in test_parts.items():
+            splits[f"test/{flight}"] = _score(samples)
+    floor = _floors(test, test_parts, pair_series)
+    curves = {"model/reference": ("estimate", "reference")}
+    has_truth = any(s.truth is not None for s in series)
+    if has_truth:
+        curves |= {
+            "model/truth": ("estimate", "truth"),
+            "station/truth": ("reference", "truth"),
+            "convection/truth": ("convection", "truth"),
+        }
+    averaging: dict[str, Any] = {"window_s": list(AVERAGING_WINDOWS_S)}
+    averaging["curves"] = _averaging_curves(series, rate_hz, curves)
+    averaging["curves"] |= _pair_curves(pair_series, rate_hz)
+    distributions = [_weibull("estimate", np.hypot(*test.get("estimate", np.zeros((0, 2))).T))]
+    distributions.append(_weibull("reference", np.hypot(*test.get("reference", np.zeros((0, 2))).T)))
+    if has_truth:
+        distributions.append(_weibull("truth", np.hypot(*test["truth"].T)))
+    metrics: dict[str, Any] = {
+        "model": model.id,
+        "kind": model.kind,
+        "scope": model.scope,
+        "rpm": model.rpm,
+        "target": model.target,
+        "reference": references,
+        "truth": "none" if not has_truth else ("truth_dir" if truth_dir is not None else "views"),
+        "warehouse": wh.uri,
+        "rate_hz": rate_hz,
+        "splits": splits,
+        "floor": floor,
+        "averaging": averaging,
+        "weibull": {d["signal"]: d for d in distributions},
+        "seconds": round(time.perf_counter() - started, 2),
+    }
+    return Evaluation(metrics=metrics, test_series=tuple(series), validation=validation, test=test, rate_hz=rate_hz)
+
+
+def _floors(
+    test: Mapping[str, Array],
+    test_parts: Mapping[str, Mapping[str, Array]],
+    pairs: Mapping[str, Sequence[tuple[Array, Array, npt.NDArray[np.bool_]]]],
+) -> dict[str, Any]:
+    """The floors: on the test samples each station and the convection model taken as the wind at the drone
+    (against truth, and against the reference station), and between two stations over the airborne rows where
+    both report."""
+
+    def on(samples: Mapping[str, Array]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for name in sorted(k for k in samples if k.startswith("station:") or k == "convection"):
+            # A station against the reference is the station pair floor; here each is the wind at the drone.
+            towards = ("reference", "truth") if name == "convection" else ("truth",)
+            errors = {
+                against: _errors(samples[name], samples[against])
+                for against in towards
+                if against in samples and np.isfinite(samples[against]).any()
+            }
+            if any(e["n"] for e in errors.values()):
+                out[name] = errors
+        return out
+
+    floor: dict[str, Any] = {}
+    if test_parts:
+        floor["test"] = on(test)
+        by_truth = {
+            k.split(":", 1)[1]: v["truth"]["rmse"]
+            for k, v in floor["test"].items()
+            if k.startswith("station:") and "truth" in v and v["truth"]["rmse"] is not None
+        }
+        floor["best_station"] = min(by_truth, key=lambda k: by_truth[k]) if by_truth else None
+        for flight, samples in test_parts.items():
+            floor[f"test/{flight}"] = on(samples)
+    stations = {}
+    for name, flights in pairs.items():
+        mine = np.concatenate([a[keep] for a, _, keep in flights])
+        theirs = np.concatenate([b[keep] for _, b, keep in flights])
+        stations[name] = _errors(mine, theirs)
+    if stations:
+        floor["stations"] = stations
+    return floor
+
+
+def _pair_curves(
+    pairs: Mapping[str, Sequence[tuple[Array, Array, npt.NDArray[np.bool_]]]], rate_hz: float
+) -> dict[str, list[float | None]]:
+    """RMSE versus averaging window between two stations over the airborne rows where both report (fig 6.17)."""
+    out: dict[str, list[float | None]] = {}
+    for name, flights in pairs.items():
+        values: list[float | None] = []
+        for seconds in AVERAGING_WINDOWS_S:
+            width = max(1, round(seconds * rate_hz))
+            squared = []
+            for a, b, keep in flights:
+                d = _averaged(a, keep, width) - _averaged(b, keep, width)
+                squared.append(0.5 * np.sum(d[keep] ** 2, axis=1))
+            values.append(_root_mean(squared))
+        out[f"stations {name}"] = values
+    return out
+
+
+def _averaged(values: Array, keep: npt.NDArray[np.bool_], width: int) -> Array:
+    """Both axes' moving average over the kept rows only (others count as missing)."""
+    return np.column_stack([moving_average(np.where(keep, values[:, j], np.nan), width) for j in (0, 1)])
+
+
+def _root_mean(squared: Sequence[Array]) -> float | None:
+    pooled = np.concatenate(list(squared)) if squared else np.zeros(0)
+    pooled = pooled[np.isfinite(pooled)]
+    return float(np.sqrt(pooled.mean())) if pooled.size else None
+
+
+def write_metrics(model_dir: str | os.PathLike[str], metrics: Mapping[str, Any]) -> Path:
+    """Write ``metrics.json`` into a model folder (atomically) and return its path."""
+    from windscope.atomic import atomic_write_bytes
+
+    path = Path(model_dir) / METRICS_FILE
+    atomic_write_bytes(path, (json.dumps(metrics, indent=2, sort_keys=True) + "\n").encode("utf-8"))
+    return path
