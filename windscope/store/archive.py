@@ -18,8 +18,10 @@ from __future__ import annotations
 
 import hashlib
 import io
+import struct
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
+from typing import IO, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -28,15 +30,21 @@ import pyarrow.fs as pafs
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.exceptions import McapError, RecordLengthLimitExceeded
+from mcap.records import Attachment, Chunk, Metadata
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 
 from windscope.errors import WarehouseError
 from windscope.schemas.mcap import encode_rows, message_class
 
-__all__ = ["SITE_FRAME", "RawFile", "read_attachments", "write_archive"]
+__all__ = ["CHUNK_SIZE_LIMIT", "RECORD_SIZE_LIMIT", "SITE_FRAME", "RawFile", "read_attachments", "write_archive"]
+
+# Bounds on reading an archive, which SECURITY.md treats as untrusted: a record holds at most one raw file, and
+# the writer's chunks hold about 1 MiB of messages (one large message may exceed that, never by this much).
+RECORD_SIZE_LIMIT = 1 << 31
+CHUNK_SIZE_LIMIT = 1 << 26
 
 SITE_FRAME = "site_enu"
 DRONE_FRAME = "drone"
@@ -249,19 +257,64 @@ def write_archive(
     return hashlib.sha256(data).hexdigest(), len(data)
 
 
-def read_attachments(fs: pafs.FileSystem, path: str) -> Iterator[tuple[str, bytes, dict[str, str]]]:
+class _ClampedFile:
+    """A file whose reads never ask for more than is left of it, whatever length a damaged record claims, so a
+    length field cannot make the reader allocate beyond the file's size."""
+
+    def __init__(self, handle: pa.NativeFile) -> None:
+        self._handle = handle
+        self._size = handle.size()
+
+    def read(self, n: int = -1) -> bytes:
+        left = self._size - self._handle.tell()
+        return bytes(self._handle.read(left if n < 0 else min(n, left)))
+
+    def tell(self) -> int:
+        return int(self._handle.tell())
+
+
+def read_attachments(
+    fs: pafs.FileSystem,
+    path: str,
+    *,
+    record_size_limit: int = RECORD_SIZE_LIMIT,
+    chunk_size_limit: int = CHUNK_SIZE_LIMIT,
+) -> Iterator[tuple[str, bytes, dict[str, str]]]:
     """Every attachment of an archive: ``(name, data, metadata)``, metadata from its ``attachment:`` record.
 
+    The file is read front to back as an untrusted stream: no record may claim more than ``record_size_limit``
+    bytes, no chunk more than ``chunk_size_limit`` bytes once decompressed, and no read goes past the end of the
+    file. Chunks (the decoded channels) are never decompressed here: attachments and metadata sit outside them.
+
     Raises:
-        WarehouseError: the file is not a readable MCAP.
+        WarehouseError: the file is not a readable MCAP, or a record or chunk claims more than its limit.
     """
+    records: dict[str, dict[str, str]] = {}
+    attachments: list[tuple[str, bytes]] = []
+    at = 0
     try:
         with fs.open_input_file(path) as handle:
-            raw = handle.read()
-        reader = make_reader(io.BytesIO(raw))
-        records = {m.name.removeprefix("attachment:"): dict(m.metadata) for m in reader.iter_metadata()}
-        attachments = [(a.name, bytes(a.data)) for a in reader.iter_attachments()]
-    except (OSError, ValueError, EOFError, KeyError, McapError) as err:
+            source = _ClampedFile(handle)
+            # StreamReader only calls read(n) on what it is given (a file-like object, typed as IO[bytes] there).
+            reader = StreamReader(cast("IO[bytes]", source), emit_chunks=True, record_size_limit=record_size_limit)
+            stream = reader.records
+            while True:
+                at = source.tell()
+                record = next(stream, None)
+                if record is None:
+                    break
+                if isinstance(record, Chunk) and record.uncompressed_size > chunk_size_limit:
+                    raise WarehouseError(
+                        f"{path} at byte {at}: an MCAP chunk claims {record.uncompressed_size} bytes uncompressed, "
+                        f"more than the limit of {chunk_size_limit}; the archive is damaged: re-ingest its flight"
+                    )
+                if isinstance(record, Metadata) and record.name.startswith("attachment:"):
+                    records[record.name.removeprefix("attachment:")] = dict(record.metadata)
+                elif isinstance(record, Attachment):
+                    attachments.append((record.name, bytes(record.data)))
+    except RecordLengthLimitExceeded as err:
+        raise WarehouseError(f"{path} at byte {at}: MCAP {err}; the archive is damaged: re-ingest its flight") from None
+    except (OSError, ValueError, EOFError, KeyError, struct.error, McapError) as err:
         raise WarehouseError(f"{path}: archive is not a readable MCAP file ({err}); re-ingest its flight") from None
     for name, data in attachments:
         yield name, data, records.get(name, {})
