@@ -25,7 +25,7 @@ from windscope.sim.campaign import simulate_campaign
 from windscope.sim.config import load_config
 from windscope.store.ingest import ingest
 from windscope.store.layout import PARTITION_COLUMNS
-from windscope.store.views import ViewsSummary, load_windows, materialise_views
+from windscope.views import ViewsSummary, load_windows, materialise_views
 
 TARGET_S = 10.0
 TARGET_RATIO = 12.0

@@ -260,7 +260,7 @@ def views(
 ) -> None:
     """Materialise the state, features and examples views (Delta tables) of every committed flight."""
     from windscope.schemas.manifest import load_campaign
-    from windscope.store.views import materialise_views
+    from windscope.views import materialise_views
 
     truth_dirs = {load_campaign(folder).name: folder for folder in truth or []}
     with console.status("views") as status:
@@ -323,7 +323,7 @@ def demo(
     from windscope.store.check import check as run_check
     from windscope.store.export import export as run_export
     from windscope.store.ingest import ingest as run_ingest
-    from windscope.store.views import materialise_views
+    from windscope.views import materialise_views
 
     campaign_dir = out_dir / "campaign"
     warehouse = str(out_dir / "warehouse")

@@ -1,0 +1,89 @@
+"""The state view: one row per grid interval, gap flags, and the in-memory builder that the stored view comes from."""
+
+from __future__ import annotations
+
+import numpy as np
+import polars as pl
+from views_support import CAMPAIGN, PERIOD, STATIONS, Views
+
+from windscope.schemas.views import state_schema
+from windscope.views import STATE_STREAMS, flight_state, read_truth
+
+
+def _streams(views: Views, flight: str) -> dict[str, pl.DataFrame]:
+    return {
+        name: views.read(name).filter(pl.col("flight") == flight).select(columns)
+        for name, columns in STATE_STREAMS.items()
+    }
+
+
+def test_views_have_the_contract_columns_and_one_row_per_interval(views: Views) -> None:
+    state, features = views.read("state"), views.read("features")
+    assert state.columns == state_schema(list(STATIONS)).names
+    assert views.summary.rows["state"] == state.height == features.height > 0
+    assert len(views.summary.flights) == 3
+    for (flight,), rows in state.group_by(["flight"]):
+        steps = np.diff(rows.sort("utc_ns")["utc_ns"].to_numpy())
+        assert (steps == PERIOD).all(), flight
+    roll, pitch, yaw = (state[c].drop_nulls().to_numpy() for c in ("roll", "pitch", "yaw"))
+    assert np.abs(yaw).max() <= np.pi and np.abs(roll).max() < 1.0 and np.abs(pitch).max() < 1.0
+
+
+def test_gap_flags_say_exactly_where_a_source_had_no_samples(views: Views) -> None:
+    state = views.read("state")
+    for flag, column in (
+        ("gap_rpm", "rpm_1"),
+        ("gap_imu", "acc_e"),
+        ("gap_gnss", "pos_e"),
+        ("gap_truth", "wind_true_e"),
+    ):
+        assert (state[flag] == state[column].is_null()).all(), flag
+    assert (state["gap_wind_sonic_b"] == state["wind_e_sonic_b"].is_null()).all()
+    # Station B stands only from 2022 on: on the 2021 flight its columns are null and flagged, not filled.
+    first_day = state.filter(pl.col("flight").str.starts_with("2021-"))
+    assert first_day.height and first_day["gap_wind_sonic_b"].all()
+    rpm = views.read("rotors").filter(pl.col("source") == "rpm")
+    for (flight,), rows in state.group_by(["flight"]):
+        stamps = np.sort(rpm.filter(pl.col("flight") == flight)["utc_ns"].to_numpy())
+        centre = rows["utc_ns"].to_numpy()
+        inside = np.searchsorted(stamps, centre + PERIOD // 2) - np.searchsorted(stamps, centre - PERIOD // 2)
+        np.testing.assert_array_equal(inside == 0, rows["gap_rpm"].to_numpy())
+
+
+def test_rotor_means_are_the_mean_of_the_samples_in_each_interval(views: Views) -> None:
+    flight = views.flight(0)
+    state = views.read("state").filter(pl.col("flight") == flight).sort("utc_ns")
+    rpm = views.read("rotors").filter((pl.col("flight") == flight) & (pl.col("source") == "rpm"))
+    row = state.filter(~pl.col("gap_rpm")).row(5, named=True)
+    inside = rpm.filter(
+        (pl.col("utc_ns") >= row["utc_ns"] - PERIOD // 2) & (pl.col("utc_ns") < row["utc_ns"] + PERIOD // 2)
+    )
+    assert inside.height > 0
+    np.testing.assert_allclose(row["rpm_2"], inside["rpm_2"].mean(), rtol=1e-12)
+
+
+def test_flight_state_in_memory_is_the_stored_state(views: Views) -> None:
+    flight = views.flight(-1)
+    built = flight_state(
+        _streams(views, flight),
+        campaign=CAMPAIGN,
+        flight=flight,
+        stations=STATIONS,
+        truth=read_truth(views.campaign / "truth" / "wind.parquet", flight),
+    )
+    assert built is not None
+    stored = views.read("state").filter(pl.col("flight") == flight).sort("utc_ns").select(built.columns)
+    assert built.columns == state_schema(list(STATIONS)).names
+    assert built.equals(stored)
+
+
+def test_flight_state_without_truth_or_rotors_flags_them_as_gaps(views: Views) -> None:
+    flight = views.flight(0)
+    streams = _streams(views, flight)
+    del streams["rotors"]
+    built = flight_state(streams, campaign=CAMPAIGN, flight=flight, stations=STATIONS, station_columns=["sonic_a"])
+    assert built is not None and built.height > 0
+    assert built["gap_rpm"].all() and built["rpm_1"].is_null().all()
+    assert built["gap_truth"].all() and "wind_e_sonic_b" not in built.columns
+    assert not built["gap_imu"].all()
+    assert flight_state({}, campaign=CAMPAIGN, flight=flight, stations=STATIONS) is None
