@@ -1,0 +1,236 @@
+"""Replays: flights of a warehouse into a rerun recording (.rrd file, spawned viewer or web viewer), and the campaign
+browser (one .rrd per flight in a folder, served by rerun's own catalog server).
+
+``windscope replay --warehouse WH --flight ID`` is :func:`replay`; ``--campaign C --serve`` is
+:func:`write_campaign` then :func:`serve_campaign`.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from windscope.errors import WarehouseError
+from windscope.replay.blueprint import replay_blueprint
+from windscope.replay.data import FlightData, load_flight
+from windscope.replay.log import log_flight
+from windscope.replay.paths import EntityPaths
+from windscope.store.catalog import committed_flights, open_warehouse
+
+if TYPE_CHECKING:
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+__all__ = [
+    "APPLICATION_ID",
+    "CampaignFolder",
+    "ReplaySummary",
+    "blueprint_for",
+    "record_flights",
+    "replay",
+    "serve_campaign",
+    "write_campaign",
+]
+
+APPLICATION_ID = "windscope"
+SERVER_PORT = 51234
+_SERVER_START_S = 30.0
+_METRES_PER_DEGREE = 111_320.0
+_EQUATOR_M_PER_PX_AT_ZOOM0 = 156_543.03  # web-Mercator tiles of 256 px
+_MAP_SPAN_PX = 150
+_MAP_MIN_EXTENT_M = 20.0
+
+
+@dataclass(frozen=True)
+class ReplaySummary:
+    """What a replay logged and where it went."""
+
+    flights: tuple[str, ...]
+    rows: int
+    missing: dict[str, tuple[str, ...]]
+    saved: str | None
+    seconds: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able summary (``windscope replay --json``)."""
+        return {
+            "flights": list(self.flights),
+            "rows": self.rows,
+            "missing": {k: list(v) for k, v in self.missing.items()},
+            "saved": self.saved,
+            "seconds": round(self.seconds, 3),
+        }
+
+
+def _recording_id(flights: Sequence[FlightData]) -> str:
+    return "+".join(f.flight for f in flights)
+
+
+def record_flights(rec: rr.RecordingStream, flights: Sequence[FlightData]) -> int:
+    """Log flights into a recording (one: the contract's entity paths; several: overlaid, each under its id).
+
+    Returns:
+        Time-indexed rows sent.
+    """
+    if len(flights) == 1:
+        return log_flight(rec, flights[0], EntityPaths())
+    return sum(log_flight(rec, f, EntityPaths(f.flight)) for f in flights)
+
+
+def blueprint_for(flights: Sequence[FlightData]) -> rrb.Blueprint:
+    """The blueprint of a replay of these flights; the notes tab opens first when no flight has any wind to show."""
+    paths = [EntityPaths()] if len(flights) == 1 else [EntityPaths(f.flight) for f in flights]
+    no_wind = not any(f.winds_at_drone or any(len(s.wind) for s in f.stations) for f in flights)
+    duration_s = max(f.duration_ns for f in flights) / 1e9
+    return replay_blueprint(paths, duration_s, map_zoom=_map_zoom(flights), notes_first=no_wind)
+
+
+def _map_zoom(flights: Sequence[FlightData]) -> float | None:
+    """The web-map zoom at which the widest track spans about :data:`_MAP_SPAN_PX` pixels."""
+    tracks = [f.track.values for f in flights if len(f.track)]
+    if not tracks:
+        return None
+    lat_lon = np.concatenate(tracks)
+    lat = float(np.mean(lat_lon[:, 0]))
+    north_m = np.ptp(lat_lon[:, 0]) * _METRES_PER_DEGREE
+    east_m = np.ptp(lat_lon[:, 1]) * _METRES_PER_DEGREE * np.cos(np.deg2rad(lat))
+    extent_m = max(float(north_m), float(east_m), _MAP_MIN_EXTENT_M)
+    return float(np.log2(_EQUATOR_M_PER_PX_AT_ZOOM0 * np.cos(np.deg2rad(lat)) * _MAP_SPAN_PX / extent_m))
+
+
+def replay(
+    warehouse: str,
+    flights: Sequence[str],
+    *,
+    campaign: str | None = None,
+    models: Sequence[str] = (),
+    save: str | Path | None = None,
+    spawn: bool = False,
+    serve_web: bool = False,
+) -> ReplaySummary:
+    """Replay flights of a warehouse in rerun: to an .rrd file (``save``), a spawned viewer or a web viewer.
+
+    Args:
+        warehouse: the warehouse.
+        flights: one flight id, or several to overlay on a common ``flight_time`` axis.
+        campaign: the flights' campaign when a flight id is in several.
+        models: model ids whose predicted wind to show (their predictions must exist for each flight).
+        save: write this .rrd file (written whole, then moved into place).
+        spawn: open a native viewer and stream into it.
+        serve_web: serve the recording over gRPC with a web viewer (returns at once; the caller keeps the process).
+
+    Raises:
+        WarehouseError: no flight given, a flight or model unknown, no views yet.
+    """
+    import rerun as rr
+
+    if not flights:
+        raise WarehouseError(f"{warehouse}: no flight to replay; give --flight ID (`windscope catalog` lists them)")
+    if sum((save is not None, spawn, serve_web)) != 1:
+        raise WarehouseError("replay: give exactly one of --save FILE.rrd, --spawn or --serve-web")
+    started = time.perf_counter()
+    data = [load_flight(warehouse, f, campaign=campaign, models=models) for f in flights]
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=_recording_id(data))
+    blueprint = blueprint_for(data)
+    partial = None
+    if save is not None:
+        target = Path(save)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        partial = target.with_name(target.name + ".partial")
+        rec.save(partial, default_blueprint=blueprint)
+    elif spawn:
+        rec.spawn(default_blueprint=blueprint)
+    else:
+        url = rec.serve_grpc(default_blueprint=blueprint)
+        rr.serve_web_viewer(connect_to=url)
+    rows = record_flights(rec, data)
+    rec.flush()
+    if save is not None and partial is not None:
+        rec.disconnect()  # closes the file sink: its footer is written
+        partial.replace(save)
+    return ReplaySummary(
+        flights=tuple(f"{d.campaign}/{d.flight}" for d in data),
+        rows=rows,
+        missing={d.flight: d.missing for d in data},
+        saved=None if save is None else str(save),
+        seconds=time.perf_counter() - started,
+    )
+
+
+@dataclass(frozen=True)
+class CampaignFolder:
+    """One campaign written as one .rrd per flight (the same blueprint in each)."""
+
+    campaign: str
+    folder: Path
+    files: tuple[Path, ...]
+    rows: int
+
+
+def write_campaign(warehouse: str, campaign: str, folder: str | Path, *, models: Sequence[str] = ()) -> CampaignFolder:
+    """Write every flight of a campaign as ``FOLDER/<flight>.rrd`` (recording id = flight id).
+
+    Raises:
+        WarehouseError: the campaign has no flights here, or a flight cannot be replayed.
+    """
+    wh = open_warehouse(warehouse)
+    flights = sorted(f for c, f in committed_flights(wh) if c == campaign)
+    if not flights:
+        campaigns = ", ".join(sorted({c for c, _ in committed_flights(wh)})) or "none"
+        raise WarehouseError(f"{wh.uri}: no campaign {campaign!r} here; campaigns: {campaigns}")
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    files, rows = [], 0
+    for flight in flights:
+        summary = replay(warehouse, [flight], campaign=campaign, models=models, save=out / f"{flight}.rrd")
+        files.append(out / f"{flight}.rrd")
+        rows += summary.rows
+    return CampaignFolder(campaign, out, tuple(files), rows)
+
+
+def _rerun_command() -> list[str]:
+    """The ``rerun`` executable installed beside this Python (the SDK's own CLI), else ``python -m rerun``."""
+    beside = Path(sys.executable).with_name("rerun")
+    found = str(beside) if beside.is_file() else shutil.which("rerun")
+    return [found] if found else [sys.executable, "-m", "rerun"]
+
+
+def serve_campaign(
+    folder: str | Path, campaign: str, *, host: str = "127.0.0.1", port: int = SERVER_PORT
+) -> tuple[subprocess.Popen[bytes], str]:
+    """Start ``rerun server -d CAMPAIGN=FOLDER`` and wait until it accepts connections.
+
+    Returns:
+        The server process (the caller stops it) and the catalog URL to open (``rerun URL``).
+
+    Raises:
+        WarehouseError: the server exited or did not answer within 30 s (the message carries its output).
+    """
+    import socket
+
+    command = [*_rerun_command(), "server", "--host", host, "--port", str(port), "-d", f"{campaign}={folder}"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    deadline = time.monotonic() + _SERVER_START_S
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            output = process.stdout.read().decode("utf-8", "replace") if process.stdout else ""
+            raise WarehouseError(
+                f"{folder}: `{' '.join(command)}` exited with code {process.returncode}: {output.strip()[-400:]}; "
+                "is the port in use? choose another with --port"
+            )
+        try:
+            with socket.create_connection((host, port), timeout=0.5):
+                return process, f"rerun+http://{host}:{port}"
+        except OSError:
+            time.sleep(0.1)
+    process.terminate()
+    process.wait(timeout=10)
+    raise WarehouseError(f"{folder}: the rerun server did not answer on {host}:{port} within {_SERVER_START_S:.0f} s")
