@@ -380,6 +380,106 @@ def demo(
         raise typer.Exit(1)
 
 
+@app.command()
+def replay(
+    warehouse: Annotated[str, typer.Option(help="warehouse path or URL (with views)")],
+    flight: Annotated[
+        list[str] | None, typer.Option("--flight", "--flights", help="flight id; several overlay on flight time")
+    ] = None,
+    more_flights: Annotated[
+        list[str] | None, typer.Argument(help="further flight ids to overlay (so that `--flights A B` works)")
+    ] = None,
+    campaign: Annotated[
+        str | None, typer.Option(help="campaign of the flights (needed if an id is in several)")
+    ] = None,
+    model: Annotated[
+        list[Path] | None, typer.Option(help="model folder whose predicted wind to show; repeat to compare models")
+    ] = None,
+    save: Annotated[Path | None, typer.Option(help="write the replay to this .rrd file")] = None,
+    spawn: Annotated[bool, typer.Option(help="open the rerun viewer and stream into it")] = False,
+    serve_web: Annotated[bool, typer.Option(help="serve a web viewer (until Ctrl-C)")] = False,
+    mcap: Annotated[Path | None, typer.Option(help="also write the flight as MCAP with Foxglove schemas")] = None,
+    serve: Annotated[
+        bool, typer.Option(help="campaign browser: one .rrd per flight of --campaign, served by `rerun server`")
+    ] = False,
+    out_dir: Annotated[Path | None, typer.Option("--out", help="folder for the campaign browser's .rrd files")] = None,
+    port: Annotated[int, typer.Option(help="port of the campaign browser's server (loopback only)")] = 51234,
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """Replay flights in rerun: 3D pose and wind arrows, wind, drag, rotor, attitude and speed plots, map, histogram."""
+    from windscope.errors import WarehouseError
+    from windscope.replay import load_flight, model_id, serve_campaign, write_campaign, write_mcap
+    from windscope.replay import replay as run_replay
+
+    models = [model_id(folder) for folder in model or []]
+    flights = [*(flight or []), *(more_flights or [])]
+    if serve:
+        if campaign is None:
+            raise WarehouseError("replay --serve: give the campaign to browse with --campaign C")
+        folder = out_dir or Path(f"replay-{campaign}")
+        with console.status(f"writing one .rrd per flight of {campaign} into {folder}"):
+            written = write_campaign(warehouse, campaign, folder, models=models)
+        process, url = serve_campaign(written.folder, campaign, port=port)
+        result: dict[str, Any] = {"campaign": campaign, "folder": str(folder), "files": len(written.files), "url": url}
+        if as_json:
+            _print_json(result)
+        else:
+            out.print(f"{len(written.files)} flights of {campaign} in {folder}; serving them as dataset {campaign}")
+            out.print(f"open: rerun {url}   (Ctrl-C stops the server)", highlight=False)
+        try:
+            process.wait()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            process.terminate()
+            process.wait(timeout=10)
+        return
+    if not flights:
+        raise WarehouseError(
+            f"{warehouse}: give the flight to replay with --flight ID (`windscope catalog` lists them)"
+        )
+    summary = None
+    if save is not None or spawn or serve_web:
+        with console.status("replaying"):
+            summary = run_replay(
+                warehouse, flights, campaign=campaign, models=models, save=save, spawn=spawn, serve_web=serve_web
+            )
+    elif mcap is None:
+        raise WarehouseError("replay: give --save FILE.rrd, --spawn, --serve-web or --mcap FILE")
+    exported = None
+    if mcap is not None:
+        if len(flights) != 1:
+            raise WarehouseError("replay --mcap: exports one flight; give a single --flight")
+        exported = write_mcap(load_flight(warehouse, flights[0], campaign=campaign, models=models), mcap)
+    result = {
+        **(summary.to_dict() if summary else {}),
+        "mcap": None if exported is None else {"path": exported.path, "channels": exported.channels},
+    }
+    if as_json:
+        _print_json(result)
+    else:
+        if summary is not None:
+            where = f"into {summary.saved}" if summary.saved else "to the viewer"
+            out.print(
+                f"replayed {', '.join(summary.flights)} ({summary.rows:,} rows) {where} in {summary.seconds:.1f} s"
+            )
+            for flight_id, missing in summary.missing.items():
+                for item in missing:
+                    out.print(f"[yellow]missing[/yellow] ({flight_id}): {item}", highlight=False)
+            if summary.saved:
+                out.print(f"open it: rerun {summary.saved}", highlight=False)
+        if exported is not None:
+            out.print(f"MCAP: {exported.path} ({exported.messages:,} messages; Foxglove opens it)", highlight=False)
+    if serve_web:
+        out.print("serving the web viewer; Ctrl-C stops it")
+        try:
+            while True:
+                time.sleep(1)
+        except KeyboardInterrupt:
+            pass
+
+
+
 def main() -> None:
     """Console entry point: run the app and turn windscope errors into one line and exit code 1."""
     try:
