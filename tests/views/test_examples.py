@@ -9,7 +9,14 @@ from views_support import PERIOD, ROTATIONS, WINDOW, Views
 
 from windscope.errors import WarehouseError
 from windscope.schemas.views import examples_schema
-from windscope.views import choose_test_flights, load_windows, reduce_grid, rotate_windows, windows_from_frames
+from windscope.views import (
+    choose_test_flights,
+    grid_cells,
+    load_windows,
+    reduce_grid,
+    rotate_windows,
+    windows_from_frames,
+)
 
 TEST_FLIGHT = "2021-09-12_f1"
 
@@ -164,3 +171,13 @@ def test_load_windows_errors_say_what_to_do(views: Views) -> None:
         load_windows(str(views.root), ["vel_e"], split="holdout")
     with pytest.raises(WarehouseError, match=r"column\(s\) speed are in neither state nor features"):
         load_windows(str(views.root), ["speed"], split="train")
+
+
+def test_grid_cells_span_the_points_row_major() -> None:
+    points = np.array([[0.0, 0.0], [1.0, 1.0], [0.99, 0.0], [0.0, 0.5]])
+    cell, edges_x, edges_y = grid_cells(points, 4)
+    assert cell.tolist() == [0, 15, 12, 2]
+    np.testing.assert_allclose(edges_x, [0.0, 0.25, 0.5, 0.75, 1.0])
+    np.testing.assert_allclose(edges_y, edges_x)
+    flat, _, flat_y = grid_cells(np.array([[2.0, 3.0], [5.0, 3.0]]), 2)
+    assert flat.tolist() == [0, 2] and flat_y[-1] - flat_y[0] == 1.0

@@ -14,6 +14,7 @@ models and the replay build exactly what the stored views hold::
 from windscope.views.examples import (
     ROTATED_PAIRS,
     choose_test_flights,
+    grid_cells,
     load_windows,
     reduce_grid,
     rotate_windows,
@@ -32,6 +33,7 @@ __all__ = [
     "choose_test_flights",
     "flight_features",
     "flight_state",
+    "grid_cells",
     "load_windows",
     "materialise_views",
     "read_truth",

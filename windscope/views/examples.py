@@ -46,6 +46,7 @@ __all__ = [
     "build_examples",
     "choose_test_flights",
     "flight_windows",
+    "grid_cells",
     "load_windows",
     "reduce_grid",
     "rotate_windows",
@@ -366,8 +367,17 @@ def reduce_grid(
     return picks[0], picks[1]
 
 
-def _grid_cells(points: Array, cells: int) -> tuple[npt.NDArray[np.int64], Array, Array]:
-    """Row-major cell index of each (drag_bx, drag_by) on an even grid spanning the points, and the edges."""
+def grid_cells(points: Array, cells: int) -> tuple[npt.NDArray[np.int64], Array, Array]:
+    """The reduction grid: each point's cell on an even ``cells`` x ``cells`` grid spanning the points.
+
+    Args:
+        points: (drag_bx, drag_by) per unrotated window, shape (n, 2).
+        cells: cells per axis.
+
+    Returns:
+        ``(cell, edges_x, edges_y)``: the row-major cell index of each point (what :func:`reduce_grid` takes) and
+        the grid's edges along each axis (``cells + 1`` each; a flat axis spans 1).
+    """
     if points.size == 0:
         edges = np.linspace(0.0, 1.0, cells + 1)
         return np.zeros(0, dtype=np.int64), edges, edges
@@ -423,7 +433,7 @@ def build_examples(
     start, target_utc, drag_b = cat("start_utc_ns"), cat("target_utc_ns"), cat("drag_b")
     target, target_true = cat("target"), cat("target_true")
     pool = np.flatnonzero(~is_test)
-    cell_of_pool, edges_x, edges_y = _grid_cells(drag_b[pool], cells)
+    cell_of_pool, edges_x, edges_y = grid_cells(drag_b[pool], cells)
     (train_i, train_r), (val_i, val_r) = reduce_grid(cell_of_pool, rotations, np.random.default_rng(seed))
     test_rows = np.flatnonzero(is_test)
     index = np.concatenate([test_rows, pool[train_i], pool[val_i]]).astype(np.int64)
