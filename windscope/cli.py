@@ -37,13 +37,22 @@ def simulate(
     seed: Annotated[int, typer.Option(help="random seed; the same seed writes the same files")] = 1,
     config: Annotated[Path | None, typer.Option(help="TOML file overriding simulator defaults")] = None,
     quick: Annotated[bool, typer.Option(help="three one-minute flights instead of the thesis campaign")] = False,
+    vehicle: Annotated[
+        str | None, typer.Option(help="vehicle preset: thesis, light (1.5 kg), soft (2.4 kg), heavy (6 kg), hex")
+    ] = None,
+    sensors: Annotated[
+        str | None, typer.Option(help="logging-rate preset: thesis, slow (IMU 10 Hz, GNSS 1 Hz), fast (400/10 Hz)")
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print a JSON summary")] = False,
 ) -> None:
-    """Fly a simulated campaign and write its native raw logs, campaign.toml and truth/."""
+    """Fly a simulated campaign and write its native raw logs, campaign.toml and truth/.
+
+    Presets apply first, then the --config file's overrides.
+    """
     from windscope.sim.campaign import simulate_campaign
     from windscope.sim.config import load_config
 
-    cfg = load_config(config, quick=quick, seed=seed)
+    cfg = load_config(config, quick=quick, seed=seed, vehicle=vehicle, sensors=sensors)
     started = time.perf_counter()
     with console.status("simulating") as status:
         summary = simulate_campaign(directory, cfg, progress=status.update)
@@ -124,7 +133,7 @@ def sync(
     if as_json:
         _print_json(estimates)
         return
-    table = Table("flight", "device", "offset s", "drift ppm", "+- ms", "method", "warnings")
+    table = Table("flight", "device", "offset s", "drift ppm", "+- ms", "method", "verdict", "warnings")
     for flight, devices in estimates.items():
         for device, model in devices.items():
             table.add_row(
@@ -134,6 +143,7 @@ def sync(
                 f"{model['drift_ppm']:+.2f}",
                 f"{model['uncertainty_s'] * 1000:.1f}",
                 model["method"],
+                model.get("verdict", ""),
                 "; ".join(model["warnings"]),
             )
     out.print(table)
@@ -225,9 +235,14 @@ def export(
     streams: Annotated[list[str] | None, typer.Option("--streams", help="streams (default: all)")] = None,
     version: Annotated[int | None, typer.Option(help="catalog table version to export (default: latest)")] = None,
     formats: Annotated[str, typer.Option("--format", help="comma-separated: parquet, csv, mcap")] = "parquet",
+    overwrite: Annotated[bool, typer.Option(help="replace an earlier export in --out (nothing else)")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
 ) -> None:
-    """Write a self-describing, reproducible dataset folder for another team."""
+    """Write a self-describing, reproducible dataset folder for another team.
+
+    --out must be new, empty, or hold an earlier export (with --overwrite); it may not be the home folder, /, or
+    inside a warehouse or campaign folder. A killed export leaves the earlier one intact.
+    """
     from windscope.store.export import export as run_export
 
     summary = run_export(
@@ -237,6 +252,7 @@ def export(
         streams=streams or None,
         version=version,
         formats=tuple(f.strip() for f in formats.split(",") if f.strip()),
+        overwrite=overwrite,
     )
     if as_json:
         _print_json(summary.to_dict())
@@ -292,6 +308,79 @@ def views(
         out.print(f"[yellow]warning:[/yellow] {warning}", highlight=False)
 
 
+@app.command()
+def evaluate(
+    warehouse: Annotated[str, typer.Option(help="warehouse path or URL (with views)")],
+    model: Annotated[Path, typer.Option(help="model folder (windscope train wrote it)")],
+    report: Annotated[Path | None, typer.Option(help="report folder (default: MODEL/report)")] = None,
+    truth: Annotated[
+        Path | None, typer.Option(help="campaign folder with truth/wind.parquet, to score against the true wind")
+    ] = None,
+    no_predictions: Annotated[
+        bool, typer.Option("--no-predictions", help="do not write the predictions table")
+    ] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """Score a model on the validation and test flights: metrics.json, an HTML report, the predictions table."""
+    from windscope.models.evaluate import evaluate as run_evaluate
+
+    with console.status("evaluating") as status:
+        summary = run_evaluate(
+            warehouse,
+            model,
+            report_dir=report,
+            truth_dir=truth,
+            predictions=not no_predictions,
+            progress=status.update,
+        )
+    if as_json:
+        _print_json(summary.to_dict())
+        return
+    _print_scores({summary.model: summary.metrics})
+    out.print(f"metrics: {summary.metrics_file}", highlight=False)
+    if summary.report:
+        out.print(f"report: {summary.report}", highlight=False)
+    if summary.predictions:
+        out.print(f"predictions: {summary.predictions['rows']:,} rows of {len(summary.predictions['flights'])} flights")
+
+
+def _print_scores(models: dict[str, dict[str, Any]], floor: dict[str, Any] | None = None) -> None:
+    """The comparison table: test RMSE against the station and the truth, and against the station floor."""
+    table = Table(title="test flights: RMSE (m/s)")
+    for column in ("model", "vs station", "vs truth", "vs the floor", "validation vs station"):
+        table.add_column(column, justify="left" if column == "model" else "right")
+
+    def number(value: Any) -> str:
+        return "-" if value is None else f"{value:.3f}"
+
+    for name, metrics in models.items():
+        splits = metrics["splits"]
+        test = splits.get("test", {})
+        truth = (test.get("truth") or {}).get("rmse")
+        station = ((metrics.get("floor") or {}).get("test") or {}).get(f"station:{_reference_of(metrics)}") or {}
+        floor_rmse = (station.get("truth") or {}).get("rmse")
+        ratio = "-" if truth is None or not floor_rmse else f"{truth / floor_rmse:.2f}x"
+        table.add_row(
+            name,
+            number((test.get("reference") or {}).get("rmse")),
+            number(truth),
+            ratio,
+            number(((splits.get("validation") or {}).get("reference") or {}).get("rmse")),
+        )
+    out.print(table)
+    for against, errors in (floor or {}).items():
+        if isinstance(errors, dict) and errors.get("rmse") is not None:
+            out.print(
+                f"floor ({against}): RMSE {errors['rmse']:.3f} m/s "
+                f"(E {errors['rmse_e']:.3f}, N {errors['rmse_n']:.3f}) over {errors['n']:,} samples"
+            )
+
+
+def _reference_of(metrics: dict[str, Any]) -> str | None:
+    references = sorted(set((metrics.get("reference") or {}).values()))
+    return references[0] if len(references) == 1 else None
+
+
 def _campaign_floor(warehouse: str, campaign: Any, references: dict[str, str]) -> dict[str, Any]:
     """The experimental floor of a campaign from its views: airborne rows, reference station vs truth and vs the
     other station."""
@@ -307,6 +396,221 @@ def _campaign_floor(warehouse: str, campaign: Any, references: dict[str, str]) -
     reference = references.get(campaign.name, campaign.stations[0].id)
     others = [s.id for s in campaign.stations if s.id != reference]
     return experimental_floor(flying, reference, others[0] if others else None)
+
+
+def _model_config(**values: Any) -> Any:
+    """A ModelConfig from CLI options (None: the config's default)."""
+    from windscope.models.config import ModelConfig
+
+    return ModelConfig(**{k: v for k, v in values.items() if v is not None})
+
+
+@app.command()
+def train(
+    warehouse: Annotated[str, typer.Option(help="warehouse path (with views)")],
+    model: Annotated[str, typer.Option(help="gru | lstm | ann | gpr | constant_drag | polynomial")] = "gru",
+    scope: Annotated[
+        str | None, typer.Option(help="drag_airspeed | drag_windspeed | pure | hybrid (baselines: drag_airspeed)")
+    ] = None,
+    rpm: Annotated[bool, typer.Option("--rpm/--no-rpm", help="rotor speeds as inputs (else quasi-static drag)")] = True,
+    rotations: Annotated[
+        int | None, typer.Option(help="rotations of the training pool (default: as the views; else rebuilt in memory)")
+    ] = None,
+    cells: Annotated[
+        int | None, typer.Option(help="reduction grid cells per axis (default: as the views; 0: no reduction)")
+    ] = None,
+    target: Annotated[str, typer.Option(help="station | convection | stations-weighted")] = "station",
+    reference: Annotated[str | None, typer.Option(help="reference station id (default: the campaign's first)")] = None,
+    epochs: Annotated[int | None, typer.Option(help="training epochs (thesis: 50)")] = None,
+    batch: Annotated[int | None, typer.Option(help="mini-batch size (thesis: 30)")] = None,
+    learning_rate: Annotated[float | None, typer.Option(help="Adam's initial learning rate (thesis: 1e-3)")] = None,
+    seed: Annotated[int | None, typer.Option(help="seed of weights, batch order and GPR active set")] = None,
+    threads: Annotated[int | None, typer.Option(help="torch CPU threads (fixed for reproducibility)")] = None,
+    drag_area: Annotated[
+        float | None, typer.Option(help="S C_D of constant_drag in m^2 (default 1; --fit-drag-area to fit it)")
+    ] = None,
+    fit_drag_area: Annotated[bool, typer.Option(help="constant_drag: fit S C_D on the training set")] = False,
+    name: Annotated[str | None, typer.Option(help="model id (default: e.g. gru_hybrid_rpm)")] = None,
+    out_dir: Annotated[Path | None, typer.Option("--out", help="model folder (default WAREHOUSE/models/<id>)")] = None,
+    matrix: Annotated[bool, typer.Option(help="run the thesis comparison matrix instead of one model")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """Train a wind observer on the views (or, with --matrix, the thesis' comparison); writes model folders.
+
+    --rotations and --cells other than the materialised views' rebuild the training set in memory from the same
+    flights (the stored views and the validation set stay as they are)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    if matrix:
+        from windscope.models.matrix import run_matrix
+
+        with console.status("comparison matrix") as status:
+            result = run_matrix(warehouse, epochs=epochs, out=out_dir, progress=status.update)
+        if as_json:
+            _print_json(result)
+        else:
+            out.print(result["markdown"], highlight=False)
+            out.print(f"comparison table: {result['paths']['markdown']}, {result['paths']['json']}", highlight=False)
+        return
+    from windscope.models.training import train_model
+
+    kind_scope = scope or ("drag_airspeed" if model in ("constant_drag", "polynomial") else "hybrid")
+    config = _model_config(
+        kind=model,
+        scope=kind_scope,
+        rpm=rpm,
+        rotations=rotations,
+        cells=cells,
+        target=target,
+        reference=reference,
+        epochs=epochs,
+        batch=batch,
+        learning_rate=learning_rate,
+        seed=seed,
+        threads=threads,
+        name=name,
+    )
+    if model == "constant_drag":
+        config = config.with_changes(drag_area=None if fit_drag_area else (drag_area or 1.0))
+    columns = [
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("epoch {task.completed}/{task.total}"),
+        TextColumn("{task.fields[loss]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    ]
+    with Progress(*columns, console=console, transient=as_json) as bar:
+        task = bar.add_task(f"training {config.id}", total=config.epochs, loss="")
+
+        def on_epoch(record: Any) -> None:
+            rmse = "-" if record.validation_rmse is None else f"{record.validation_rmse:.3f}"
+            bar.update(task, completed=record.epoch, loss=f"loss {record.train_loss:.4f}  val RMSE {rmse} m/s")
+
+        trained = train_model(
+            warehouse, config, out=out_dir, on_epoch=on_epoch, on_stage=lambda s: bar.update(task, description=s)
+        )
+    summary = {
+        "model": trained.id,
+        "model_dir": str(trained.directory),
+        "kind": config.kind,
+        "scope": config.scope,
+        "rpm": config.rpm,
+        "target": config.target,
+        "examples": trained.data.get("examples"),
+        "training_set": trained.data.get("training_set"),
+        **{k: trained.extra.get(k) for k in ("validation_rmse", "interrupted", "epochs_run", "seconds", "parameters")},
+    }
+    if as_json:
+        _print_json(summary)
+        return
+    rmse = summary["validation_rmse"]
+    stopped = " (interrupted: best epoch kept)" if summary["interrupted"] else ""
+    out.print(
+        f"trained {trained.id}{stopped}: validation RMSE {'-' if rmse is None else f'{rmse:.3f}'} m/s against the "
+        f"reference on {summary['examples']['validation']:,} examples; model folder {trained.directory}",
+        highlight=False,
+    )
+    out.print(f"next: windscope predict --warehouse {warehouse} --model {trained.directory}", highlight=False)
+
+
+@app.command()
+def predict(
+    warehouse: Annotated[str, typer.Option(help="warehouse path (with views)")],
+    model: Annotated[Path, typer.Option(help="model folder (from windscope train)")],
+    campaign: Annotated[str | None, typer.Option(help="only this campaign's flights")] = None,
+    flights: Annotated[list[str] | None, typer.Option(help="only these flights (flight or campaign/flight)")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """Estimate the wind of ingested flights with a trained model into the warehouse's `predictions` table."""
+    from windscope.models.predict import predict_flights
+
+    with console.status("predicting") as status:
+        summary = predict_flights(warehouse, model, campaign=campaign, flights=flights, progress=status.update)
+    result = summary.to_dict()
+    if as_json:
+        _print_json({"model": result["model"], "flights": result["flights"], "rows": result["rows"], **result})
+        return
+    splits = ", ".join(f"{k} {v:,}" for k, v in result["splits"].items()) or "none"
+    out.print(
+        f"{result['model']}: {result['rows']:,} estimates of {len(result['flights'])} flights written to "
+        f"predictions (rows per split: {splits})",
+        highlight=False,
+    )
+
+
+@app.command()
+def models(
+    warehouse: Annotated[str, typer.Option(help="warehouse path")],
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """List the trained models of a warehouse with their headline metrics."""
+    from windscope.models.registry import list_models
+
+    rows = list_models(warehouse)
+    if as_json:
+        _print_json(rows)
+        return
+    if not rows:
+        out.print(f"no trained models in {warehouse}; train one with `windscope train --warehouse {warehouse}`")
+        return
+
+    def shown(value: Any) -> str:
+        return "-" if value is None else f"{value:.3f}"
+
+    table = Table("model", "kind", "scope", "rpm", "target", "val RMSE", "test RMSE ref", "test RMSE truth")
+    for r in rows:
+        table.add_row(
+            r["model"],
+            str(r["kind"]),
+            str(r["scope"]),
+            "yes" if r["rpm"] else "no",
+            str(r["target"]),
+            shown(r["validation_rmse"]),
+            shown(r["test_rmse_reference"]),
+            shown(r["test_rmse_truth"]),
+        )
+    out.print(table)
+    out.print("RMSE in m/s; test figures appear once `windscope evaluate` wrote metrics.json", highlight=False)
+
+
+@app.command()
+def identify(
+    warehouse: Annotated[str, typer.Option(help="warehouse path (with views)")],
+    flights: Annotated[
+        list[str] | None, typer.Option(help="hover flight(s) for k (default: the calmest hover)")
+    ] = None,
+    campaign: Annotated[str | None, typer.Option(help="campaign (default: the only one)")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """System identification (thesis sec 3.4): thrust constant from a hover and S C_D, against campaign.toml."""
+    from windscope.models.identification import identify as run_identify
+
+    with console.status("identifying") as status:
+        result = run_identify(warehouse, campaign=campaign, flights=flights, progress=status.update)
+    document = result.to_dict()
+    if as_json:
+        _print_json(document)
+        return
+    k = result.thrust_constant
+    if k is not None:
+        against = "" if k.campaign_value is None else f"; campaign.toml {k.campaign_value:.4g}"
+        sigmas = k.sigmas_from_campaign
+        away = "" if sigmas is None else f" ({sigmas:+.1f} sigma)"
+        out.print(
+            f"thrust constant k = {k.value:.4g} +- {k.std:.2g} N s^2 per rotor from {', '.join(k.flights)}"
+            f"{against}{away}",
+            highlight=False,
+        )
+    area = result.drag_area
+    if area is not None:
+        out.print(
+            f"S C_D = {area.value:.3f} +- {area.std:.3f} m^2 over {len(area.flights)} flights "
+            "(constant-drag baseline default: 1 m^2; train it with --fit-drag-area)",
+            highlight=False,
+        )
+    for warning in result.warnings:
+        out.print(f"[yellow]warning:[/yellow] {warning}", highlight=False)
 
 
 @app.command()
@@ -348,7 +652,7 @@ def demo(
         status.update("verifying")
         verdict = run_check(warehouse)
         status.update("exporting")
-        exported = run_export(warehouse, out_dir / "dataset")
+        exported = run_export(warehouse, out_dir / "dataset", overwrite=True)  # the demo's own earlier export
     result = {
         "campaign": str(campaign_dir),
         "warehouse": warehouse,
@@ -477,7 +781,6 @@ def replay(
                 time.sleep(1)
         except KeyboardInterrupt:
             pass
-
 
 
 def main() -> None:

@@ -42,6 +42,7 @@ from windscope.sim.sensors import (
     anemometer_stamps,
     gnss_solution,
     pixhawk_logs,
+    rotor_noise,
     rpm_counts,
 )
 from windscope.sim.ubx_writer import write_nav_pvt
@@ -125,23 +126,39 @@ def _track(traj_slice: dict[str, np.ndarray], start_ns: int, dt_ns: int, n: int)
     )
 
 
+_FRAMES = {4: (1.0, "QUAD/X"), 6: (2.0, "HEXA/X"), 8: (3.0, "OCTA/X")}
+
+
+def _parameters(config: SimConfig) -> tuple[dict[str, float], str]:
+    """The PARM values and the frame name the flight controller logs for this vehicle and these rates."""
+    params = dict(_PARAMS)
+    frame_class, frame = _FRAMES.get(config.vehicle.rotor_count, (1.0, "QUAD/X"))
+    params["FRAME_CLASS"] = frame_class
+    params["GPS_RATE_MS"] = float(round(1000.0 / config.rates.gps))
+    if config.vehicle.rcou_mapping == "thrust":
+        params["MOT_THST_EXPO"] = config.vehicle.thrust_expo
+    return params, frame
+
+
 def _write_pixhawk(
     path: Path,
     logs: dict[str, dict[str, object]],
     clock: ClockModel,
     ref: Reference,
     start_ns: int,
+    config: SimConfig,
 ) -> None:
     def stamp(seconds: float) -> int:
         return int(clock.to_device(np.array([start_ns + int(seconds * 1e9)]))[0]) // 1000
 
+    parameters, frame = _parameters(config)
     d0_us = clock.d0_ns // 1000
     mode_times = [d0_us, stamp(ref.takeoff_s), stamp(ref.pattern_start_s), stamp(ref.pattern_end_s + 10.0)]
     mode_names = ["STABILIZE", "LOITER", "AUTO", "LAND"]
     messages = [
         (d0_us, "ArduCopter V4.3.7 (c9a5b39f)"),
         (d0_us, "ChibiOS: 49b2d5d8"),
-        (d0_us, "Frame: QUAD/X"),
+        (d0_us, f"Frame: {frame}"),
         (stamp(5.0), "EKF3 IMU0 is using GPS"),
         (stamp(ref.arm_s), "Arming motors"),
         (stamp(ref.disarm_s), "Disarming motors"),
@@ -149,7 +166,11 @@ def _write_pixhawk(
     with DataFlashWriter(path) as log:
         log.add_messages(
             "PARM",
-            {"TimeUS": np.full(len(_PARAMS), d0_us), "Name": list(_PARAMS), "Value": np.array(list(_PARAMS.values()))},
+            {
+                "TimeUS": np.full(len(parameters), d0_us),
+                "Name": list(parameters),
+                "Value": np.array(list(parameters.values())),
+            },
         )
         log.add_messages("MSG", {"TimeUS": np.array([m[0] for m in messages]), "Message": [m[1] for m in messages]})
         log.add_messages(
@@ -231,6 +252,11 @@ def simulate_campaign(root: str | Path, config: SimConfig, progress: Progress | 
         raise SimulationError(f"{out} already holds a campaign; choose an empty folder")
     if not config.flights:
         raise SimulationError("the configuration has no flights")
+    if len(config.vehicle.spin) != config.vehicle.rotor_count or config.vehicle.rotor_count not in _FRAMES:
+        raise SimulationError(
+            f"vehicle: {config.vehicle.rotor_count} rotors with {len(config.vehicle.spin)} spins; "
+            f"give rotor_count 4, 6 or 8 and one spin (+1 or -1) per rotor"
+        )
     ids = {f.id for f in config.flights}
     for name in config.test_flights:
         if name not in ids:
@@ -283,6 +309,8 @@ def simulate_campaign(root: str | Path, config: SimConfig, progress: Progress | 
         dt_s,
         np.array([r.pos[0] for r in refs]),
         np.array([r.yaw[0] for r in refs]),
+        # Its own random stream, so that a quiet vehicle's flights do not depend on whether rotors are noisy.
+        rotor_noise(np.random.default_rng([config.seed, 11]), steps, dt_s, config.vehicle, len(config.flights)),
     )
     truth_dir = out / "truth"
     truth_dir.mkdir(parents=True, exist_ok=True)
@@ -314,10 +342,10 @@ def simulate_campaign(root: str | Path, config: SimConfig, progress: Progress | 
         latency = float(rng.uniform(*clk.gps_latency_s))
         solution = gnss_solution(rng, track, site, config.rates.gps, config.noise)
         px_logs = pixhawk_logs(
-            rng, track, px_clock, solution, latency, config.rates, config.noise, site, config.vehicle.rpm_max
+            rng, track, px_clock, solution, latency, config.rates, config.noise, site, config.vehicle
         )
         px_path = folder / f"{index + 1:08d}.BIN"
-        _write_pixhawk(px_path, px_logs, px_clock, ref, start_ns)
+        _write_pixhawk(px_path, px_logs, px_clock, ref, start_ns, config)
         # Rover: GNSS time is its clock.
         rover_path = folder / f"rover_{spec.start_utc.replace(':', '')}.ubx"
         vel = solution.vel_enu
@@ -439,14 +467,15 @@ def _manifest(config: SimConfig, flights: list[dict[str, object]]) -> str:
             "name": config.campaign,
             "licence": config.licence,
             "description": (
-                f"Simulated by windscope (seed {config.seed}): {len(config.flights)} flights of a 3.2 kg quadrotor "
+                f"Simulated by windscope (seed {config.seed}): {len(config.flights)} flights of a {v.mass_kg:g} kg "
+                f"{'quadrotor' if v.rotor_count == 4 else f'{v.rotor_count}-rotor'} "
                 "near ground sonic anemometers, in the shape of the thesis campaign."
             ),
             "test_flights": list(config.test_flights),
         },
         "site": {"lat": config.site[0], "lon": config.site[1], "alt": config.site[2]},
         "vehicle": {
-            "name": "simulated DJI Matrice 100-class quad (Pixhawk)",
+            "name": v.name,
             "mass_kg": v.mass_kg,
             "thrust_constant": v.thrust_constant,
             "rotor_count": v.rotor_count,

@@ -3,6 +3,9 @@
 ``windscope simulate DIR --config FILE`` reads a TOML file whose tables mirror :class:`SimConfig`:
 ``[vehicle]``, ``[wind]``, ``[noise]``, ``[clocks]``, ``[rates]`` override single fields; ``[[stations]]`` and
 ``[[flights]]`` replace the whole list. Unknown keys are errors that name the key and the file.
+
+Presets (``windscope simulate --vehicle NAME --sensors NAME``) replace the ``[vehicle]`` and ``[rates]`` tables
+before a TOML file's overrides apply; :data:`VEHICLE_PRESETS` and :data:`SENSOR_PRESETS` list them.
 """
 
 from __future__ import annotations
@@ -13,11 +16,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from windscope.errors import ManifestError
+from windscope.errors import ManifestError, SimulationError
 from windscope.sim.vehicle import VehicleParams
 from windscope.sim.wind import WindConfig
 
 __all__ = [
+    "SENSOR_PRESETS",
+    "VEHICLE_PRESETS",
     "ClockConfig",
     "FlightSpec",
     "NoiseConfig",
@@ -98,7 +103,7 @@ class FlightSpec:
     id: str
     date: str  # ISO date (UTC)
     start_utc: str  # HH:MM:SS, when the simulation (vehicle on the ground, logging) starts
-    pattern: str  # hover | circle | square
+    pattern: str  # hover | circle | square | figure8 | steady
     airborne_s: float
     wind_speed: float  # mean at 2 m, m/s
     wind_from_deg: float  # meteorological direction
@@ -177,6 +182,79 @@ class SimConfig:
     flights: tuple[FlightSpec, ...] = _THESIS_FLIGHTS
     test_flights: tuple[str, ...] = ("2021-08-06_f1", "2021-09-12_f1", "2021-09-12_f2")
     dt_s: float = 0.01
+
+
+#: Vehicles the time base was not tuned to: mass 1.5-6 kg, 4 or 6 rotors, other controller bandwidths,
+#: rotor noise, and motor commands (RCOU) that follow thrust rather than rotor speed.
+VEHICLE_PRESETS: dict[str, VehicleParams] = {
+    "thesis": VehicleParams(),
+    "light": VehicleParams(
+        name="simulated 1.5 kg quad (Pixhawk), fast attitude loop, RCOU on ArduPilot's thrust curve",
+        mass_kg=1.5,
+        thrust_constant=1.2e-5,
+        arm_m=0.18,
+        inertia=(0.012, 0.012, 0.022),
+        rotor_time_constant_s=0.025,
+        rpm_max=9000.0,
+        rpm_idle=1500.0,
+        body_drag_area_m2=(0.05, 0.07, 0.10),
+        rotor_drag_coefficient=1.5e-4,
+        att_bandwidth=14.0,
+        rotor_noise_rpm=30.0,
+        rcou_mapping="thrust",
+        thrust_expo=0.65,
+    ),
+    "soft": VehicleParams(
+        name="simulated 2.4 kg quad (Pixhawk), slow altitude loop, noisy rotors, RCOU linear in thrust",
+        mass_kg=2.4,
+        thrust_constant=2.2e-5,
+        arm_m=0.25,
+        inertia=(0.035, 0.035, 0.06),
+        rpm_max=8000.0,
+        body_drag_area_m2=(0.10, 0.14, 0.18),
+        rotor_drag_coefficient=2.5e-4,
+        vertical_gain_scale=0.35,
+        rotor_noise_rpm=40.0,
+        rcou_mapping="thrust",
+    ),
+    "heavy": VehicleParams(
+        name="simulated 6 kg heavy-lift quad (Pixhawk), slow loops, common rotor noise",
+        mass_kg=6.0,
+        thrust_constant=6.5e-5,
+        arm_m=0.5,
+        inertia=(0.25, 0.25, 0.45),
+        rotor_time_constant_s=0.07,
+        body_drag_area_m2=(0.25, 0.30, 0.40),
+        rotor_drag_coefficient=6.0e-4,
+        pos_gain=1.0,
+        vel_gain=1.8,
+        att_bandwidth=6.0,
+        rotor_noise_rpm=15.0,
+        common_rotor_noise_rpm=25.0,
+        rcou_mapping="thrust",
+        thrust_expo=0.65,
+    ),
+    "hex": VehicleParams(
+        name="simulated 4.5 kg hexarotor (Pixhawk)",
+        mass_kg=4.5,
+        thrust_constant=3.0e-5,
+        rotor_count=6,
+        spin=(1, -1, 1, -1, 1, -1),
+        arm_m=0.4,
+        inertia=(0.12, 0.12, 0.22),
+        rpm_max=7500.0,
+        body_drag_area_m2=(0.18, 0.22, 0.30),
+        rotor_noise_rpm=20.0,
+        common_rotor_noise_rpm=10.0,
+    ),
+}
+
+#: Logging rates from the slowest to the fastest a time match should meet (IMU 10-400 Hz, GNSS 1-10 Hz).
+SENSOR_PRESETS: dict[str, RateConfig] = {
+    "thesis": RateConfig(),
+    "slow": RateConfig(imu=10.0, attitude=5.0, gps=1.0, baro=5.0, rcou=5.0),
+    "fast": RateConfig(imu=400.0, attitude=50.0, gps=10.0, baro=20.0, rcou=50.0),
+}
 
 
 def default_config(seed: int = 1) -> SimConfig:
@@ -264,9 +342,26 @@ _EXAMPLES: dict[type[Any], dict[str, Any]] = {
 }
 
 
-def load_config(path: str | Path | None, *, quick: bool = False, seed: int | None = None) -> SimConfig:
-    """The default (or quick) configuration with the overrides of a TOML file applied."""
+def _preset(kind: str, table: dict[str, Any], name: str) -> Any:
+    if name not in table:
+        raise SimulationError(f"unknown {kind} preset {name!r}; choose one of {', '.join(table)}")
+    return table[name]
+
+
+def load_config(
+    path: str | Path | None,
+    *,
+    quick: bool = False,
+    seed: int | None = None,
+    vehicle: str | None = None,
+    sensors: str | None = None,
+) -> SimConfig:
+    """The default (or quick) configuration, with a vehicle and a sensor preset, then a TOML file's overrides."""
     base = quick_config() if quick else default_config()
+    if vehicle is not None:
+        base = dataclasses.replace(base, vehicle=_preset("vehicle", VEHICLE_PRESETS, vehicle))
+    if sensors is not None:
+        base = dataclasses.replace(base, rates=_preset("sensors", SENSOR_PRESETS, sensors))
     if path is not None:
         config_path = Path(path)
         try:

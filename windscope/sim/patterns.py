@@ -1,4 +1,8 @@
-"""Reference trajectories of the thesis' flight patterns: hover, circle and square, 5-10 m from the anemometer.
+"""Reference trajectories of the flight patterns, 5-10 m from the anemometer.
+
+The thesis flew hover, circle and square. ``figure8`` (a figure-eight of two touching circles) is periodic like
+the circle, so a time match over it sees several correlation peaks; ``steady`` holds one spot and one altitude
+for the whole pattern, the weakest signal a time match can meet.
 
 Every flight has the same phases: on the ground disarmed, armed with the rotors at idle, a climb to the
 flight altitude, a transit to the pattern, the pattern itself, a transit home and a descent to touch-down,
@@ -18,7 +22,7 @@ from windscope.errors import SimulationError
 __all__ = ["PATTERNS", "PatternPlan", "Reference", "build_reference"]
 
 Array = npt.NDArray[np.float64]
-PATTERNS = ("hover", "circle", "square")
+PATTERNS = ("hover", "circle", "square", "figure8", "steady")
 
 PRE_ARM_S = 20.0
 SPOOL_S = 2.0
@@ -87,6 +91,27 @@ def _circle(plan: PatternPlan, seconds: float, dt: float, rng: np.random.Generat
     return np.stack(
         [cx + plan.radius_m * np.cos(angle), cy + plan.radius_m * np.sin(angle), np.full(n, plan.altitude_m)], -1
     )
+
+
+def _figure8(plan: PatternPlan, seconds: float, dt: float, rng: np.random.Generator) -> Array:
+    """Two circles of ``radius_m`` touching at the centre, flown one clockwise and one anticlockwise."""
+    n = int(round(seconds / dt))
+    t = np.arange(n) * dt
+    ramp = np.clip(t / 6.0, 0.0, 1.0) * np.clip((seconds - t) / 6.0, 0.0, 1.0)
+    phase = rng.uniform(0, 2 * np.pi) + np.cumsum(ramp * plan.speed_mps / plan.radius_m) * dt
+    # The parameter runs over two laps: the first circle, then the second in the other sense.
+    lobe = np.where(np.mod(phase, 4 * np.pi) < 2 * np.pi, 1.0, -1.0)
+    cx, cy = plan.center
+    east = cx + lobe * plan.radius_m * (1.0 - np.cos(phase))
+    north = cy + plan.radius_m * np.sin(phase)
+    return np.stack([east, north, np.full(n, plan.altitude_m)], -1)
+
+
+def _steady(plan: PatternPlan, seconds: float, dt: float, rng: np.random.Generator) -> Array:
+    """One spot downwind of the anemometer, held at one altitude for the whole pattern."""
+    bearing = np.deg2rad(plan.downwind_deg)
+    spot = np.array(plan.center) + plan.radius_m * np.array([np.sin(bearing), np.cos(bearing)])
+    return _hold(np.array([*spot, plan.altitude_m]), seconds, dt)
 
 
 def _square_leg(a: Array, b: Array, vmax: float, accel: float, dt: float) -> Array:
@@ -182,6 +207,10 @@ def _pattern_start(plan: PatternPlan, seconds: float, dt: float, rng: np.random.
         path = _circle(plan, seconds, dt, rng)
     elif plan.pattern == "square":
         path = _square(plan, seconds, dt, rng)
+    elif plan.pattern == "figure8":
+        path = _figure8(plan, seconds, dt, rng)
+    elif plan.pattern == "steady":
+        return _steady(plan, seconds, dt, rng)  # no repositioning in height either
     else:
         raise SimulationError(f"unknown flight pattern {plan.pattern!r}; choose one of {', '.join(PATTERNS)}")
     path[:, 2] += _altitude_steps(len(path), dt, rng, plan.altitude_m)

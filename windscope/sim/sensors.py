@@ -16,6 +16,7 @@ from windscope.ingest.clock import ClockModel
 from windscope.ingest.gpstime import SECONDS_PER_WEEK, utc_to_gps_ns
 from windscope.physics import GRAVITY, RPM_TO_RAD_S, enu_to_geodetic, euler_from_matrix
 from windscope.sim.config import NoiseConfig, RateConfig
+from windscope.sim.vehicle import VehicleParams
 
 __all__ = [
     "FlightTrack",
@@ -26,6 +27,7 @@ __all__ = [
     "gauss_markov",
     "gnss_solution",
     "pixhawk_logs",
+    "rotor_noise",
     "rpm_counts",
 ]
 
@@ -199,7 +201,7 @@ def pixhawk_logs(
     rates: RateConfig,
     noise: NoiseConfig,
     origin: tuple[float, float, float],
-    rpm_max: float,
+    vehicle: VehicleParams,
 ) -> dict[str, dict[str, object]]:
     """Columns of IMU, ATT, GPS, BARO and RCOU as the flight controller logs them (pymavlink units)."""
     start, end = int(track.utc_ns[0]), int(track.utc_ns[-1])
@@ -280,11 +282,21 @@ def pixhawk_logs(
 
     # RCOU is what the flight controller commands; the rotors follow with the motors' response time.
     command = Sampler(track.utc_ns, clock.to_utc(rcou_t)).held(track.omega_cmd)
-    pwm = np.where(command > 1.0, 1100.0 + 800.0 * np.clip(command / (rpm_max * RPM_TO_RAD_S), 0, 1), 1000.0)
+    pwm = vehicle.pwm(command)
     logs["RCOU"] = {"TimeUS": rcou_t // 1000}
     for i in range(14):
         logs["RCOU"][f"C{i + 1}"] = np.rint(pwm[:, i]) if i < command.shape[1] else np.zeros(len(rcou_t))
     return logs
+
+
+def rotor_noise(rng: np.random.Generator, steps: int, dt: float, vehicle: VehicleParams, batch: int) -> Array | None:
+    """Rotor speed fluctuations (steps, batch, rotors), rad/s: per rotor plus common to all; None if both are 0."""
+    if vehicle.rotor_noise_rpm == 0.0 and vehicle.common_rotor_noise_rpm == 0.0:
+        return None
+    tau, count = vehicle.rotor_noise_time_s, vehicle.rotor_count
+    own = gauss_markov(rng, steps, dt, vehicle.rotor_noise_rpm, tau, batch * count).reshape(steps, batch, count)
+    common = gauss_markov(rng, steps, dt, vehicle.common_rotor_noise_rpm, tau, batch)[:, :, None]
+    return np.asarray((own + common) * RPM_TO_RAD_S, dtype=np.float64)
 
 
 def rpm_counts(

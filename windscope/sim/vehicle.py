@@ -26,8 +26,19 @@ Array = npt.NDArray[np.float64]
 
 @dataclass(frozen=True)
 class VehicleParams:
-    """Plant and controller parameters (defaults: a 3.2 kg DJI Matrice 100-class quad, as in the thesis)."""
+    """Plant and controller parameters (defaults: a 3.2 kg DJI Matrice 100-class quad, as in the thesis).
 
+    ``rotor_count`` may be 4 (ArduPilot quad-X order) or any even number from 6 (rotors evenly spaced,
+    alternating spin). ``rotor_noise_rpm`` is an independent fluctuation of each rotor's speed and
+    ``common_rotor_noise_rpm`` one shared by all (supply ripple), both Gauss-Markov with
+    ``rotor_noise_time_s``: real speed changes that the IMU feels, not logger noise. ``vertical_gain_scale``
+    slows (below 1) the altitude loop relative to the horizontal one. ``rcou_mapping`` is how the logged motor
+    command (PWM) follows the commanded rotor: ``"speed"`` (linear in rotor speed) or ``"thrust"`` (ArduPilot's
+    thrust curve, ``thrust = (1 - expo) t + expo t^2`` of the throttle ``t``, with ``thrust_expo`` as
+    ``MOT_THST_EXPO``; 0 makes PWM linear in thrust).
+    """
+
+    name: str = "simulated DJI Matrice 100-class quad (Pixhawk)"
     mass_kg: float = 3.2
     thrust_constant: float = 3.41e-5  # N s^2 per rotor
     rotor_count: int = 4
@@ -50,17 +61,43 @@ class VehicleParams:
     int_gain: float = 0.35
     att_bandwidth: float = 9.0
     max_tilt_deg: float = 40.0
+    vertical_gain_scale: float = 1.0
+    # Rotor speed fluctuations and the motor-command mapping.
+    rotor_noise_rpm: float = 0.0
+    common_rotor_noise_rpm: float = 0.0
+    rotor_noise_time_s: float = 0.1
+    rcou_mapping: str = "speed"
+    thrust_expo: float = 0.0
 
     def motor_positions(self) -> Array:
-        """Rotor (x, y), FLU body frame, ArduPilot quad-X order: front-right, back-left, front-left, back-right."""
-        a = self.arm_m / np.sqrt(2.0)
-        return np.array([[a, -a], [-a, a], [a, a], [-a, -a]])
+        """Rotor (x, y), FLU body frame.
+
+        A quad is in ArduPilot quad-X order (front-right, back-left, front-left, back-right); other counts are
+        evenly spaced counter-clockwise from half a spacing right of the nose.
+        """
+        if self.rotor_count == 4:
+            a = self.arm_m / np.sqrt(2.0)
+            return np.array([[a, -a], [-a, a], [a, a], [-a, -a]])
+        angles = -np.pi / self.rotor_count + 2.0 * np.pi * np.arange(self.rotor_count) / self.rotor_count
+        return np.stack([self.arm_m * np.cos(angles), self.arm_m * np.sin(angles)], -1)
 
     def mixer(self) -> Array:
         """Matrix mapping rotor thrusts to [F, tau_x, tau_y, tau_z]."""
         xy = self.motor_positions()
         spin = np.asarray(self.spin, dtype=np.float64)
-        return np.stack([np.ones(4), xy[:, 1], -xy[:, 0], -spin * self.torque_per_thrust_m])
+        return np.stack([np.ones(self.rotor_count), xy[:, 1], -xy[:, 0], -spin * self.torque_per_thrust_m])
+
+    def pwm(self, omega: Array) -> Array:
+        """The logged motor command (PWM, us) for commanded rotor speeds (rad/s); 1000 when stopped."""
+        fraction = np.clip(omega / (self.rpm_max * RPM_TO_RAD_S), 0, 1)
+        if self.rcou_mapping == "thrust":
+            thrust = fraction**2
+            expo = self.thrust_expo
+            # Invert thrust = (1 - expo) t + expo t^2 for the throttle t.
+            fraction = thrust if expo == 0 else (np.sqrt((1 - expo) ** 2 + 4 * expo * thrust) - (1 - expo)) / (2 * expo)
+        elif self.rcou_mapping != "speed":
+            raise ValueError(f"rcou_mapping {self.rcou_mapping!r}: use 'speed' or 'thrust'")
+        return np.asarray(np.where(omega > 1.0, 1100.0 + 800.0 * fraction, 1000.0), dtype=np.float64)
 
 
 def body_drag(params: VehicleParams, airspeed_body: Array, omega_sum: Array) -> Array:
@@ -140,23 +177,28 @@ def simulate_batch(
     dt: float,
     start_pos: Array,
     start_yaw: Array,
+    rotor_noise: Array | None = None,
 ) -> Trajectory:
     """Integrate a batch of flights with semi-implicit Euler at ``dt``.
 
     References have shape (steps, batch, ...); ``wind_at(step, pos)`` returns the wind (batch, 3) at that
-    step for positions (batch, 3).
+    step for positions (batch, 3); ``rotor_noise`` (steps, batch, rotors), rad/s, is added to the rotors'
+    speeds while they turn.
     """
     steps, batch = ref_pos.shape[:2]
     m, k = params.mass_kg, params.thrust_constant
     inertia = np.asarray(params.inertia)
-    mixer_inv = np.linalg.inv(params.mixer())
+    mixer = params.mixer()
+    mixer_inv = np.linalg.inv(mixer) if mixer.shape[0] == mixer.shape[1] else np.linalg.pinv(mixer)
     omega_max = params.rpm_max * RPM_TO_RAD_S
     omega_idle = params.rpm_idle * RPM_TO_RAD_S
     kr = inertia * params.att_bandwidth**2
     kw = inertia * 2.0 * 0.8 * params.att_bandwidth
     max_tilt = np.deg2rad(params.max_tilt_deg)
     gvec = np.array([0.0, 0.0, GRAVITY])
-    torque_map = params.mixer()[1:].T  # rotor thrusts -> body torques
+    torque_map = mixer[1:].T  # rotor thrusts -> body torques
+    gains = np.array([1.0, 1.0, params.vertical_gain_scale])
+    pos_gain, vel_gain, int_gain = params.pos_gain * gains, params.vel_gain * gains, params.int_gain * gains
     headings = np.stack([np.cos(ref_yaw), np.sin(ref_yaw), np.zeros_like(ref_yaw)], -1)
 
     pos = start_pos.astype(np.float64).copy()
@@ -190,7 +232,7 @@ def simulate_batch(
         err_v = ref_vel[i] - vel
         integrating = ctrl & ~on_ground
         integral[integrating] = np.clip(integral[integrating] + err_p[integrating] * dt, -4.0, 4.0)
-        acc_cmd = ref_acc[i] + params.pos_gain * err_p + params.vel_gain * err_v + params.int_gain * integral
+        acc_cmd = ref_acc[i] + pos_gain * err_p + vel_gain * err_v + int_gain * integral
         thrust_vec = m * (acc_cmd + gvec)
         thrust_vec[:, 2] = np.maximum(thrust_vec[:, 2], 0.3 * m * GRAVITY)
         horiz = np.sqrt(thrust_vec[:, 0] ** 2 + thrust_vec[:, 1] ** 2)
@@ -216,10 +258,12 @@ def simulate_batch(
         omega_cmd = np.sqrt(np.clip(thrusts, k * omega_idle**2, k * omega_max**2) / k)
         omega_cmd = np.where(ctrl[:, None], omega_cmd, np.where(armed[i][:, None], omega_idle, 0.0))
         # Forces.
-        rotor_thrust = k * omega * omega
+        # The fluctuation rides on the response to the command; it does not feed back into the motor state.
+        spinning = omega if rotor_noise is None else np.where(omega > 0.0, np.maximum(omega + rotor_noise[i], 0.0), 0.0)
+        rotor_thrust = k * spinning * spinning
         total_thrust = rotor_thrust.sum(-1)
         airspeed_body = np.matmul((vel - wind)[:, None, :], rot)[:, 0]
-        drag_b = body_drag(params, airspeed_body, omega.sum(-1))
+        drag_b = body_drag(params, airspeed_body, spinning.sum(-1))
         drag = np.matmul(rot, drag_b[:, :, None])[:, :, 0]
         acc = (rot[:, :, 2] * total_thrust[:, None] - drag) / m - gvec
         body_torque = rotor_thrust @ torque_map
@@ -227,7 +271,7 @@ def simulate_batch(
         resting = on_ground & (acc[:, 2] <= 0.0)
         acc[resting] = 0.0
         out.pos[i], out.vel[i], out.acc[i], out.rot[i] = pos, vel, acc, rot
-        out.rates[i], out.omega[i], out.wind[i], out.drag[i] = rates, omega, wind, drag
+        out.rates[i], out.omega[i], out.wind[i], out.drag[i] = rates, spinning, wind, drag
         out.airborne[i] = ~resting
         out.desired_rot[i] = rot_des
         out.omega_cmd[i] = omega_cmd
