@@ -1,0 +1,234 @@
+"""The thesis' neural observers in torch: GRU and LSTM (two recurrent layers, linear head) and the ANN.
+
+Training (secs 5.4, 6.4): MSE on z-scored outputs, Adam with coupled L2 weight decay (MATLAB's
+``L2Regularization``), learning rate multiplied by ``lr_drop`` every ``lr_every`` epochs, mini-batches in a seeded
+random order. After every epoch the validation RMSE (m/s) is measured and the weights of the best epoch are kept;
+Ctrl-C (KeyboardInterrupt) ends training after the current batch and keeps those best weights. Runs are
+deterministic on CPU: fixed seed, fixed thread count and ``torch.use_deterministic_algorithms``.
+
+The ANN sees the whole window flattened (window x features inputs) through dense layers of 90 and 48 units with
+tanh, so that it has the same information as the recurrent networks.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import torch
+from torch import nn
+
+from windscope.models.config import ModelConfig
+from windscope.models.encoding import Normaliser, encode_inputs, encoded_names
+
+__all__ = ["WEIGHTS", "DenseNet", "EpochRecord", "NetworkEstimator", "RecurrentNet", "build_network", "fit_network"]
+
+Array = npt.NDArray[np.float64]
+WEIGHTS = "weights.pt"
+_PREDICT_BATCH = 16384
+
+
+@dataclass(frozen=True)
+class EpochRecord:
+    """One epoch of training (``history.json`` holds one per epoch).
+
+    Attributes:
+        epoch: 1-based epoch number.
+        epochs: epochs planned.
+        train_loss: mean MSE of the epoch's batches on z-scored outputs.
+        validation_rmse: RMSE of the validation outputs in m/s (both axes); None without validation examples.
+        learning_rate: the rate used in this epoch.
+        seconds: wall time since training started.
+        best: whether these are the weights kept so far.
+    """
+
+    epoch: int
+    epochs: int
+    train_loss: float
+    validation_rmse: float | None
+    learning_rate: float
+    seconds: float
+    best: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able."""
+        return asdict(self)
+
+
+class RecurrentNet(nn.Module):
+    """Two recurrent layers (GRU or LSTM) and a linear head on the last step's hidden state."""
+
+    def __init__(self, cell: str, features: int, hidden: tuple[int, int]) -> None:
+        super().__init__()
+        layer = nn.GRU if cell == "gru" else nn.LSTM
+        self.first = layer(features, hidden[0], batch_first=True)
+        self.second = layer(hidden[0], hidden[1], batch_first=True)
+        self.head = nn.Linear(hidden[1], 2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(batch, window, features) -> (batch, 2)."""
+        y, _ = self.first(x)
+        y, _ = self.second(y)
+        return self.head(y[:, -1])  # type: ignore[no-any-return]
+
+
+class DenseNet(nn.Module):
+    """The ANN: the flattened window through two tanh dense layers and a linear head."""
+
+    def __init__(self, features: int, window: int, hidden: tuple[int, int]) -> None:
+        super().__init__()
+        self.layers = nn.Sequential(
+            nn.Flatten(),
+            nn.Linear(features * window, hidden[0]),
+            nn.Tanh(),
+            nn.Linear(hidden[0], hidden[1]),
+            nn.Tanh(),
+            nn.Linear(hidden[1], 2),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(batch, window, features) -> (batch, 2)."""
+        return self.layers(x)  # type: ignore[no-any-return]
+
+
+def build_network(config: ModelConfig) -> nn.Module:
+    """An untrained network of the config's kind, initialised from its seed."""
+    torch.manual_seed(config.seed)
+    features = len(encoded_names(config))
+    if config.kind == "ann":
+        return DenseNet(features, config.window, config.hidden)
+    return RecurrentNet(config.kind, features, config.hidden)
+
+
+def deterministic(threads: int) -> None:
+    """Fix torch's CPU thread count and ask for deterministic kernels (same seed, same weights)."""
+    torch.set_num_threads(threads)
+    torch.use_deterministic_algorithms(True)
+
+
+class NetworkEstimator:
+    """A trained network with its normaliser: window arrays in, outputs (wind or airspeed, m/s) out."""
+
+    def __init__(self, config: ModelConfig, net: nn.Module, normaliser: Normaliser) -> None:
+        self.config = config
+        self.net = net.eval()
+        self.normaliser = normaliser
+
+    def scaled_inputs(self, windows: npt.ArrayLike) -> torch.Tensor:
+        """The network's float32 input tensor of window arrays."""
+        encoded = self.normaliser.inputs(encode_inputs(windows, self.config))
+        return torch.from_numpy(encoded.astype(np.float32))
+
+    def outputs(self, windows: npt.ArrayLike) -> Array:
+        """(examples, 2) outputs in m/s; NaN where a window has a missing input."""
+        x = self.scaled_inputs(windows)
+        finite = torch.isfinite(x).flatten(1).all(dim=1)
+        result = np.full((x.shape[0], 2), np.nan)
+        rows = torch.nonzero(finite).flatten()
+        with torch.inference_mode():
+            for start in range(0, rows.numel(), _PREDICT_BATCH):
+                chosen = rows[start : start + _PREDICT_BATCH]
+                result[chosen.numpy()] = self.net(x[chosen]).double().numpy()
+        finite_rows = finite.numpy()
+        result[finite_rows] = self.normaliser.restore(result[finite_rows])
+        return result
+
+    def save(self, folder: Path) -> None:
+        """``weights.pt`` (a plain state_dict, loadable with ``weights_only=True``) and ``normaliser.json``."""
+        torch.save(self.net.state_dict(), folder / WEIGHTS)
+        self.normaliser.save(folder / "normaliser.json")
+
+    @classmethod
+    def load(cls, folder: Path, config: ModelConfig) -> NetworkEstimator:
+        """The estimator saved by :meth:`save`."""
+        net = build_network(config)
+        net.load_state_dict(torch.load(folder / WEIGHTS, map_location="cpu", weights_only=True))
+        return cls(config, net, Normaliser.load(folder / "normaliser.json"))
+
+
+def _rmse(net: nn.Module, x: torch.Tensor, y: Array, normaliser: Normaliser) -> float | None:
+    if x.shape[0] == 0:
+        return None
+    with torch.inference_mode():
+        scaled = np.concatenate(
+            [net(x[i : i + _PREDICT_BATCH]).double().numpy() for i in range(0, x.shape[0], _PREDICT_BATCH)]
+        )
+    return float(np.sqrt(np.mean((normaliser.restore(scaled) - y) ** 2)))
+
+
+def fit_network(
+    config: ModelConfig,
+    train_windows: Array,
+    train_outputs: Array,
+    validation_windows: Array,
+    validation_outputs: Array,
+    on_epoch: Callable[[EpochRecord], None] | None = None,
+) -> tuple[NetworkEstimator, list[EpochRecord], bool]:
+    """Train a GRU, LSTM or ANN.
+
+    Args:
+        config: the model config (kind, hyper-parameters, seed, threads).
+        train_windows, validation_windows: window arrays (examples, window, len(config.columns)), finite.
+        train_outputs, validation_outputs: (examples, 2) targets in m/s (wind, or airspeed for drag->airspeed).
+        on_epoch: called after every epoch.
+
+    Returns:
+        The estimator with the best epoch's weights, the history, and whether Ctrl-C ended training early.
+    """
+    deterministic(config.threads)
+    names = encoded_names(config)
+    normaliser = Normaliser.fit(names, encode_inputs(train_windows, config), train_outputs)
+    net = build_network(config)
+    estimator = NetworkEstimator(config, net, normaliser)
+    x = estimator.scaled_inputs(train_windows)
+    y = torch.from_numpy(normaliser.outputs(train_outputs).astype(np.float32))
+    xv = estimator.scaled_inputs(validation_windows)
+    optimiser = torch.optim.Adam(net.parameters(), lr=config.learning_rate, weight_decay=config.l2)
+    schedule = torch.optim.lr_scheduler.StepLR(optimiser, step_size=config.lr_every, gamma=config.lr_drop)
+    order = torch.Generator().manual_seed(config.seed)
+    history: list[EpochRecord] = []
+    best_score = math.inf
+    best_state = copy.deepcopy(net.state_dict())
+    started = time.perf_counter()
+    interrupted = False
+    loss_fn = nn.MSELoss()
+    try:
+        for epoch in range(1, config.epochs + 1):
+            net.train()
+            permutation = torch.randperm(x.shape[0], generator=order)
+            total, batches = 0.0, 0
+            rate = optimiser.param_groups[0]["lr"]
+            for start in range(0, x.shape[0], config.batch):
+                chosen = permutation[start : start + config.batch]
+                optimiser.zero_grad()
+                loss = loss_fn(net(x[chosen]), y[chosen])
+                loss.backward()
+                optimiser.step()
+                total += float(loss.detach())
+                batches += 1
+            schedule.step()
+            net.eval()
+            rmse = _rmse(net, xv, validation_outputs, normaliser)
+            train_loss = total / max(batches, 1)
+            score = rmse if rmse is not None else train_loss
+            best = score < best_score
+            if best:
+                best_score = score
+                best_state = copy.deepcopy(net.state_dict())
+            record = EpochRecord(
+                epoch, config.epochs, train_loss, rmse, float(rate), round(time.perf_counter() - started, 3), best
+            )
+            history.append(record)
+            if on_epoch is not None:
+                on_epoch(record)
+    except KeyboardInterrupt:
+        interrupted = True
+    net.load_state_dict(best_state)
+    return NetworkEstimator(config, net, normaliser), history, interrupted

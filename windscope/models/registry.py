@@ -1,0 +1,323 @@
+"""Trained observers on disk: the model folder, loading it back, and listing a warehouse's models.
+
+A model folder (DESIGN.md "Model folder") holds ``config.json`` (the :class:`ModelConfig` and the data it learned
+from: warehouse, view versions and parameters, flights, examples), the weights (``weights.pt``: a plain
+``state_dict`` of tensors, loaded with ``torch.load(..., weights_only=True)``; baselines: ``parameters.json``),
+``normaliser.json`` (networks and GPR), ``history.json`` (one record per epoch), ``splits.parquet`` (which T-1 rows
+of which flights were training or validation targets), ``MODEL_CARD.md`` and, once ``windscope evaluate`` ran,
+``metrics.json``. Folders are written whole: into a sibling temporary folder first, then renamed into place.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+import polars as pl
+
+from windscope.errors import WindscopeError
+from windscope.models.config import BASELINE_KINDS, NETWORK_KINDS, TRIANGLE, ModelConfig, ModelConfigError
+
+__all__ = [
+    "MODELS_DIR",
+    "Estimator",
+    "ModelNotFoundError",
+    "TrainedModel",
+    "list_models",
+    "load_model",
+    "models_dir",
+]
+
+Array = npt.NDArray[np.float64]
+MODELS_DIR = "models"
+CONFIG = "config.json"
+HISTORY = "history.json"
+SPLITS = "splits.parquet"
+METRICS = "metrics.json"
+CARD = "MODEL_CARD.md"
+
+
+class ModelNotFoundError(WindscopeError):
+    """No model folder (no ``config.json``) where one was expected."""
+
+
+class Estimator(Protocol):
+    """What every observer implements: window arrays in, the scope's output (wind or airspeed, m/s) out."""
+
+    def outputs(self, windows: npt.ArrayLike) -> Array: ...
+
+    def save(self, folder: Path) -> None: ...
+
+
+def models_dir(warehouse: str | os.PathLike[str]) -> Path:
+    """``WAREHOUSE/models`` (local warehouses)."""
+    return Path(os.fspath(warehouse)).expanduser().resolve() / MODELS_DIR
+
+
+@dataclass
+class TrainedModel:
+    """A trained observer: config, estimator, and what it was trained on.
+
+    Use :meth:`predict` for a whole flight's ``state``/``features`` frames, :meth:`predict_windows` for window
+    arrays (columns :attr:`columns`), :meth:`streaming` for one sample at a time.
+
+    Attributes:
+        config: the model's config.
+        estimator: the fitted network, GP or baseline.
+        data: what it learned from (``config.json``'s ``data``).
+        history: the epoch records (networks).
+        directory: the folder it was loaded from or saved to.
+        extra: other facts recorded at training (interrupted, seconds, fitted parameters).
+    """
+
+    config: ModelConfig
+    estimator: Estimator
+    data: dict[str, Any] = field(default_factory=dict)
+    history: list[dict[str, Any]] = field(default_factory=list)
+    directory: Path | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def id(self) -> str:
+        """The model id (folder name)."""
+        return self.config.id
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """The view columns of the window arrays :meth:`predict_windows` takes, in order."""
+        return self.config.columns
+
+    @property
+    def window(self) -> int:
+        """Rows per window; the estimate is for row ``window - 2`` (T-1)."""
+        return self.config.window
+
+    def predict_windows(self, windows: npt.ArrayLike) -> Array:
+        """Wind (east, north; m/s, ENU) at T-1 of each window of shape (examples, window, len(columns)).
+
+        NaN rows where a window has a missing input. Drag->airspeed models go through the wind triangle with the
+        ground velocity at T-1.
+        """
+        raw = np.asarray(windows, dtype=np.float64)
+        out = self.estimator.outputs(raw)
+        if self.config.scope == "drag_airspeed":
+            at = raw[:, self.window - 2, :]
+            velocity = np.column_stack([at[:, self.columns.index(c)] for c in TRIANGLE])
+            out = velocity - out
+        return out
+
+    def predict(self, state: pl.DataFrame, features: pl.DataFrame) -> pl.DataFrame:
+        """The wind estimate of one flight at every ``state`` row, from its ``state`` and ``features`` frames.
+
+        Row ``r``'s estimate comes from the window of rows ``r - window + 2 .. r + 1`` (T-1 is row ``r``). It is
+        null where that window has a missing input, reaches past the flight, or has a row known to be on the ground
+        (``airborne`` false; a flight without rotor speeds has null ``airborne`` and is not filtered).
+
+        Returns:
+            ``utc_ns, wind_e, wind_n`` (m/s, ENU), one row per state row, in time order.
+        """
+        from numpy.lib.stride_tricks import sliding_window_view
+
+        joined = state.sort("utc_ns").join(
+            features.drop("campaign", "flight", strict=False), on="utc_ns", how="left", suffix="_features"
+        )
+        missing = [c for c in self.columns if c not in joined.columns]
+        if missing:
+            raise ModelConfigError(
+                f"model {self.id}: column(s) {', '.join(missing)} missing from the flight's views; a model "
+                f"{'with' if self.config.rpm else 'without'} rotor speeds needs {', '.join(self.columns)}"
+            )
+        n = joined.height
+        values = (
+            np.column_stack([joined[c].cast(pl.Float64).fill_null(np.nan).to_numpy() for c in self.columns])
+            if n
+            else np.zeros((0, len(self.columns)))
+        )
+        grounded = (
+            (~joined["airborne"].fill_null(True)).to_numpy() if "airborne" in joined.columns else np.zeros(n, bool)
+        )
+        values[grounded] = np.nan
+        estimate = np.full((n, 2), np.nan)
+        if n >= self.window:
+            windows = sliding_window_view(values, (self.window, len(self.columns)))[:, 0]
+            estimate[self.window - 2 : n - 1] = self.predict_windows(windows)
+        return pl.DataFrame({"utc_ns": joined["utc_ns"], "wind_e": estimate[:, 0], "wind_n": estimate[:, 1]}).fill_nan(
+            None
+        )
+
+    def streaming(self) -> Any:
+        """A :class:`~windscope.models.streaming.StreamingEstimator` of this model."""
+        from windscope.models.streaming import StreamingEstimator
+
+        return StreamingEstimator(self)
+
+    def save(self, folder: str | os.PathLike[str], splits: pl.DataFrame | None = None) -> Path:
+        """Write the model folder whole (temporary sibling, then rename); returns its path."""
+        target = Path(folder).expanduser().resolve()
+        target.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+        try:
+            self.estimator.save(staging)
+            document = {**self.config.to_dict(), "data": self.data, "training": self.extra}
+            (staging / CONFIG).write_text(json.dumps(document, indent=2, default=str) + "\n", encoding="utf-8")
+            (staging / HISTORY).write_text(json.dumps(self.history, indent=2) + "\n", encoding="utf-8")
+            if splits is not None:
+                splits.write_parquet(staging / SPLITS)
+            (staging / CARD).write_text(model_card(self), encoding="utf-8")
+            if target.exists():
+                old = target.with_name(f".{target.name}.old")
+                shutil.rmtree(old, ignore_errors=True)
+                target.rename(old)
+                staging.rename(target)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                staging.rename(target)
+        except BaseException:
+            shutil.rmtree(staging, ignore_errors=True)
+            raise
+        self.directory = target
+        return target
+
+    def splits(self) -> pl.DataFrame:
+        """``campaign, flight, target_utc_ns, split`` of every training and validation example (empty if none)."""
+        path = None if self.directory is None else self.directory / SPLITS
+        if path is None or not path.is_file():
+            return pl.DataFrame(
+                schema={"campaign": pl.String, "flight": pl.String, "target_utc_ns": pl.Int64, "split": pl.String}
+            )
+        return pl.read_parquet(path)
+
+    def metrics(self) -> dict[str, Any] | None:
+        """``metrics.json`` (written by ``windscope evaluate``), or None."""
+        path = None if self.directory is None else self.directory / METRICS
+        if path is None or not path.is_file():
+            return None
+        return dict(json.loads(path.read_text(encoding="utf-8")))
+
+
+def _estimator(folder: Path, config: ModelConfig) -> Estimator:
+    if config.kind in NETWORK_KINDS:
+        from windscope.models.networks import NetworkEstimator
+
+        return NetworkEstimator.load(folder, config)
+    if config.kind == "gpr":
+        from windscope.models.gpr import GPREstimator
+
+        return GPREstimator.load(folder, config)
+    assert config.kind in BASELINE_KINDS  # ModelConfig checked the kind
+    from windscope.models.baselines import BaselineEstimator
+
+    return BaselineEstimator.load(folder, config)
+
+
+def load_model(model_dir: str | os.PathLike[str]) -> TrainedModel:
+    """A model folder written by ``windscope train`` (or :meth:`TrainedModel.save`).
+
+    Raises:
+        ModelNotFoundError: no ``config.json`` there.
+        ModelConfigError: a damaged config, normaliser or parameters file.
+    """
+    folder = Path(model_dir).expanduser().resolve()
+    path = folder / CONFIG
+    if not path.is_file():
+        raise ModelNotFoundError(
+            f"{folder}: no model here (no {CONFIG}); `windscope models --warehouse WH` lists trained models"
+        )
+    try:
+        document = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:
+        raise ModelConfigError(f"{path}: not readable as JSON ({err}); train the model again") from None
+    data = document.pop("data", {})
+    extra = document.pop("training", {})
+    config = ModelConfig.from_dict(document, str(path))
+    history_path = folder / HISTORY
+    history = json.loads(history_path.read_text(encoding="utf-8")) if history_path.is_file() else []
+    return TrainedModel(config, _estimator(folder, config), data, history, folder, extra)
+
+
+def list_models(warehouse: str | os.PathLike[str]) -> list[dict[str, Any]]:
+    """Every model folder under ``WAREHOUSE/models``: id, kind, scope, rpm, target, path, headline metrics.
+
+    Headline metrics come from ``metrics.json`` when ``windscope evaluate`` wrote it: the test RMSE against the
+    reference station and against the truth; else the best validation RMSE of training.
+    """
+    root = models_dir(warehouse)
+    rows = []
+    for folder in sorted(root.iterdir() if root.is_dir() else []):
+        if not (folder / CONFIG).is_file() or folder.name.startswith("."):
+            continue
+        document = json.loads((folder / CONFIG).read_text(encoding="utf-8"))
+        row: dict[str, Any] = {
+            "model": document.get("id", folder.name),
+            "kind": document.get("kind"),
+            "scope": document.get("scope"),
+            "rpm": document.get("rpm"),
+            "target": document.get("target"),
+            "path": str(folder),
+            "validation_rmse": (document.get("training") or {}).get("validation_rmse"),
+            "test_rmse_reference": None,
+            "test_rmse_truth": None,
+        }
+        metrics_path = folder / METRICS
+        if metrics_path.is_file():
+            test = (json.loads(metrics_path.read_text(encoding="utf-8")).get("splits") or {}).get("test") or {}
+            row["test_rmse_reference"] = (test.get("reference") or {}).get("rmse")
+            row["test_rmse_truth"] = (test.get("truth") or {}).get("rmse")
+        rows.append(row)
+    return rows
+
+
+def model_card(model: TrainedModel) -> str:
+    """``MODEL_CARD.md``: what the model is, what it learned from, how well, and how to use it without the CLI."""
+    c = model.config
+    data = model.data
+    lines = [
+        f"# {c.id}",
+        "",
+        f"Wind observer **{c.kind}**, scope **{c.scope}**, {'with' if c.rpm else 'without'} rotor speeds; "
+        f"target: **{c.target}** (reference station: {data.get('references') or c.reference}).",
+        "",
+        "## Inputs",
+        f"Windows of {c.window} consecutive rows of the `state`/`features` views (4 Hz), columns in this order: "
+        f"`{', '.join(c.columns)}`. The estimate is the horizontal wind (east, north; m/s, ENU, toward) at the "
+        f"second-to-last row (T-1).",
+        "",
+        "## Data",
+        f"- warehouse: `{data.get('warehouse')}`",
+        f"- view versions: {json.dumps(data.get('table_versions'))}; views built with {json.dumps(data.get('views'))}",
+        f"- training set: {data.get('training_set')} ({(data.get('examples') or {}).get('train')} examples); "
+        f"validation: {(data.get('examples') or {}).get('validation')} examples",
+        f"- test flights (never trained on): {', '.join(data.get('test_flights') or []) or 'none'}",
+        "",
+        "## Metrics",
+    ]
+    validation = model.extra.get("validation_rmse")
+    lines.append(
+        f"- best validation RMSE against the reference: {validation:.3f} m/s"
+        if validation is not None
+        else "- none yet"
+    )
+    lines.append("- `metrics.json` (after `windscope evaluate`) holds the test-flight and truth figures.")
+    lines += [
+        "",
+        "## Use without the windscope CLI",
+        "```python",
+        "from windscope.models import load_model",
+        f"model = load_model('{c.id}')            # this folder",
+        "wind = model.predict(state, features)     # polars frames of one flight -> utc_ns, wind_e, wind_n",
+        "wind_en = model.predict_windows(windows)  # array (n, window, columns) -> (n, 2)",
+        "```",
+        "Without windscope at all: `config.json` lists the columns; networks are plain torch `state_dict`s in "
+        "`weights.pt` (`torch.load(path, weights_only=True)`), inputs are the columns with yaw replaced by its cosine "
+        "and sine, scaled by `normaliser.json`; outputs are scaled back by its output mean and std "
+        "(drag->airspeed models give the airspeed; wind = ground velocity - airspeed).",
+        "",
+    ]
+    return "\n".join(lines)

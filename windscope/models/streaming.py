@@ -1,0 +1,188 @@
+"""Real-time use on board (the thesis' future work): one state sample in, the current wind estimate out.
+
+:class:`StreamingEstimator` keeps the last ``window`` samples in a ring buffer. A sample is a mapping of view
+column names to values; it needs the model's columns (:attr:`TrainedModel.columns`), or, when the estimator knows
+the vehicle (``mass_kg`` and, with rotor speeds, ``thrust_constant``), the raw state columns from which it computes
+the drag the same way the ``features`` view does (eqs 2.3, 2.7, 2.8). Each :meth:`StreamingEstimator.update`
+returns the estimate for the second-to-last sample received (T-1, as in training: one sample, 0.25 s at 4 Hz, of
+latency), or None until ``window`` samples have arrived; a sample with a missing value restarts the window, as
+a gap does in the views.
+
+:func:`export_torchscript` writes a GRU/LSTM/ANN with its encoding, normalisation and wind triangle as one
+TorchScript module (no windscope needed to run it: ``torch.jit.load(path)(windows)``, windows of shape
+(n, window, columns) in the order of ``config.json``'s ``columns``).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import torch
+from torch import nn
+
+from windscope.errors import WindscopeError
+from windscope.models.config import NETWORK_KINDS, TRIANGLE
+from windscope.models.registry import TrainedModel
+from windscope.physics import drag_global, rotation_matrix, thrust_from_rpm, thrust_quasi_static
+
+__all__ = ["StreamingError", "StreamingEstimator", "export_torchscript"]
+
+Array = npt.NDArray[np.float64]
+_ROTORS = ("rpm_1", "rpm_2", "rpm_3", "rpm_4")
+
+
+class StreamingError(WindscopeError):
+    """A streamed sample lacks what the model needs, or the model cannot be exported."""
+
+
+class StreamingEstimator:
+    """Wind estimates from a stream of state samples, one at a time.
+
+    Args:
+        model: a trained model (any kind).
+        mass_kg: the vehicle mass, to compute drag from raw state samples (None: samples carry the drag columns).
+        thrust_constant: k per rotor (N s^2), for the rotor-thrust drag of models with rotor speeds.
+    """
+
+    def __init__(
+        self, model: TrainedModel, *, mass_kg: float | None = None, thrust_constant: float | None = None
+    ) -> None:
+        self.model = model
+        self.mass_kg = mass_kg
+        self.thrust_constant = thrust_constant
+        self._columns = model.columns
+        self._buffer = np.full((model.window, len(self._columns)), np.nan)
+        self._filled = 0
+        # One thread: a single window is too small to share, and a second thread only adds wake-up jitter.
+        torch.set_num_threads(1)
+        self._network = _network_forward(model)
+
+    def reset(self) -> None:
+        """Forget the samples received (a new flight, or after a gap)."""
+        self._filled = 0
+
+    def _drag(self, sample: Mapping[str, float]) -> dict[str, float]:
+        if self.mass_kg is None:
+            return {}
+        R = rotation_matrix(np.array([sample["roll"]]), np.array([sample["pitch"]]), np.array([sample["yaw"]]))
+        acc = np.array([[sample["acc_e"], sample["acc_n"], sample["acc_u"]]])
+        if self.model.config.rpm:
+            if self.thrust_constant is None:
+                raise StreamingError("a model with rotor speeds needs thrust_constant to compute drag from raw samples")
+            thrust = thrust_from_rpm(np.array([[sample[c] for c in _ROTORS]]), self.thrust_constant)
+            d = drag_global(R, thrust, acc, self.mass_kg)[0]
+            return {"drag_e": float(d[0]), "drag_n": float(d[1]), "drag_u": float(d[2])}
+        thrust = thrust_quasi_static(acc[:, 2], np.array([sample["roll"]]), np.array([sample["pitch"]]), self.mass_kg)
+        d = drag_global(R, thrust, acc, self.mass_kg)[0]
+        return {"drag_qs_e": float(d[0]), "drag_qs_n": float(d[1])}
+
+    def update(self, sample: Mapping[str, float]) -> tuple[float, float] | None:
+        """Take the next sample; returns the wind (east, north; m/s) at the previous sample, or None.
+
+        Raises:
+            StreamingError: the sample lacks a column the model needs (and it cannot be computed).
+        """
+        try:
+            values = [sample[c] for c in self._columns]
+        except KeyError:
+            try:
+                merged = {**sample, **self._drag(sample)}
+                values = [merged[c] for c in self._columns]
+            except KeyError as err:
+                raise StreamingError(
+                    f"sample lacks {err.args[0]!r}; model {self.model.id} needs {', '.join(self._columns)} "
+                    "(or the raw state and mass_kg/thrust_constant to compute the drag)"
+                ) from None
+        row = np.asarray(values, dtype=np.float64)
+        if not np.isfinite(row).all():
+            self.reset()
+            return None
+        self._buffer = np.roll(self._buffer, -1, axis=0)
+        self._buffer[-1] = row
+        self._filled = min(self._filled + 1, self.model.window)
+        if self._filled < self.model.window:
+            return None
+        if self._network is not None:
+            with torch.inference_mode():
+                out = self._network(torch.from_numpy(self._buffer[None].astype(np.float32)))[0]
+            return float(out[0]), float(out[1])
+        wind = self.model.predict_windows(self._buffer[None])[0]
+        return float(wind[0]), float(wind[1])
+
+
+class _Exported(nn.Module):
+    """Raw windows -> wind: yaw as cos/sin, z-score, the network, outputs scaled back, the triangle if needed."""
+
+    input_mean: torch.Tensor
+    input_std: torch.Tensor
+    output_mean: torch.Tensor
+    output_std: torch.Tensor
+
+    def __init__(self, model: TrainedModel) -> None:
+        super().__init__()
+        from windscope.models.networks import NetworkEstimator
+
+        estimator = model.estimator
+        assert isinstance(estimator, NetworkEstimator)  # only networks are exported
+        config = model.config
+        self.net = estimator.net
+        n = estimator.normaliser
+        inputs = config.inputs
+        self.input_index = [config.columns.index(c) for c in inputs if c != "yaw"]
+        self.has_yaw = "yaw" in inputs
+        self.yaw_index = config.columns.index("yaw") if self.has_yaw else 0
+        self.yaw_position = list(inputs).index("yaw") if self.has_yaw else 0
+        self.register_buffer("input_mean", torch.tensor(n.input_mean, dtype=torch.float32))
+        self.register_buffer("input_std", torch.tensor(n.input_std, dtype=torch.float32))
+        self.register_buffer("output_mean", torch.tensor(n.output_mean, dtype=torch.float32))
+        self.register_buffer("output_std", torch.tensor(n.output_std, dtype=torch.float32))
+        self.airspeed = config.scope == "drag_airspeed"
+        self.velocity_index = [config.columns.index(c) for c in TRIANGLE]
+        self.target_row = config.window - 2
+
+    def forward(self, windows: torch.Tensor) -> torch.Tensor:
+        """(n, window, columns) float32 -> (n, 2) wind east, north in m/s."""
+        parts = []
+        plain = 0
+        for position in range(len(self.input_index) + (1 if self.has_yaw else 0)):
+            if self.has_yaw and position == self.yaw_position:
+                yaw = windows[:, :, self.yaw_index]
+                parts.append(torch.cos(yaw))
+                parts.append(torch.sin(yaw))
+            else:
+                parts.append(windows[:, :, self.input_index[plain]])
+                plain += 1
+        x = (torch.stack(parts, dim=-1) - self.input_mean) / self.input_std
+        out = self.net(x) * self.output_std + self.output_mean
+        if self.airspeed:
+            at = windows[:, self.target_row, :]
+            out = torch.stack([at[:, self.velocity_index[0]], at[:, self.velocity_index[1]]], dim=1) - out
+        return out  # type: ignore[no-any-return]
+
+
+def _network_forward(model: TrainedModel) -> torch.jit.ScriptModule | None:
+    if model.config.kind not in NETWORK_KINDS:
+        return None
+    exported = _Exported(model).eval()
+    example = torch.zeros((1, model.window, len(model.columns)), dtype=torch.float32)
+    with torch.inference_mode():
+        return torch.jit.trace(exported, example, check_trace=False)  # type: ignore[no-untyped-call,no-any-return]
+
+
+def export_torchscript(model: TrainedModel, path: str | os.PathLike[str]) -> Path:
+    """Write the model (GRU, LSTM or ANN) as a TorchScript file that maps raw windows to wind.
+
+    Raises:
+        StreamingError: the model is not a network (GPR and baselines have no TorchScript form here).
+    """
+    module = _network_forward(model)
+    if module is None:
+        raise StreamingError(f"model {model.id} is a {model.config.kind}; only gru, lstm and ann export to TorchScript")
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    module.save(str(target))
+    return target
