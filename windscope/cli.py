@@ -6,6 +6,7 @@ A :class:`~windscope.errors.WindscopeError` becomes one line on stderr and exit 
 
 from __future__ import annotations
 
+import errno
 import json
 import sys
 import time
@@ -14,6 +15,7 @@ from typing import Annotated, Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from windscope.errors import WindscopeError
@@ -783,12 +785,88 @@ def replay(
             pass
 
 
+# Errors raised by the system or by the libraries that read tables, archives and raw bytes when an input is damaged
+# or is not what it should be: (module, class name), looked up only in modules the command has already imported.
+_INPUT_ERRORS = (
+    ("pyarrow.lib", "ArrowException"),
+    ("deltalake.exceptions", "DeltaError"),
+    ("polars.exceptions", "PolarsError"),
+    ("mcap.exceptions", "McapError"),
+    ("mcap.stream_reader", "CRCValidationError"),
+    ("google.protobuf.message", "DecodeError"),
+    ("json", "JSONDecodeError"),
+    ("struct", "error"),
+)
+_ADVICE_BY_ERRNO = {
+    errno.ENOENT: "check the path",
+    errno.EACCES: "check the file's permissions",
+    errno.EPERM: "check the file's permissions",
+    errno.ENOSPC: "free disk space and run the command again",
+    errno.EROFS: "choose a writable folder",
+}
+_MESSAGE_LIMIT = 240
+
+
+def _flat(text: str, limit: int | None = None) -> str:
+    """One line (control characters become spaces), cut to ``limit`` characters when given."""
+    line = " ".join("".join(c if c.isprintable() else " " for c in text).split())
+    return line if limit is None or len(line) <= limit else line[: limit - 3] + "..."
+
+
+def _option(argv: list[str], name: str) -> str | None:
+    """The value of ``--name VALUE`` or ``--name=VALUE`` on the command line."""
+    for index, word in enumerate(argv):
+        if word == name and index + 1 < len(argv):
+            return argv[index + 1]
+        if word.startswith(name + "="):
+            return word.split("=", 1)[1]
+    return None
+
+
+def _is_input_error(err: BaseException) -> bool:
+    if isinstance(err, (OSError, EOFError, UnicodeError)):
+        return True
+    for module_name, class_name in _INPUT_ERRORS:
+        kind = getattr(sys.modules.get(module_name), class_name, None)
+        if isinstance(kind, type) and isinstance(err, kind):
+            return True
+    return False
+
+
+def _input_error_line(err: BaseException, argv: list[str]) -> str:
+    """``<what>, <where>, <what to do>`` for an error of the system or a library on a damaged or missing input."""
+    warehouse = _option(argv, "--warehouse")
+    if isinstance(err, OSError) and err.strerror:
+        what = err.strerror
+    else:  # a library's message can be long: it is cut, the place and the advice never are
+        what = _flat(f"damaged or unexpected input ({type(err).__name__}: {err})", _MESSAGE_LIMIT)
+    filename, second = getattr(err, "filename", None), getattr(err, "filename2", None)
+    if filename is not None:
+        where = f"in {filename}" + (f" -> {second}" if second is not None else "")
+    elif warehouse is not None:
+        where = f"in the warehouse {warehouse}"
+    else:
+        where = "in the files given to `windscope " + (argv[0] if argv else "") + "`"
+    advice = _ADVICE_BY_ERRNO.get(getattr(err, "errno", None) or -1)
+    if advice is None and warehouse is not None:
+        advice = f"run `windscope check --warehouse {warehouse}` to find the damaged file, then re-ingest its flight"
+    elif advice is None:
+        advice = "check that the inputs are complete and of the expected kind"
+    return _flat(f"{what}, {where}, {advice}")
+
+
+def _print_error(line: str) -> None:
+    console.print(f"[red]error:[/red] {escape(line)}", highlight=False, soft_wrap=True)
+
+
 def main() -> None:
-    """Console entry point: run the app and turn windscope errors into one line and exit code 1."""
+    """Console entry point: run the app; a windscope error, an OSError, or a library's error on a damaged or
+    mismatched input becomes one line on stderr (``error: <what>, <where>, <what to do>``) and exit code 1."""
+    argv = sys.argv[1:]
     try:
         app(standalone_mode=False)
     except WindscopeError as err:
-        console.print(f"[red]error:[/red] {err}", highlight=False, soft_wrap=True)
+        _print_error(_flat(str(err)))
         raise SystemExit(1) from None
     except (typer.Exit, typer.Abort) as err:
         raise SystemExit(getattr(err, "exit_code", 1)) from None
@@ -799,3 +877,8 @@ def main() -> None:
         else:
             console.print(f"[red]error:[/red] {err}", highlight=False)
         raise SystemExit(getattr(err, "exit_code", 2)) from None
+    except Exception as err:
+        if not _is_input_error(err):
+            raise  # a defect of windscope itself: the traceback is what a bug report needs
+        _print_error(_input_error_line(err, argv))
+        raise SystemExit(1) from None

@@ -30,7 +30,7 @@ import json
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -39,28 +39,31 @@ import numpy.typing as npt
 import polars as pl
 
 from windscope.errors import CampaignError, WarehouseError
-from windscope.models.metrics import (
-    convection_wind,
-    moving_average,
-    weibull_fit,
-    wind_errors,
-)
-from windscope.physics import rotate_z_expr, wrap_angle
+from windscope.models.metrics import moving_average, weibull_fit, wind_errors
+from windscope.models.targets import target_series
+from windscope.physics import rotate_z
+from windscope.schemas.campaign import CampaignFacts
 from windscope.store.catalog import campaign_facts, open_warehouse
 from windscope.store.layout import Warehouse
 from windscope.store.tables import open_table
+from windscope.views.examples import load_windows
 
 __all__ = [
     "AVERAGING_WINDOWS_S",
+    "GROUND_ESTIMATES",
     "METRICS_FILE",
     "MOVING_RMSE_SAMPLES",
     "TRUTH_COLUMNS",
     "Estimator",
+    "EvaluateSummary",
     "Evaluation",
     "FlightSeries",
     "ModelInfo",
+    "evaluate",
     "evaluate_estimator",
+    "model_info",
     "read_truth_dir",
+    "write_metrics",
 ]
 
 METRICS_FILE = "metrics.json"
@@ -68,33 +71,32 @@ AVERAGING_WINDOWS_S = (1, 2, 5, 10, 20, 30, 60, 100, 200, 300)
 MOVING_RMSE_SAMPLES = 800
 # Columns a truth file must have (DESIGN.md's truth contract); station columns are optional.
 TRUTH_COLUMNS = ("utc_ns", "flight", "wind_e", "wind_n")
+# Ground-only estimates of the wind at the drone scored as floors (the non-station training targets).
+GROUND_ESTIMATES = ("convection", "stations-weighted")
 
 Array = npt.NDArray[np.float64]
 Progress = Callable[[str], None]
 
-# Horizontal vector pairs that turn with the global frame (eqs 6.6-6.10); station winds are added per frame.
-_ROTATED_PAIRS = (
-    ("pos_e", "pos_n"),
-    ("vel_e", "vel_n"),
-    ("acc_e", "acc_n"),
-    ("wind_true_e", "wind_true_n"),
-    ("drag_true_e", "drag_true_n"),
-    ("drag_e", "drag_n"),
-    ("drag_qs_e", "drag_qs_n"),
-    ("airspeed_cd_e", "airspeed_cd_n"),
-    ("wind_cd_e", "wind_cd_n"),
-    ("drag_err_e", "drag_err_n"),
-    ("drag_qs_err_e", "drag_qs_err_n"),
-)
-_KEYS = ("utc_ns", "campaign", "flight")
-_CONVECTION_MEAN_S = 60.0
-
 
 class Estimator(Protocol):
-    """What evaluation needs of an observer: wind estimates for one flight's ``state`` and ``features`` rows."""
+    """What evaluation needs of an observer (a :class:`~windscope.models.registry.TrainedModel` is one)."""
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """The view columns of the window arrays :meth:`predict_windows` takes, in order."""
+        ...
+
+    @property
+    def window(self) -> int:
+        """Rows per window; the estimate is for row ``window - 2`` (T-1)."""
+        ...
 
     def predict(self, state: pl.DataFrame, features: pl.DataFrame) -> pl.DataFrame:
-        """``utc_ns, wind_e, wind_n`` (m/s, ENU, toward), one row per estimated state row."""
+        """``utc_ns, wind_e, wind_n`` (m/s, ENU, toward) for one flight's ``state`` and ``features`` rows."""
+        ...
+
+    def predict_windows(self, windows: npt.ArrayLike) -> Array:
+        """Wind (east, north) at T-1 of each window of shape (examples, window, len(columns))."""
         ...
 
 
@@ -112,11 +114,13 @@ class ModelInfo:
 
 @dataclass(frozen=True)
 class FlightSeries:
-    """One flight on the ``state`` grid: the estimate and what it is compared with, each of shape (rows, 2).
+    """One test flight on the ``state`` grid: the estimate and what it is compared with, each of shape (rows, 2).
 
-    ``scored`` marks the rows that are test examples' targets (the rows the metrics use); ``airborne`` the rows
-    with the drone in the air. ``truth`` is None without a known true wind; ``convection`` is NaN where the
-    reference station has no record at the shifted time.
+    ``ground`` holds the estimates of the wind at the drone made from the ground stations alone: ``station:<id>``
+    for each station, ``convection`` (eq 5.10 from the reference station) and ``stations-weighted`` (every station
+    by inverse distance) where the campaign has more than one station; NaN where unknown. ``scored`` marks the rows
+    that are test examples' targets (the rows the metrics use); ``airborne`` the rows with the drone in the air.
+    ``truth`` is None without a known true wind.
     """
 
     campaign: str
@@ -125,10 +129,16 @@ class FlightSeries:
     estimate: Array
     reference: Array
     truth: Array | None
-    convection: Array
-    stations: Mapping[str, Array]
+    ground: Mapping[str, Array]
     scored: npt.NDArray[np.bool_]
     airborne: npt.NDArray[np.bool_]
+
+    def signal(self, name: str) -> Array | None:
+        """``estimate``, ``reference``, ``truth`` or a key of ``ground``."""
+        if name in ("estimate", "reference", "truth"):
+            value: Array | None = getattr(self, name)
+            return value
+        return self.ground.get(name)
 
 
 @dataclass(frozen=True)
@@ -197,22 +207,6 @@ def _pair(frame: pl.DataFrame, e: str, n: str) -> Array:
     return np.column_stack([_values(frame, e), _values(frame, n)])
 
 
-def _rotated(frame: pl.DataFrame, alpha: float) -> pl.DataFrame:
-    """The frame turned by ``alpha`` about the vertical: horizontal vectors rotate, yaw gains alpha."""
-    if alpha == 0.0:
-        return frame
-    stations = [(c, "wind_n_" + c[len("wind_e_") :]) for c in frame.columns if c.startswith("wind_e_")]
-    turned: list[pl.Expr] = []
-    for x, y in (*_ROTATED_PAIRS, *stations):
-        if x in frame.columns and y in frame.columns:
-            rx, ry = rotate_z_expr(pl.col(x), pl.col(y), alpha)
-            turned += [rx.alias(x), ry.alias(y)]
-    out = frame.with_columns(turned)
-    if "yaw" in out.columns:
-        out = out.with_columns(pl.Series("yaw", wrap_angle(_values(out, "yaw") + alpha)).fill_nan(None))
-    return out
-
-
 class _Views:
     """The ``state``, ``features`` and ``examples`` views, one flight's rows on demand."""
 
@@ -241,6 +235,42 @@ class _Views:
         state = self._read("state", (campaign, flight)).sort("utc_ns")
         features = self._read("features", (campaign, flight)).sort("utc_ns")
         return state, features
+
+
+def _reference(wh: Warehouse, facts: CampaignFacts, wanted: str | None) -> str:
+    """The station evaluated against: the model's reference, else the campaign's first station."""
+    if not facts.stations:
+        raise WarehouseError(f"{wh.uri}: campaign {facts.name} has no station to evaluate against")
+    reference = wanted or facts.stations[0].id
+    if facts.station(reference) is None:
+        raise WarehouseError(
+            f"{wh.uri}: campaign {facts.name} has no station {reference!r}; "
+            f"its stations: {', '.join(s.id for s in facts.stations)}"
+        )
+    return reference
+
+
+def _ground_estimates(
+    state: pl.DataFrame, facts: CampaignFacts, reference: str, stations: Mapping[str, Array]
+) -> dict[str, Array]:
+    """The wind at the drone as the ground stations alone tell it (the training targets of ``--target``)."""
+    ground = {f"station:{k}": v for k, v in stations.items()}
+    if reference in stations:
+        ground["convection"] = target_series(state, facts, "convection", reference)
+    if len(stations) > 1:
+        ground["stations-weighted"] = target_series(state, facts, "stations-weighted", reference)
+    return ground
+
+
+def _turned(values: Array, at: npt.NDArray[np.int64], alpha: Array) -> Array:
+    """Rows ``at`` of an (east, north) series (NaN for -1), rotated by each example's alpha (eqs 6.6-6.10)."""
+    picked = (
+        np.where((at >= 0)[:, None], values[np.clip(at, 0, None)], np.nan)
+        if values.size
+        else np.full((at.size, 2), np.nan)
+    )
+    e, n = rotate_z(picked[:, 0], picked[:, 1], alpha)
+    return np.column_stack([e, n])
 
 
 def _predict(estimator: Estimator, state: pl.DataFrame, features: pl.DataFrame) -> Array:
@@ -275,16 +305,8 @@ def _averaging_curves(
 ) -> dict[str, list[float | None]]:
     """RMSE against each moving-average window (both signals averaged alike) over the scored rows of every flight.
 
-    ``pairs`` maps a curve's name to (estimate, against) among ``estimate``, ``reference``, ``truth``,
-    ``convection`` and ``station:<id>``.
+    ``pairs`` maps a curve's name to two of :meth:`FlightSeries.signal`'s names (estimate, against).
     """
-
-    def signal(s: FlightSeries, name: str) -> Array | None:
-        if name.startswith("station:"):
-            return s.stations.get(name.split(":", 1)[1])
-        value: Array | None = getattr(s, name)
-        return value
-
     curves: dict[str, list[float | None]] = {}
     for curve, (left, right) in pairs.items():
         values: list[float | None] = []
@@ -292,7 +314,7 @@ def _averaging_curves(
             width = max(1, round(seconds * rate_hz))
             squared: list[Array] = []
             for s in series:
-                a, b = signal(s, left), signal(s, right)
+                a, b = s.signal(left), s.signal(right)
                 if a is not None and b is not None:
                     d = _averaged(a, s.scored, width) - _averaged(b, s.scored, width)
                     squared.append(0.5 * np.sum(d[s.scored] ** 2, axis=1))
@@ -351,26 +373,21 @@ def evaluate_estimator(
     if examples.height == 0:
         raise WarehouseError(f"{wh.uri}: the examples view has no examples to evaluate on; run `windscope views`")
     truth_file = None if truth_dir is None else read_truth_dir(truth_dir)
+    facts: dict[str, CampaignFacts] = {}
     references: dict[str, str] = {}
-    positions: dict[str, dict[str, tuple[float, float]]] = {}
     for name in sorted(set(examples["campaign"].to_list())):
-        facts = campaign_facts(wh, name)
-        if not facts.stations:
-            raise WarehouseError(f"{wh.uri}: campaign {name} has no reference station to evaluate against")
-        reference = model.reference or facts.stations[0].id
-        if facts.station(reference) is None:
-            raise WarehouseError(
-                f"{wh.uri}: campaign {name} has no station {reference!r}; "
-                f"its stations: {', '.join(s.id for s in facts.stations)}"
-            )
-        references[name] = reference
-        positions[name] = {s.id: (s.position[0], s.position[1]) for s in facts.stations}
+        facts[name] = campaign_facts(wh, name)
+        references[name] = _reference(wh, facts[name], model.reference)
 
     validation_parts: list[dict[str, Array]] = []
     test_parts: dict[str, dict[str, Array]] = {}
     series: list[FlightSeries] = []
     pair_series: dict[str, list[tuple[Array, Array, npt.NDArray[np.bool_]]]] = {}
     rates: list[float] = []
+    say("validation examples")
+    windows, validation_rows = load_windows(wh, estimator.columns, split="validation", window=estimator.window)
+    validation_rows = validation_rows.with_row_index("i").filter(pl.col("campaign").is_in(list(facts)))
+    validation_estimate = estimator.predict_windows(windows)
     by_flight = examples.partition_by(["campaign", "flight"], as_dict=True, maintain_order=True)
     for key, rows in sorted(by_flight.items(), key=lambda item: (str(item[0][0]), str(item[0][1]))):
         campaign, flight = str(key[0]), str(key[1])
@@ -387,74 +404,63 @@ def evaluate_estimator(
                     pl.Series("wind_true_n", truth[:, 1]).fill_nan(None),
                 )
         reference = references[campaign]
-        row_of = {int(t): i for i, t in enumerate(utc)}
-        airborne = features.select("utc_ns", "airborne")
-        airborne_rows = (
+        airborne = (
             state.select("utc_ns")
-            .join(airborne, on="utc_ns", how="left", maintain_order="left")["airborne"]
+            .join(features.select("utc_ns", "airborne"), on="utc_ns", how="left", maintain_order="left")["airborne"]
             .fill_null(False)
             .to_numpy()
         )
-        stations_here = [s for s in positions[campaign] if f"wind_e_{s}" in state.columns]
-        for other in stations_here:
-            if other == reference:
-                continue
-            mine = _pair(state, f"wind_e_{reference}", f"wind_n_{reference}")
-            theirs = _pair(state, f"wind_e_{other}", f"wind_n_{other}")
-            both = airborne_rows & np.isfinite(mine).all(axis=1) & np.isfinite(theirs).all(axis=1)
-            if both.any():
-                pair_series.setdefault(f"{reference}/{other}", []).append((mine, theirs, both))
+        stations = {s.id: _pair(state, f"wind_e_{s.id}", f"wind_n_{s.id}") for s in facts[campaign].stations}
+        stations = {k: v for k, v in stations.items() if np.isfinite(v).any()}
+        for other, theirs in stations.items():
+            mine = stations.get(reference)
+            if other != reference and mine is not None:
+                both = airborne & np.isfinite(mine).all(axis=1) & np.isfinite(theirs).all(axis=1)
+                if both.any():
+                    pair_series.setdefault(f"{reference}/{other}", []).append((mine, theirs, both))
 
-        for split in ("validation", "test"):
-            chosen = rows.filter(pl.col("split") == split)
-            if chosen.height == 0:
-                continue
-            for (rotation_alpha,), group in chosen.partition_by("alpha", as_dict=True, maintain_order=True).items():
-                alpha = float(rotation_alpha)
-                turned_state = _rotated(state, alpha)
-                turned_features = _rotated(features, alpha)
-                estimate = _predict(estimator, turned_state, turned_features)
-                at = np.array([row_of.get(int(t), -1) for t in group["target_utc_ns"].to_numpy()])
-                at = at[at >= 0]
-                samples = {
-                    "estimate": estimate[at],
-                    "reference": _pair(turned_state, f"wind_e_{reference}", f"wind_n_{reference}")[at],
-                    "truth": _pair(turned_state, "wind_true_e", "wind_true_n")[at],
+        row_of = {int(t): i for i, t in enumerate(utc)}
+        held = validation_rows.filter((pl.col("campaign") == campaign) & (pl.col("flight") == flight))
+        if held.height:
+            at = np.array([row_of.get(int(t), -1) for t in held["target_utc_ns"].to_numpy()], dtype=np.int64)
+            alpha = held["alpha"].to_numpy()
+            index = held["i"].to_numpy()
+            validation_parts.append(
+                {
+                    "estimate": validation_estimate[index],
+                    "reference": _turned(_pair(state, f"wind_e_{reference}", f"wind_n_{reference}"), at, alpha),
+                    "truth": _turned(_pair(state, "wind_true_e", "wind_true_n"), at, alpha),
                 }
-                if split == "validation":
-                    validation_parts.append(samples)
-                    continue
-                scored = np.zeros(utc.size, dtype=bool)
-                scored[at] = True
-                stations = {s: _pair(state, f"wind_e_{s}", f"wind_n_{s}") for s in stations_here}
-                convection = convection_wind(
-                    utc,
-                    stations[reference][:, 0],
-                    stations[reference][:, 1],
-                    _values(state, "pos_e"),
-                    _values(state, "pos_n"),
-                    positions[campaign][reference],
-                    mean_window=max(1, round(_CONVECTION_MEAN_S * (rates[-1] if rates else 4.0))),
-                )
-                truth_series = _pair(state, "wind_true_e", "wind_true_n")
-                s = FlightSeries(
+            )
+        tests = rows.filter(pl.col("split") == "test")
+        if tests.height:
+            estimate = _predict(estimator, state, features)
+            at = np.array([row_of.get(int(t), -1) for t in tests["target_utc_ns"].to_numpy()], dtype=np.int64)
+            at = at[at >= 0]
+            samples = {
+                "estimate": estimate[at],
+                "reference": _pair(state, f"wind_e_{reference}", f"wind_n_{reference}")[at],
+                "truth": _pair(state, "wind_true_e", "wind_true_n")[at],
+            }
+            ground = _ground_estimates(state, facts[campaign], reference, stations)
+            scored = np.zeros(utc.size, dtype=bool)
+            scored[at] = True
+            truth_series = _pair(state, "wind_true_e", "wind_true_n")
+            series.append(
+                FlightSeries(
                     campaign=campaign,
                     flight=flight,
                     utc_ns=utc,
                     estimate=estimate,
-                    reference=stations[reference],
+                    reference=stations.get(reference, np.full((utc.size, 2), np.nan)),
                     truth=truth_series if np.isfinite(truth_series).any() else None,
-                    convection=convection,
-                    stations=stations,
+                    ground=ground,
                     scored=scored,
-                    airborne=airborne_rows,
+                    airborne=airborne,
                 )
-                series.append(s)
-                test_parts[flight if flight not in test_parts else f"{campaign}/{flight}"] = {
-                    **samples,
-                    "convection": convection[at],
-                    **{f"station:{k}": v[at] for k, v in stations.items()},
-                }
+            )
+            name = flight if flight not in test_parts else f"{campaign}/{flight}"
+            test_parts[name] = {**samples, **{k: v[at] for k, v in ground.items()}}
 
     rate_hz = float(np.median(rates)) if rates else 4.0
     validation = _concat(validation_parts)
@@ -474,6 +480,7 @@ def evaluate_estimator(
             "model/truth": ("estimate", "truth"),
             "station/truth": ("reference", "truth"),
             "convection/truth": ("convection", "truth"),
+            "stations-weighted/truth": ("stations-weighted", "truth"),
         }
     averaging: dict[str, Any] = {"window_s": list(AVERAGING_WINDOWS_S)}
     averaging["curves"] = _averaging_curves(series, rate_hz, curves)
@@ -512,9 +519,9 @@ def _floors(
 
     def on(samples: Mapping[str, Array]) -> dict[str, Any]:
         out: dict[str, Any] = {}
-        for name in sorted(k for k in samples if k.startswith("station:") or k == "convection"):
+        for name in sorted(k for k in samples if k.startswith("station:") or k in GROUND_ESTIMATES):
             # A station against the reference is the station pair floor; here each is the wind at the drone.
-            towards = ("reference", "truth") if name == "convection" else ("truth",)
+            towards = ("truth",) if name.startswith("station:") else ("reference", "truth")
             errors = {
                 against: _errors(samples[name], samples[against])
                 for against in towards
@@ -581,3 +588,97 @@ def write_metrics(model_dir: str | os.PathLike[str], metrics: Mapping[str, Any])
     path = Path(model_dir) / METRICS_FILE
     atomic_write_bytes(path, (json.dumps(metrics, indent=2, sort_keys=True) + "\n").encode("utf-8"))
     return path
+
+
+@dataclass(frozen=True)
+class EvaluateSummary:
+    """What :func:`evaluate` wrote (``windscope evaluate --json``).
+
+    Attributes:
+        model: the model id.
+        model_dir: its folder.
+        metrics_file: ``metrics.json`` in the model folder.
+        report: the report's ``index.html`` (None: no report asked for).
+        predictions: :class:`~windscope.models.predict.PredictSummary` as a dict (None: not written).
+        metrics: the content of ``metrics.json``.
+    """
+
+    model: str
+    model_dir: str
+    metrics_file: str
+    report: str | None
+    predictions: dict[str, Any] | None
+    metrics: dict[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able."""
+        return asdict(self)
+
+
+def model_info(config: Any) -> ModelInfo:
+    """The :class:`ModelInfo` of a :class:`~windscope.models.config.ModelConfig`."""
+    return ModelInfo(
+        id=config.id,
+        kind=config.kind,
+        scope=config.scope,
+        rpm=config.rpm,
+        target=config.target,
+        reference=config.reference,
+    )
+
+
+def evaluate(
+    warehouse: str | os.PathLike[str],
+    model_dir: str | os.PathLike[str],
+    *,
+    report_dir: str | os.PathLike[str] | None = None,
+    truth_dir: str | os.PathLike[str] | None = None,
+    report: bool = True,
+    predictions: bool = True,
+    progress: Progress | None = None,
+) -> EvaluateSummary:
+    """Evaluate a model folder (``windscope evaluate``): ``metrics.json`` into the folder, the HTML report, and
+    the model's estimates of every flight with views into the ``predictions`` table.
+
+    Args:
+        warehouse: the warehouse (with views).
+        model_dir: the model folder (``windscope train`` wrote it).
+        report_dir: the report folder (None: ``<model_dir>/report``).
+        truth_dir: a campaign folder following the truth contract (see :func:`evaluate_estimator`).
+        report: write the HTML report.
+        predictions: write the predictions table.
+        progress: called with a line of text per step.
+
+    Raises:
+        ModelNotFoundError: no model folder there.
+        WarehouseError, CampaignError: as :func:`evaluate_estimator`.
+    """
+    from windscope.models.predict import predict_flights
+    from windscope.models.registry import load_model
+
+    say = progress or (lambda _: None)
+    model = load_model(model_dir)
+    folder = Path(model_dir).expanduser().resolve()
+    evaluation = evaluate_estimator(
+        os.fspath(warehouse), model, model_info(model.config), truth_dir=truth_dir, progress=say
+    )
+    metrics_file = write_metrics(folder, evaluation.metrics)
+    page = None
+    if report:
+        from windscope.models.report import write_report
+
+        say("writing the report")
+        page = write_report(
+            evaluation, Path(report_dir) if report_dir is not None else folder / "report", history=model.history or None
+        )
+    written = None
+    if predictions:
+        written = predict_flights(os.fspath(warehouse), model, progress=say).to_dict()
+    return EvaluateSummary(
+        model=model.id,
+        model_dir=str(folder),
+        metrics_file=str(metrics_file),
+        report=None if page is None else str(page),
+        predictions=written,
+        metrics=evaluation.metrics,
+    )
