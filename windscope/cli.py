@@ -864,7 +864,8 @@ def main() -> None:
     mismatched input becomes one line on stderr (``error: <what>, <where>, <what to do>``) and exit code 1."""
     argv = sys.argv[1:]
     try:
-        app(standalone_mode=False)
+        # Outside standalone mode click returns the code of a `typer.Exit` instead of exiting with it.
+        code = app(standalone_mode=False)
     except WindscopeError as err:
         _print_error(_flat(str(err)))
         raise SystemExit(1) from None
@@ -882,3 +883,5 @@ def main() -> None:
             raise  # a defect of windscope itself: the traceback is what a bug report needs
         _print_error(_input_error_line(err, argv))
         raise SystemExit(1) from None
+    if isinstance(code, int) and code != 0:
+        raise SystemExit(code)

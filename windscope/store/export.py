@@ -48,7 +48,7 @@ from windscope.schemas.streams import SCHEMA_VERSION, STREAMS
 from windscope.schemas.views import SPLITS, VIEWS, examples_schema, features_schema, state_schema
 from windscope.store.catalog import campaign_facts, open_warehouse
 from windscope.store.layout import CATALOG, CLOCKS, Warehouse
-from windscope.store.tables import open_table, table_schema
+from windscope.store.tables import conform, open_committed, open_table, table_schema
 
 __all__ = ["FORMATS", "ExportSummary", "export"]
 
@@ -71,9 +71,11 @@ class ExportSummary:
 
 
 def _table_at(wh: Warehouse, name: str, as_of_ms: int | None) -> DeltaTable | None:
-    """A table as it was when the chosen catalog version was committed (None: its latest version)."""
+    """A table as it was when the chosen catalog version was committed (None: as the latest one vouches for it)."""
+    if as_of_ms is None:
+        return open_committed(wh, name)
     dt = open_table(wh, name)
-    if dt is None or as_of_ms is None:
+    if dt is None:
         return dt
     for entry in sorted(dt.history(), key=lambda e: -int(e["version"])):
         if int(entry["timestamp"]) <= as_of_ms:
@@ -97,7 +99,7 @@ def _of_flights(table: pa.Table, flights: set[tuple[str, str]]) -> pa.Table:
 
 def _rows(dt: DeltaTable, name: str, flights: set[tuple[str, str]]) -> pa.Table:
     schema = table_schema(name)
-    table = _of_flights(dt.to_pyarrow_dataset().to_table().select(schema.names).cast(schema), flights)
+    table = _of_flights(conform(dt.to_pyarrow_dataset().to_table(), name), flights)
     return table.sort_by([(key, "ascending") for key in _SORT if key in schema.names])
 
 
@@ -384,10 +386,15 @@ def export(
             )
     target = Path(out).expanduser().absolute()
     _refuse_precious_output(target, wh)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    _remove_dead_staging(target)
-    _refuse_foreign_content(target, overwrite)
-    staging = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}{_STAGING_MARK}{os.getpid()}-"))
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        _remove_dead_staging(target)
+        _refuse_foreign_content(target, overwrite)
+        staging = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}{_STAGING_MARK}{os.getpid()}-"))
+    except OSError as err:
+        raise WarehouseError(
+            f"{target}: cannot write an export here ({err.strerror or err}); choose a writable --out folder"
+        ) from None
     try:
         summary = _write_dataset(wh, staging, catalog_dt, chosen, streams, as_of_ms, formats)
         _move_into_place(staging, target)

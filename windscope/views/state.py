@@ -28,6 +28,7 @@ import numpy.typing as npt
 import polars as pl
 import pyarrow as pa
 
+from windscope.errors import CampaignError
 from windscope.physics import acceleration_from_specific_force, rotation_matrix, wrap_angle
 from windscope.schemas.views import state_schema
 from windscope.views._frames import Array, as_frame
@@ -67,8 +68,23 @@ def grid_period_ns(rate_hz: float) -> int:
 
 
 def read_truth(path: Path, flight: str) -> pl.DataFrame | None:
-    """One flight's rows of the simulator's ``truth/wind.parquet`` (the columns :func:`flight_state` takes), or None."""
-    frame = pl.scan_parquet(path).filter(pl.col("flight") == flight).select("utc_ns", *TRUTH_COLUMNS).collect()
+    """One flight's rows of the simulator's ``truth/wind.parquet`` (the columns :func:`flight_state` takes), or None.
+
+    Raises:
+        CampaignError: the file is not a readable Parquet file, or lacks a column the views need.
+    """
+    scan = pl.scan_parquet(path)
+    try:
+        present = set(scan.collect_schema().names())
+    except (OSError, pl.exceptions.PolarsError) as err:
+        raise CampaignError(f"{path}: the truth file cannot be read ({err}); simulate the campaign again") from None
+    missing = [name for name in ("flight", "utc_ns", *TRUTH_COLUMNS) if name not in present]
+    if missing:
+        raise CampaignError(
+            f"{path}: the truth file lacks column(s) {', '.join(missing)}; give the folder of a campaign simulated by "
+            "this windscope version, or leave out --truth"
+        )
+    frame = scan.filter(pl.col("flight") == flight).select("utc_ns", *TRUTH_COLUMNS).collect()
     return frame if frame.height else None
 
 
