@@ -8,7 +8,7 @@ rerun is imported only inside the functions that log or build the blueprint, so 
 from windscope.replay.blueprint import FLIGHT_TIME, UTC, replay_blueprint
 from windscope.replay.data import TRUTH, FlightData, Series, Station, load_flight, model_id, wind_direction_from
 from windscope.replay.foxglove import McapSummary, write_mcap
-from windscope.replay.log import log_flight
+from windscope.replay.log import log_flight, quaternions_xyzw
 from windscope.replay.paths import EntityPaths
 from windscope.replay.record import (
     APPLICATION_ID,
@@ -37,6 +37,7 @@ __all__ = [
     "load_flight",
     "log_flight",
     "model_id",
+    "quaternions_xyzw",
     "record_flights",
     "replay",
     "replay_blueprint",

@@ -21,18 +21,20 @@ from windscope.replay.paths import EntityPaths
 if TYPE_CHECKING:
     import rerun as rr
 
-__all__ = ["log_flight", "quaternions_xyzw", "source_colours"]
+__all__ = ["STATION_COLOURS", "TRAJECTORY_COLOUR", "TRUTH_COLOUR", "log_flight", "quaternions_xyzw", "source_colours"]
 
 Array = npt.NDArray[np.float64]
 
 # Colours (RGB) per kind of source: stations in blues, truth in green, models in warm colours.
-_STATION_COLOURS = ((66, 135, 245), (0, 191, 255), (100, 149, 237), (135, 206, 250))
-_TRUTH_COLOUR = (46, 204, 113)
+STATION_COLOURS = ((66, 135, 245), (0, 191, 255), (100, 149, 237), (135, 206, 250))
+TRUTH_COLOUR = (46, 204, 113)
 _MODEL_COLOURS = ((255, 140, 0), (231, 76, 60), (155, 89, 182), (241, 196, 15))
 _AXIS_COLOURS = ((231, 76, 60), (46, 204, 113), (52, 152, 219))
 _ROTOR_COLOURS = ((231, 76, 60), (46, 204, 113), (52, 152, 219), (241, 196, 15), (155, 89, 182), (26, 188, 156))
 _DRONE_COLOUR = (236, 240, 241)
-_TRAJECTORY_COLOUR = (149, 165, 166)
+# Rotor discs: the front pair orange, the rear pair grey, so the heading reads at a glance.
+_DISC_COLOURS = ((230, 126, 34), (230, 126, 34), (127, 140, 141), (127, 140, 141))
+TRAJECTORY_COLOUR = (149, 165, 166)
 
 # The drone is drawn at 1/25 of the scene's horizontal extent (at least its real size, about 0.5 m across), so that
 # it stays visible next to a trajectory of tens to hundreds of metres.
@@ -96,10 +98,10 @@ class _Logger:
 
 def source_colours(data: FlightData) -> dict[str, tuple[int, int, int]]:
     """RGB colour of each wind source: stations in blues, models in warm colours, truth in green."""
-    colours = {s.id: _STATION_COLOURS[i % len(_STATION_COLOURS)] for i, s in enumerate(data.stations)}
+    colours = {s.id: STATION_COLOURS[i % len(STATION_COLOURS)] for i, s in enumerate(data.stations)}
     models = [m for m in data.winds_at_drone if m != TRUTH]
     colours.update({m: _MODEL_COLOURS[i % len(_MODEL_COLOURS)] for i, m in enumerate(models)})
-    colours[TRUTH] = _TRUTH_COLOUR
+    colours[TRUTH] = TRUTH_COLOUR
     return colours
 
 
@@ -117,7 +119,7 @@ def _log_scene(log: _Logger) -> None:
     rec, paths, data = log.rec, log.paths, log.data
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     arm = _arm_length(data)
-    tips = arm * np.array([[1, 1, 0], [1, -1, 0], [-1, -1, 0], [-1, 1, 0]]) / np.sqrt(2)
+    tips = arm * np.array([[1, 1, 0], [1, -1, 0], [-1, -1, 0], [-1, 1, 0]]) / np.sqrt(2)  # front left, front right...
     rec.log(
         f"{paths.body}/frame",
         rr.LineStrips3D([[tips[0], tips[2]], [tips[1], tips[3]]], radii=arm * 0.06, colors=_DRONE_COLOUR),
@@ -127,7 +129,7 @@ def _log_scene(log: _Logger) -> None:
     rec.log(
         f"{paths.body}/rotors",
         rr.Ellipsoids3D(
-            centers=tips, half_sizes=[[rotor, rotor, rotor * 0.08]] * 4, colors=_ROTOR_COLOURS[:4], fill_mode="solid"
+            centers=tips, half_sizes=[[rotor, rotor, rotor * 0.08]] * 4, colors=_DISC_COLOURS, fill_mode="solid"
         ),
         static=True,
     )
@@ -136,7 +138,7 @@ def _log_scene(log: _Logger) -> None:
         keep = np.isfinite(data.position.values).all(axis=1)
         rec.log(
             paths.trajectory,
-            rr.LineStrips3D([data.position.values[keep]], radii=arm * 0.03, colors=_TRAJECTORY_COLOUR),
+            rr.LineStrips3D([data.position.values[keep]], radii=arm * 0.03, colors=TRAJECTORY_COLOUR),
             static=True,
         )
     colours = source_colours(data)
@@ -223,7 +225,7 @@ def _log_map(log: _Logger) -> None:
         lat_lon = data.track.values
         log.rec.log(
             paths.map("track"),
-            rr.GeoLineStrings(lat_lon=[lat_lon], colors=_TRAJECTORY_COLOUR, radii=rr.Radius.ui_points(1.5)),
+            rr.GeoLineStrings(lat_lon=[lat_lon], colors=TRAJECTORY_COLOUR, radii=rr.Radius.ui_points(1.5)),
             static=True,
         )
         log.rec.log(
