@@ -12,7 +12,8 @@ samples fall in the middle of their interval rather than on an edge. Rules per s
 - rotor speeds (the source with ``rpm_*`` values, the RPM logger), every station's wind, and the simulator's truth:
   mean over the interval.
 
-An interval without samples of a source has nulls for that source's columns and ``gap_<source>`` true.
+An interval without samples of a source has nulls for that source's columns and ``gap_<source>`` true. Means are
+summed in sample order, so the same samples give the same bits on every run.
 
 :func:`flight_state` works on in-memory frames (no warehouse), so the materialiser, the streaming estimator and the
 replay all resample the same way.
