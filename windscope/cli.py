@@ -731,7 +731,7 @@ def replay(
             _print_json(result)
         else:
             out.print(f"{len(written.files)} flights of {campaign} in {folder}; serving them as dataset {campaign}")
-            out.print(f"open: rerun {url}   (Ctrl-C stops the server)", highlight=False)
+            out.print(f"open: rerun {url}   (Ctrl-C stops the server)", highlight=False, soft_wrap=True)
         try:
             process.wait()
         except KeyboardInterrupt:
@@ -773,9 +773,13 @@ def replay(
                 for item in missing:
                     out.print(f"[yellow]missing[/yellow] ({flight_id}): {item}", highlight=False)
             if summary.saved:
-                out.print(f"open it: rerun {summary.saved}", highlight=False)
+                out.print(f"open it: rerun {summary.saved}", highlight=False, soft_wrap=True)
         if exported is not None:
-            out.print(f"MCAP: {exported.path} ({exported.messages:,} messages; Foxglove opens it)", highlight=False)
+            out.print(
+                f"MCAP: {exported.path} ({exported.messages:,} messages; Foxglove opens it)",
+                highlight=False,
+                soft_wrap=True,
+            )
     if serve_web:
         out.print("serving the web viewer; Ctrl-C stops it")
         try:
