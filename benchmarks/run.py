@@ -63,7 +63,13 @@ PLANNED = {
             ("streaming step latency p99", "none set (reported)"),
         ),
     ),
-    "replay": Planned("stage not built", (("replay logging of a 10-minute flight", "none set (reported)"),)),
+    "replay": Planned(
+        "bench_replay.py not in benchmarks/ yet",
+        (
+            ("replay of a 10-minute flight, warehouse to .rrd", "< 1.5 s"),
+            ("replay over bare send_columns of comparable columns", "none set (reported)"),
+        ),
+    ),
 }
 
 

@@ -51,6 +51,16 @@ def test_quick_demo_runs_end_to_end(tmp_path: Path) -> None:
     # The floor: the reference station is not the wind at the drone, nor the other station's wind.
     assert 0.05 < result["floor"]["truth"]["rmse"] < 1.5 and result["floor"]["truth"]["n"] > 300
     assert 0.05 < result["floor"]["stations"]["rmse"] < 1.5
+    # The observers: DESIGN.md's demo contract, each model's metrics.json on the held-out test flight.
+    assert {"warehouse", "report", "replay", "models", "floor"} <= set(result)
+    assert set(result["models"]) == {"gru_hybrid_rpm", "constant_drag", "polynomial"}
+    for name, metrics in result["models"].items():
+        assert metrics["model"] == name and {"validation", "test"} <= set(metrics["splits"])
+        assert 0.05 < metrics["splits"]["test"]["truth"]["rmse"] < 3.0, name
+    report = Path(result["report"])
+    assert report.is_file() and "gru_hybrid_rpm" in report.read_text(encoding="utf-8")
+    human = _run("demo", "--quick", "--out", str(tmp_path / "demo"))
+    assert human.returncode == 0 and "gru_hybrid_rpm" in human.stdout and "vs truth" in human.stdout
     again = _run("demo", "--quick", "--out", str(tmp_path / "demo"), "--json")
     assert json.loads(again.stdout)["flights_already_stored"] == 3
 
@@ -65,6 +75,7 @@ def test_every_command_prints_for_people_without_a_traceback(quick_campaign: Pat
         ("sync", str(quick_campaign)),
         ("sync", "--warehouse", warehouse),
         ("views", "--warehouse", warehouse, "--truth", str(quick_campaign), "--histogram", str(tmp_path / "h")),
+        ("replay", "--warehouse", warehouse, "--flight", "2021-09-12_f1", "--save", str(tmp_path / "f.rrd")),
         ("export", "--warehouse", warehouse, "--out", str(tmp_path / "ds"), "--format", "parquet,csv"),
     ]
     for command in commands:

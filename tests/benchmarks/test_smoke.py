@@ -82,7 +82,7 @@ def test_a_standalone_script_appends_a_dated_section(tmp_path: Path) -> None:
 
 def test_runner_lists_unbuilt_stages_with_targets_and_no_number(tmp_path: Path) -> None:
     results = tmp_path / "RESULTS.md"
-    _run("run.py", "--quick", "--repeats", "1", "--only", "dataflash", "models", "replay", "--results", results)
+    _run("run.py", "--quick", "--repeats", "1", "--only", "dataflash", "models", "--results", results)
     text = results.read_text(encoding="utf-8")
     assert "## Benchmark run " in text
     assert "| DataFlash decode, real ArduCopter 3.3 log: speedup vs pymavlink |" in text
@@ -90,8 +90,17 @@ def test_runner_lists_unbuilt_stages_with_targets_and_no_number(tmp_path: Path) 
         "| GRU training, 50 epochs, rotated+reduced examples | - | compare: thesis 324 s (MATLAB, cluster) | "
         "not measured: stage not built | - |"
     ) in text
-    assert "| replay logging of a 10-minute flight | - |" in text
     assert "### DataFlash decode (bench_dataflash.py)" in text
+
+
+def test_replay_bench_times_the_replay_beside_bare_send_columns(tmp_path: Path) -> None:
+    _run("bench_replay.py", "--quick", "--json", tmp_path / "f.json")
+    figures = _figures(tmp_path / "f.json")
+    replay = figures["replay of a 1-minute flight, warehouse to .rrd"]
+    bare = figures["bare send_columns of comparable columns (1-minute flight)"]
+    ratio = figures["replay over bare send_columns (1-minute flight)"]
+    assert replay["verdict"] == "not judged (--quick input)" and replay["target"] == "< 1.5 s"
+    assert ratio["value"] == pytest.approx(replay["value"] / bare["value"])
 
 
 def test_runner_rejects_an_unknown_script(tmp_path: Path) -> None:
