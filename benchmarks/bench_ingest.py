@@ -1,30 +1,74 @@
-"""Warehouse ingest of the default simulated campaign: first ingest (with sync), re-ingest, check, export.
+"""Warehouse ingest of the default simulated campaign: first ingest (with sync), re-ingest, check, export, and
+incremental ingest (one new flight into a warehouse holding the 18 flights).
 
-Target (issue 4): the first ingest, clock alignment included, under 30 s on 2 cores; the second ingest a no-op.
+Targets: the first ingest, clock alignment included, under 30 s on 2 cores; the second ingest a no-op (issue 4);
+one new flight into the 18-flight warehouse at most 1.5x the cost of that flight into an empty one (issue 10).
 
-Usage: ``.venv/bin/python benchmarks/bench_ingest.py [--campaign DIR] [--quick] [--repeats N]`` (default: simulate
-the default campaign, seed 1, or with ``--quick`` the quick one, into a temporary folder first; the simulation is
-not timed). Each repeat ingests into a fresh warehouse. Appends a dated section to ``benchmarks/RESULTS.md``
-(``--json FILE``: hands it to ``run.py`` instead).
+The new flight is the first flight of the default campaign simulated with seed 2, added to the seed-1 campaign
+under another id (so that its devices pool with the campaign's). It is ingested in a child process per run,
+(a) into a copy of the warehouse holding the 18 flights, through the campaign's manifest with the new flight
+added, and (b) into an empty warehouse through a manifest listing only it; each child reports its wall time and
+peak RSS growth. ``--before DIR`` measures the same with the code in DIR too (``PYTHONPATH=DIR`` for the
+children, which also build that code's own 18-flight warehouse), side by side.
+
+Usage: ``.venv/bin/python benchmarks/bench_ingest.py [--campaign DIR] [--quick] [--repeats N]
+[--incremental-only] [--before DIR]`` (default: simulate the default campaign, seed 1, or with ``--quick`` the
+quick one, into a temporary folder first; the simulation is not timed). Each repeat ingests into a fresh warehouse.
+Appends a dated section to ``benchmarks/RESULTS.md`` (``--json FILE``: hands it to ``run.py`` instead).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from common import Timing, judged, load_average, parse_arguments, peak_rss_bytes, publish, reset_peak_rss, rss_bytes
+from common import (
+    REPOSITORY,
+    Figure,
+    Timing,
+    judged,
+    load_average,
+    parse_arguments,
+    peak_rss_bytes,
+    publish,
+    reset_peak_rss,
+    rss_bytes,
+)
 
+from windscope.schemas.manifest import MANIFEST_NAME, dumps_toml
 from windscope.store.check import check
 from windscope.store.export import export
 from windscope.store.ingest import ingest
 
 TARGET_S = 30.0
+INCREMENTAL_TARGET_RATIO = 1.5
+NEW_FLIGHT_ID = "seed2_f1"
+
+# Run in a child process per measurement, so that each has its own peak RSS and its own code (PYTHONPATH).
+_CHILD = """
+import json, sys, time
+sys.path.insert(0, sys.argv[3])
+from common import peak_rss_bytes, reset_peak_rss, rss_bytes
+from windscope.store.ingest import ingest
+reset_peak_rss()
+base = rss_bytes()
+started = time.perf_counter()
+summary = ingest([sys.argv[1]], sys.argv[2])
+print(json.dumps({"s": time.perf_counter() - started, "growth": peak_rss_bytes() - base,
+                  "ingested": list(summary.flights_ingested), "skipped": len(summary.flights_skipped),
+                  "rewritten": sum("utc_ns rewritten" in w for w in summary.warnings)}))
+"""
 
 
 @dataclass(frozen=True)
@@ -80,31 +124,126 @@ def ingest_once(campaign: Path, scratch: Path) -> IngestRun:
     )
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--campaign", type=Path, help="an existing campaign folder (default: simulate one)")
-    args = parse_arguments(parser, repeats=3, quick_repeats=1)
-    with tempfile.TemporaryDirectory() as scratch:
-        campaign = args.campaign
-        if campaign is None:
-            campaign = Path(scratch) / "campaign"
-            print(f"simulating the {'quick' if args.quick else 'default'} campaign (seed 1)...")
-            # In another process: the simulation's freed heap would otherwise stay resident here and hide the
-            # ingest's own peak memory.
-            windscope = Path(sys.executable).parent / "windscope"
-            quick_flag = ["--quick"] if args.quick else []
-            subprocess.run(
-                [windscope, "simulate", campaign, "--seed", "1", *quick_flag], check=True, capture_output=True
-            )
-        raw = [p for p in (campaign / "raw").rglob("*") if p.is_file()]
-        raw_mb = sum(p.stat().st_size for p in raw) / 1e6
-        load_at_start = load_average()
-        runs = []
-        for repeat in range(args.repeats):
-            run_dir = Path(scratch) / f"run-{repeat}"
-            run_dir.mkdir()
-            runs.append(ingest_once(campaign, run_dir))
-            print(f"run {repeat + 1}: first ingest {runs[-1].first_s:.2f} s")
+def _child_ingest(campaign: Path, warehouse: Path, code: Path | None) -> dict[str, Any]:
+    env = dict(os.environ)
+    if code is not None:
+        env["PYTHONPATH"] = str(code)
+    done = subprocess.run(
+        [sys.executable, "-c", _CHILD, str(campaign), str(warehouse), str(Path(__file__).resolve().parent)],
+        check=True,
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    result: dict[str, Any] = json.loads(done.stdout.strip().splitlines()[-1])
+    return result
+
+
+def _linked_copy(source: Path, target: Path) -> None:
+    shutil.copytree(source, target, copy_function=os.link)
+
+
+def incremental_campaigns(campaign: Path, scratch: Path, quick: bool) -> tuple[Path, Path]:
+    """``campaign`` plus one new flight (from a seed-2 simulation), and a campaign holding only that flight."""
+    windscope = Path(sys.executable).parent / "windscope"
+    other = scratch / "seed2"
+    quick_flag = ["--quick"] if quick else []
+    subprocess.run([windscope, "simulate", other, "--seed", "2", *quick_flag], check=True, capture_output=True)
+    document = tomllib.loads((campaign / MANIFEST_NAME).read_text(encoding="utf-8"))
+    extra = dict(tomllib.loads((other / MANIFEST_NAME).read_text(encoding="utf-8"))["flights"][0])
+    extra.pop("clock_overrides", None)
+    extra["id"] = NEW_FLIGHT_ID
+    files = {}
+    plus, solo = scratch / "plus", scratch / "solo"
+    _linked_copy(campaign, plus)
+    for device, relative in extra["files"].items():
+        target = f"raw/{NEW_FLIGHT_ID}/{Path(relative).name}"
+        for folder in (plus, solo):
+            (folder / target).parent.mkdir(parents=True, exist_ok=True)
+            os.link(other / relative, folder / target)
+        files[device] = target
+    extra["files"] = files
+    with_extra = document | {"flights": [*document["flights"], extra]}
+    (plus / MANIFEST_NAME).unlink()
+    (plus / MANIFEST_NAME).write_text(dumps_toml(with_extra), encoding="utf-8")
+    alone = document | {"flights": [extra]}
+    alone["campaign"] = {k: v for k, v in document["campaign"].items() if k != "test_flights"}
+    (solo / MANIFEST_NAME).write_text(dumps_toml(alone), encoding="utf-8")
+    return plus, solo
+
+
+@dataclass(frozen=True)
+class Incremental:
+    """Medians of one code's runs: the new flight into the full warehouse, and into an empty one."""
+
+    into_full_s: float
+    into_empty_s: float
+    into_full_mb: float
+    into_empty_mb: float
+    committed: int
+    rewritten: int
+    runs: int
+
+    @property
+    def time_ratio(self) -> float:
+        return self.into_full_s / self.into_empty_s
+
+    @property
+    def memory_ratio(self) -> float:
+        return self.into_full_mb / self.into_empty_mb
+
+
+def incremental(campaign: Path, plus: Path, solo: Path, scratch: Path, code: Path | None, repeats: int) -> Incremental:
+    """Build the full warehouse with ``code`` (not timed), then time the new flight into it and into an empty one."""
+    full = scratch / "full"
+    built = _child_ingest(campaign, full, code)
+    into_full, into_empty = [], []
+    for repeat in range(repeats):
+        copy = scratch / f"full-{repeat}"
+        shutil.copytree(full, copy)
+        into_full.append(_child_ingest(plus, copy, code))
+        into_empty.append(_child_ingest(solo, scratch / f"empty-{repeat}", code))
+        shutil.rmtree(copy)
+        print(
+            f"  run {repeat + 1}: into the full warehouse {into_full[-1]['s']:.2f} s, into an empty one "
+            f"{into_empty[-1]['s']:.2f} s"
+        )
+    assert all([f.split("/")[1] for f in r["ingested"]] == [NEW_FLIGHT_ID] for r in into_full + into_empty), into_full
+    return Incremental(
+        into_full_s=statistics.median(r["s"] for r in into_full),
+        into_empty_s=statistics.median(r["s"] for r in into_empty),
+        into_full_mb=statistics.median(r["growth"] for r in into_full) / 1e6,
+        into_empty_mb=statistics.median(r["growth"] for r in into_empty) / 1e6,
+        committed=len(built["ingested"]),
+        rewritten=max(r["rewritten"] for r in into_full),
+        runs=repeats,
+    )
+
+
+def incremental_figures(label: str, result: Incremental, quick: bool) -> list[Figure]:
+    """The figures of one code's incremental runs (the ratios judged against the 1.5x target)."""
+    target = INCREMENTAL_TARGET_RATIO
+    return [
+        judged(f"{label}: one new flight into the {result.committed}-flight warehouse", result.into_full_s, "s"),
+        judged(f"{label}: the same flight into an empty warehouse", result.into_empty_s, "s"),
+        judged(f"{label}: wall time, full / empty", result.time_ratio, "x", op="<=", target=target, quick=quick),
+        judged(f"{label}: peak RSS growth into the full warehouse", result.into_full_mb, "MB"),
+        judged(f"{label}: peak RSS growth into an empty warehouse", result.into_empty_mb, "MB"),
+        judged(
+            f"{label}: peak RSS growth, full / empty", result.memory_ratio, "x", op="<=", target=target, quick=quick
+        ),
+    ]
+
+
+def _full_section(args: argparse.Namespace, campaign: Path, scratch: Path) -> tuple[list[Figure], list[str]]:
+    raw = [p for p in (campaign / "raw").rglob("*") if p.is_file()]
+    raw_mb = sum(p.stat().st_size for p in raw) / 1e6
+    runs = []
+    for repeat in range(args.repeats):
+        run_dir = scratch / f"run-{repeat}"
+        run_dir.mkdir()
+        runs.append(ingest_once(campaign, run_dir))
+        print(f"run {repeat + 1}: first ingest {runs[-1].first_s:.2f} s")
     first, second, checked, exported = (
         Timing(tuple(getattr(r, step) for r in runs)) for step in ("first_s", "second_s", "check_s", "export_s")
     )
@@ -123,23 +262,71 @@ def main() -> None:
             f"ingest + sync of the {name}: peak RSS of the process", max(r.first_peak_total for r in runs) / 1e6, "MB"
         ),
     ]
-    details = "\n".join(
-        [
-            f"- Input: {last.flights} flights, {len(raw)} raw files, {raw_mb:.1f} MB, {last.rows:,} rows.",
-            f"- First ingest (sync, Delta tables, MCAP archives, catalog): {first.spread()}.",
-            f"- Second ingest: {second.spread()}; {'no-op' if last.second_was_noop else 'NOT a no-op'}, "
-            f"{last.files_skipped} files skipped.",
-            f"- Check: {checked.spread()}; ok={last.check_ok}, {last.files_hashed} files hashed.",
-            f"- Export (parquet): {exported.spread()}.",
-            "- Peak RSS growth: VmHWM during the first ingest minus VmRSS before it (VmHWM reset through "
-            "/proc/self/clear_refs), the largest of the runs; the process's peak RSS (imports included) beside it. "
-            "The campaign is simulated in another process, so its heap is not counted (nor left resident here).",
-            f"- Command: `.venv/bin/python benchmarks/bench_ingest.py{' --quick' if args.quick else ''}`.",
-        ]
-    )
+    details = [
+        f"- Input: {last.flights} flights, {len(raw)} raw files, {raw_mb:.1f} MB, {last.rows:,} rows.",
+        f"- First ingest (sync, Delta tables, MCAP archives, catalog): {first.spread()}.",
+        f"- Second ingest: {second.spread()}; {'no-op' if last.second_was_noop else 'NOT a no-op'}, "
+        f"{last.files_skipped} files skipped.",
+        f"- Check: {checked.spread()}; ok={last.check_ok}, {last.files_hashed} files hashed.",
+        f"- Export (parquet): {exported.spread()}.",
+        "- Peak RSS growth: VmHWM during the first ingest minus VmRSS before it (VmHWM reset through "
+        "/proc/self/clear_refs), the largest of the runs; the process's peak RSS (imports included) beside it. "
+        "The campaign is simulated in another process, so its heap is not counted (nor left resident here).",
+    ]
     if quick:
-        details += "\n- --quick: the 30 s target is for the default campaign and is not judged on this input."
-    publish(args, "Warehouse ingest", figures, details, load_at_start)
+        details.append("- --quick: the 30 s target is for the default campaign and is not judged on this input.")
+    return figures, details
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--campaign", type=Path, help="an existing campaign folder (default: simulate one)")
+    parser.add_argument("--incremental-only", action="store_true", help="only the incremental-ingest figures")
+    parser.add_argument("--before", type=Path, help="also measure incremental ingest with the code in this folder")
+    args = parse_arguments(parser, repeats=3, quick_repeats=1)
+    figures: list[Figure] = []
+    details: list[str] = []
+    with tempfile.TemporaryDirectory() as scratch:
+        campaign = args.campaign
+        if campaign is None:
+            campaign = Path(scratch) / "campaign"
+            print(f"simulating the {'quick' if args.quick else 'default'} campaign (seed 1)...")
+            # In another process: the simulation's freed heap would otherwise stay resident here and hide the
+            # ingest's own peak memory.
+            windscope = Path(sys.executable).parent / "windscope"
+            quick_flag = ["--quick"] if args.quick else []
+            subprocess.run(
+                [windscope, "simulate", campaign, "--seed", "1", *quick_flag], check=True, capture_output=True
+            )
+        load_at_start = load_average()
+        if not args.incremental_only:
+            figures, details = _full_section(args, campaign, Path(scratch))
+        plus, solo = incremental_campaigns(campaign, Path(scratch), args.quick)
+        codes = [("after (this tree)", REPOSITORY)]
+        if args.before is not None:
+            codes.insert(0, (f"before ({args.before})", args.before.resolve()))
+        measured = []
+        for label, code in codes:
+            print(f"incremental ingest, {label}...")
+            work = Path(scratch) / f"incremental-{len(measured)}"
+            work.mkdir()
+            measured.append((label, incremental(campaign, plus, solo, work, code, args.repeats)))
+            figures += incremental_figures(f"incremental ingest, {label}", measured[-1][1], args.quick)
+    details += [
+        f"- Incremental ingest: the first flight of the seed-2 simulation added as `{NEW_FLIGHT_ID}`; medians of "
+        f"{args.repeats} runs, each in a child process (wall time of the ingest call; peak RSS growth = VmHWM minus "
+        "VmRSS after imports). Into the full warehouse: through the campaign's manifest with the new flight added "
+        "(the 18 committed flights' raw files are hashed and skipped); into an empty one: a manifest with only it.",
+        *(
+            f"- {label}: {m.committed} flights committed first; {m.rewritten} committed flights rewritten by the "
+            f"new flight's pooling; time ratio {m.time_ratio:.2f}x, memory ratio {m.memory_ratio:.2f}x."
+            for label, m in measured
+        ),
+        f"- Command: `.venv/bin/python benchmarks/bench_ingest.py{' --quick' if args.quick else ''}"
+        f"{' --incremental-only' if args.incremental_only else ''}"
+        f"{f' --before {args.before}' if args.before else ''}`.",
+    ]
+    publish(args, "Warehouse ingest", figures, "\n".join(details), load_at_start)
 
 
 if __name__ == "__main__":

@@ -29,8 +29,9 @@ import pytest
 from windscope.schemas.streams import STREAMS, stored_schema
 from windscope.sim.campaign import simulate_campaign
 from windscope.sim.config import default_config, quick_config
+from windscope.store.catalog import committed_flights
 from windscope.store.check import check
-from windscope.store.ingest import IngestSummary, committed_flights, ingest
+from windscope.store.ingest import IngestSummary, ingest
 from windscope.store.layout import CATALOG, CLOCKS, FILES, Warehouse
 from windscope.store.tables import delete_flights, read_table, write_partition
 
@@ -306,3 +307,60 @@ def test_the_default_campaign_resumed_after_a_crash_gets_the_clocks_of_one_run(t
     summary = ingest([campaign], str(resumed))
     assert len(summary.flights_ingested) == len(flights) - 1
     assert _logical(resumed) == _logical(whole)
+
+
+@pytest.fixture(scope="module")
+def rewrite_case(
+    quick_campaign: Path, quick_warehouse: tuple[Path, IngestSummary], tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Path, dict[str, Any], float]:
+    """The campaign with a committed flight's log changed, the tables an uninterrupted re-ingest gives, and how
+    long that re-ingest writes (from its "writing" message to its end)."""
+    campaign = Path(shutil.copytree(quick_campaign, tmp_path_factory.mktemp("changed") / "campaign"))
+    log = next((campaign / "raw").rglob("*.BIN"))
+    log.write_bytes(log.read_bytes()[: int(log.stat().st_size * 0.9)])
+    root = Path(shutil.copytree(quick_warehouse[0], tmp_path_factory.mktemp("rewritten") / "wh"))
+    run = _finish(_spawn(campaign, root)[0])
+    writing = run.lines[-1][0] - next(t for t, m in run.lines if "writing" in m)
+    return campaign, _logical(root), writing
+
+
+def _rewrite_killed(
+    quick_warehouse: tuple[Path, IngestSummary],
+    rewrite_case: tuple[Path, dict[str, Any], float],
+    tmp_path: Path,
+    kills: int,
+) -> Counter[str]:
+    """Kill the rewrite of a committed flight at seeded moments of its writes; check, re-ingest and compare."""
+    campaign, reference, writing = rewrite_case
+    rng = random.Random(_SEED)
+    phases: Counter[str] = Counter()
+    kinds: Counter[str] = Counter()
+    for index in range(kills):
+        root = Path(shutil.copytree(quick_warehouse[0], tmp_path / f"wh{index}"))
+        delay = writing * (0.99 if index == 0 else rng.uniform(0.0, 1.0))
+        run = _killed_after(campaign, root, "writing", delay)
+        phases["finished before the kill" if run.returncode == 0 else run.phase] += 1
+        result = check(root)
+        assert result.ok, (delay, run.phase, result.problems)
+        kinds.update(leftover.split(":")[0] for leftover in result.leftovers)
+        ingest([campaign], str(root))
+        after = check(root)
+        assert after.ok and not after.leftovers, (delay, run.phase, after)
+        assert _logical(root) == reference, (delay, run.phase)
+    print(f"\n{kills} kills of a rewrite by phase: {dict(phases)}; leftovers found by check: {dict(kinds)}")
+    return phases
+
+
+def test_a_rewrite_of_a_committed_flight_killed_at_random_moments_recovers(
+    quick_warehouse: tuple[Path, IngestSummary], rewrite_case: tuple[Path, dict[str, Any], float], tmp_path: Path
+) -> None:
+    phases = _rewrite_killed(quick_warehouse, rewrite_case, tmp_path, kills=6)
+    assert phases["writing"] >= 3
+
+
+@pytest.mark.slow
+def test_a_rewrite_of_a_committed_flight_killed_thirty_times_recovers(
+    quick_warehouse: tuple[Path, IngestSummary], rewrite_case: tuple[Path, dict[str, Any], float], tmp_path: Path
+) -> None:
+    phases = _rewrite_killed(quick_warehouse, rewrite_case, tmp_path, kills=30)
+    assert phases["writing"] >= 20

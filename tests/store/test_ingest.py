@@ -13,9 +13,9 @@ import pytest
 
 from windscope.errors import WarehouseError
 from windscope.schemas.streams import stored_schema
-from windscope.store.catalog import catalog
+from windscope.store.catalog import catalog, committed_flights
 from windscope.store.check import check
-from windscope.store.ingest import IngestSummary, committed_flights, ingest, resync
+from windscope.store.ingest import IngestSummary, ingest, resync
 from windscope.store.layout import Warehouse
 from windscope.store.tables import open_table, read_table, write_partition
 

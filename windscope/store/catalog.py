@@ -5,30 +5,78 @@ from __future__ import annotations
 import json
 from typing import Any
 
+import pyarrow.compute as pc
+
 from windscope.errors import WarehouseError
 from windscope.schemas.campaign import CampaignFacts
-from windscope.schemas.streams import STREAMS
+from windscope.schemas.streams import SCHEMA_VERSION, STREAMS
 from windscope.store.layout import CATALOG, CLOCKS, FILES, Warehouse
 from windscope.store.tables import open_table, read_table
 
-__all__ = ["campaign_facts", "campaigns_facts", "catalog", "committed_flights", "open_warehouse", "table_versions"]
+__all__ = [
+    "campaign_facts",
+    "campaigns_facts",
+    "catalog",
+    "committed_flights",
+    "open_warehouse",
+    "schema_incompatibility",
+    "table_versions",
+]
 
 _NS = 1e9
 
 
 def open_warehouse(warehouse: str | Warehouse, storage_options: dict[str, str] | None = None) -> Warehouse:
-    """A warehouse that exists (has a catalog table).
+    """A warehouse that exists (has a catalog table) and that this windscope can read.
 
     Raises:
-        WarehouseError: there is no catalog table at that location.
+        WarehouseError: there is no catalog table at that location, or its catalog rows record a schema version
+            this windscope cannot read (the message names both versions; see :func:`schema_incompatibility`).
     """
     wh = warehouse if isinstance(warehouse, Warehouse) else Warehouse.at(warehouse, storage_options)
-    if open_table(wh, CATALOG) is None:
+    dt = open_table(wh, CATALOG)
+    if dt is None:
         raise WarehouseError(
             f"{wh.uri}: no windscope warehouse here (no catalog table); create one with "
             f"`windscope ingest CAMPAIGN_DIR --warehouse {wh.uri}`"
         )
+    recorded = pc.unique(dt.to_pyarrow_dataset().to_table(columns=["schema_version"])["schema_version"])
+    for version in sorted(str(v) for v in recorded.to_pylist()):
+        problem = schema_incompatibility(version)
+        if problem:
+            raise WarehouseError(f"{wh.table_uri(CATALOG)}: {problem}")
     return wh
+
+
+def _version_tuple(version: str) -> tuple[int, ...] | None:
+    try:
+        return tuple(int(part) for part in version.split("."))
+    except ValueError:
+        return None
+
+
+def schema_incompatibility(recorded: str) -> str | None:
+    """Why this windscope cannot read a warehouse written with schema version ``recorded`` (None: it can).
+
+    The version is :data:`windscope.schemas.streams.SCHEMA_VERSION`, which every catalog row records. A
+    warehouse of the same major version and an equal or older minor one is readable (later minor versions only
+    add nullable columns); another major version, or a newer minor one, is not.
+    """
+    mine, theirs = _version_tuple(SCHEMA_VERSION), _version_tuple(recorded)
+    assert mine is not None
+    if theirs is None or len(theirs) < 2:
+        return f"schema version {recorded!r} is not a version this windscope (schema {SCHEMA_VERSION}) knows"
+    if theirs[0] != mine[0]:
+        return (
+            f"written with schema version {recorded}, this windscope reads schema {SCHEMA_VERSION}; re-ingest "
+            "the raw files into a new warehouse, or use a windscope release of that schema"
+        )
+    if theirs[:2] > mine[:2]:
+        return (
+            f"written with schema version {recorded}, newer than this windscope's schema {SCHEMA_VERSION}; "
+            "upgrade windscope to read it"
+        )
+    return None
 
 
 def campaign_facts(

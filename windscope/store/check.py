@@ -1,7 +1,8 @@
 """Integrity check of a warehouse: every recorded file re-hashed, and nothing missing, orphaned or altered.
 
 Delta does not checksum its data files, so ingest records the sha256 of every data file it commits (and of each
-flight's archive) in the ``files`` table. ``check`` re-hashes them all, re-hashes every attachment of every archive
+flight's archive) in the ``files`` table. ``check`` re-hashes them all (at the table versions the last catalog
+commit vouches for, which is what readers read), re-hashes every attachment of every archive
 against the catalog's sha256 of that raw file, and sorts what it finds into two lists.
 
 **Problems** (damage to committed data: ``ok`` is False, the CLI exits 1):
@@ -22,7 +23,12 @@ listed in ``leftovers``, and the next ``windscope ingest`` deletes them before i
   rename);
 - the archive of a flight that is not in the catalog but has uncommitted rows (ingest writes the archive after the
   tables and before the catalog);
-- a warehouse holding only the lock file and such leftovers, with no catalog yet (its first ingest was killed).
+- a warehouse holding only the lock file and such leftovers, with no catalog yet (its first ingest was killed);
+- *interrupted rewrite*: a committed flight's new version written beside the old one and killed before the
+  catalog commit that switches to it (table versions after the one the catalog vouches for, which readers and
+  check keep using, and a ``<flight>.mcap.next`` archive), or killed between that commit and the archive's rename
+  (the ``.next`` archive is then the one verified). The next ingest rolls the first back and completes the second
+  (see :mod:`windscope.store.commit`).
 
 The rule follows from the write order (data before commit, every table before the catalog, temporary names before
 renames): a kill can add files and uncommitted rows, never remove or change a committed file, so anything a
@@ -36,15 +42,24 @@ import os
 from dataclasses import dataclass, field
 from typing import Any
 
-import pyarrow.fs as pafs
-
 from windscope.errors import WarehouseError
 from windscope.schemas.streams import STREAMS
 from windscope.store.archive import read_attachments
 from windscope.store.catalog import open_warehouse
+from windscope.store.commit import (
+    NEXT_SUFFIX,
+    files_under,
+    interrupted_rewrites,
+    leftover_archives,
+    partial_files,
+    pending_archives,
+    uncommitted_flights,
+)
 from windscope.store.layout import CATALOG, CLOCKS, FILES, Warehouse
 from windscope.store.tables import (
+    committed_versions,
     file_sha256,
+    open_committed,
     open_table,
     partition_files,
     partition_of,
@@ -52,9 +67,7 @@ from windscope.store.tables import (
     unlogged_files,
 )
 
-__all__ = ["CheckResult", "check", "leftover_archives", "partial_files", "uncommitted_flights"]
-
-_PARTIAL = ".partial"
+__all__ = ["CheckResult", "check"]
 
 
 @dataclass(frozen=True)
@@ -73,41 +86,6 @@ class CheckResult:
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able dict (``windscope check --json``)."""
         return {"ok": self.ok, "problems": list(self.problems), "files": self.files, "leftovers": list(self.leftovers)}
-
-
-def _listing(fs: pafs.FileSystem, root: str) -> set[str]:
-    """Files under ``root`` (relative paths)."""
-    try:
-        infos = fs.get_file_info(pafs.FileSelector(root, recursive=True, allow_not_found=True))
-    except OSError:
-        return set()
-    return {info.path[len(root) + 1 :] for info in infos if info.type == pafs.FileType.File}
-
-
-def uncommitted_flights(wh: Warehouse, committed: set[tuple[str, str]]) -> set[tuple[str, str]]:
-    """Flights with rows (live partitions) in some stream or bookkeeping table but no catalog rows."""
-    leftovers: set[tuple[str, str]] = set()
-    for name in (*STREAMS, CLOCKS, FILES):
-        dt = open_table(wh, name)
-        if dt is not None:
-            leftovers |= {(p["campaign"], p["flight"]) for p in dt.partitions()} - committed
-    return leftovers
-
-
-def partial_files(wh: Warehouse) -> list[str]:
-    """Temporary ``*.partial`` files of archive and campaign-facts writes that never reached their rename."""
-    return sorted(
-        f"{folder}/{path}"
-        for folder in ("archive", "campaigns")
-        for path in _listing(wh.fs, wh.path(folder))
-        if path.endswith(_PARTIAL)
-    )
-
-
-def leftover_archives(wh: Warehouse, uncommitted: set[tuple[str, str]]) -> list[str]:
-    """Archive keys of flights that have uncommitted rows (their ingest was killed after writing the archive)."""
-    keys = (wh.archive_key(c, f) for c, f in sorted(uncommitted))
-    return [key for key in keys if wh.fs.get_file_info(wh.path(key)).type == pafs.FileType.File]
 
 
 def _unlogged(
@@ -132,17 +110,19 @@ def _check_table(
     committed: set[tuple[str, str]],
     problems: list[str],
     leftovers: list[str],
+    versions: dict[str, int] | None,
 ) -> int:
-    dt = open_table(wh, name)
-    if dt is None:
+    latest = open_table(wh, name)
+    if latest is None:
         return 0
+    uncommitted = {(p["campaign"], p["flight"]) for p in latest.partitions()} - committed
+    # Committed flights are verified as readers see them: at the version the last catalog commit vouches for.
+    dt = open_committed(wh, name, versions)
     hashed = 0
-    uncommitted: set[tuple[str, str]] = set()
-    for entry in partition_files(dt).to_pylist():
+    for entry in partition_files(dt).to_pylist() if dt is not None else []:
         where = f"{wh.table_path(name)}/{entry['path']}"
         flight = (entry["campaign"], entry["flight"])
         if flight not in committed:
-            uncommitted.add(flight)
             continue
         expected = recorded.get((name, entry["path"]))
         try:
@@ -174,9 +154,17 @@ def _check_archives(
     raw_sha = {(r["campaign"], r["flight"], r["path"]): r["sha256"] for r in catalog_rows}
     flights = sorted({(r["campaign"], r["flight"]) for r in catalog_rows})
     expected_keys = {wh.archive_key(c, f) for c, f in flights}
+    pending = set(pending_archives(wh))
+    renames: set[str] = set()
     for campaign, flight in flights:
         key = wh.archive_key(campaign, flight)
         where = wh.path(key)
+        if f"{key}{NEXT_SUFFIX}" in pending:
+            # A rewrite killed after its catalog commit and before its rename: the catalog vouches for the new one.
+            sha, _ = file_sha256(wh, wh.path(f"{key}{NEXT_SUFFIX}"))
+            if recorded.get(("archive", key)) == sha:
+                renames.add(f"{key}{NEXT_SUFFIX}")
+                where = wh.path(f"{key}{NEXT_SUFFIX}")
         try:
             sha, _ = file_sha256(wh, where)
         except (FileNotFoundError, OSError):
@@ -200,16 +188,23 @@ def _check_archives(
                 problems.append(f"altered: attachment {name!r} of {where} no longer has its catalog sha256")
         problems.extend(f"missing: raw file {name!r} is not attached to {where}" for name in sorted(wanted))
     interrupted = set(leftover_archives(wh, uncommitted_flights(wh, set(flights)))) | set(partial_files(wh))
+    interrupted |= pending - renames
     leftovers.extend(
         f"uncommitted: {wh.path(key)} was being written by an interrupted ingest; the next `windscope ingest` into "
         "this warehouse removes it"
         for key in sorted(interrupted)
     )
+    leftovers.extend(
+        f"interrupted rewrite: {wh.path(key)} is the committed archive of its flight, not yet renamed into place; "
+        "the next `windscope ingest` into this warehouse renames it"
+        for key in sorted(renames)
+    )
+    interrupted |= renames
     archive_root = wh.path("archive")
     accounted = {k.removeprefix("archive/") for k in expected_keys | interrupted}
     problems.extend(
         f"orphaned: {archive_root}/{path} belongs to no flight in the catalog; delete it"
-        for path in sorted(_listing(wh.fs, archive_root) - accounted)
+        for path in sorted(files_under(wh.fs, archive_root) - accounted)
     )
     return hashed
 
@@ -237,7 +232,15 @@ def check(warehouse: str | Warehouse, storage_options: dict[str, str] | None = N
     leftovers: list[str] = []
     if first_ingest_killed:
         leftovers.append(f"{wh.uri}: no flight committed yet (the first ingest into it was interrupted)")
-    hashed = sum(_check_table(wh, name, recorded, committed, problems, leftovers) for name in (*STREAMS, CLOCKS))
+    versions = committed_versions(wh)
+    leftovers.extend(
+        f"interrupted rewrite: table {name} changed committed flights after the last catalog commit (version "
+        f"{version} is the committed one, and what readers see); the next `windscope ingest` restores it"
+        for name, version in sorted(interrupted_rewrites(wh, committed).items())
+    )
+    hashed = sum(
+        _check_table(wh, name, recorded, committed, problems, leftovers, versions) for name in (*STREAMS, CLOCKS)
+    )
     for name in (*STREAMS, CLOCKS, FILES, CATALOG):
         _unlogged(wh, name, committed, problems, leftovers)
     hashed += _check_archives(wh, recorded, catalog_rows, problems, leftovers)

@@ -6,11 +6,13 @@ facts, the lock) go through :mod:`pyarrow.fs`, so no code here assumes a local p
 
 Layout::
 
-    WH/catalog/                      Delta: one row per raw file; a flight exists once its rows are here
+    WH/catalog/                      Delta: one row per raw file; a flight exists once its rows are here; each
+                                     commit names the table versions readers read (store.tables.committed_versions)
     WH/clocks/                       Delta: one row per (flight, device) clock model
     WH/files/                        Delta: sha256 of every data file and archive written, for `check`
     WH/tables/<stream>/              Delta per stream, partitioned by campaign, flight
     WH/archive/<campaign>/<flight>.mcap
+    WH/archive/<campaign>/<flight>.mcap.next   a committed flight's rewritten archive, until renamed into place
     WH/campaigns/<campaign>.json     campaign facts (site, vehicle, stations, licence) for export datacards
     WH/.windscope.lock               writer lock (local warehouses)
 """
@@ -24,11 +26,10 @@ from urllib.parse import urlparse
 
 import pyarrow.fs as pafs
 
+from windscope.schemas.book import CATALOG, CLOCKS, FILES
+
 __all__ = ["CATALOG", "CLOCKS", "FILES", "PARTITION_COLUMNS", "Warehouse", "attachment_name"]
 
-CATALOG = "catalog"
-CLOCKS = "clocks"
-FILES = "files"
 PARTITION_COLUMNS = ["campaign", "flight"]
 
 

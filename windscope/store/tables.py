@@ -18,19 +18,24 @@ from urllib.parse import unquote
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.fs as pafs
-from deltalake import DeltaTable, write_deltalake
+from deltalake import CommitProperties, DeltaTable, write_deltalake
 from deltalake.exceptions import TableNotFoundError
 
 from windscope.errors import WarehouseError
+from windscope.schemas.book import BOOK_SCHEMAS, CATALOG, LATER_COLUMNS
 from windscope.schemas.streams import stored_schema
-from windscope.store.layout import CATALOG, CLOCKS, FILES, PARTITION_COLUMNS, Warehouse
+from windscope.store.layout import PARTITION_COLUMNS, Warehouse
 
 __all__ = [
     "BOOK_SCHEMAS",
+    "VOUCHED_VERSIONS_KEY",
+    "committed_versions",
+    "conform",
     "delete_flights",
     "file_sha256",
     "flight_predicate",
     "logged_paths",
+    "open_committed",
     "open_table",
     "partition_files",
     "partition_of",
@@ -42,64 +47,8 @@ __all__ = [
 
 _READ_CHUNK = 1 << 20
 _LOG = "_delta_log"
-
-
-def _string(name: str, doc: str, nullable: bool = False) -> pa.Field:
-    return pa.field(name, pa.string(), nullable=nullable, metadata={"doc": doc})
-
-
-def _int(name: str, doc: str, nullable: bool = False) -> pa.Field:
-    return pa.field(name, pa.int64(), nullable=nullable, metadata={"doc": doc})
-
-
-def _float(name: str, doc: str) -> pa.Field:
-    return pa.field(name, pa.float64(), nullable=False, metadata={"doc": doc})
-
-
-_CONTEXT = [_string("campaign", "campaign name"), _string("flight", "flight id")]
-
-BOOK_SCHEMAS: dict[str, pa.Schema] = {
-    CATALOG: pa.schema(
-        [
-            *_CONTEXT,
-            _string("device", "device id (station id for anemometers)"),
-            _string("sha256", "sha256 of the raw file's bytes"),
-            _int("size_bytes", "raw file size"),
-            _string("format", "detected format"),
-            _string("path", "path relative to the campaign folder (or the ingest root for loose files)"),
-            _string("report", "the reader's IngestReport as JSON"),
-            _string("rows", "rows per stream read from the file, as JSON"),
-            _int("start_utc_ns", "first utc_ns of the file's rows", nullable=True),
-            _int("end_utc_ns", "last utc_ns of the file's rows", nullable=True),
-            _string("windscope_version", "windscope version that ingested the file"),
-            _string("schema_version", "windscope.schemas.streams.SCHEMA_VERSION at ingest"),
-        ]
-    ),
-    CLOCKS: pa.schema(
-        [
-            *_CONTEXT,
-            _string("device", "device id"),
-            _int("offset_ns", "utc_ns = device_ns + offset_ns + drift_ppm * 1e-6 * (device_ns - d0_ns)"),
-            _float("drift_ppm", "clock drift, parts per million"),
-            _int("d0_ns", "device stamp the drift is measured from"),
-            _float("uncertainty_s", "one-sigma offset uncertainty"),
-            _string("method", "how the model was found"),
-            _float("confidence", "0..1, how sharply the data constrained it"),
-            _string("note", "what to know about the model"),
-            _string("initial", "the model the file itself gave, as JSON (null: none)", nullable=True),
-            _string("warnings", "the time base's warnings, JSON list"),
-        ]
-    ),
-    FILES: pa.schema(
-        [
-            *_CONTEXT,
-            _string("table", "stream table, clocks, or archive"),
-            _string("path", "path relative to the table folder (archive: to the warehouse)"),
-            _int("size_bytes", "file size at commit"),
-            _string("sha256", "sha256 of the file at commit"),
-        ]
-    ),
-}
+#: Commit metadata key of a catalog commit: the version of each stream and bookkeeping table it vouches for.
+VOUCHED_VERSIONS_KEY = "windscope.table_versions"
 
 
 def table_schema(name: str) -> pa.Schema:
@@ -124,18 +73,84 @@ def _quote(value: str) -> str:
     return "'" + value.replace("'", "''") + "'"
 
 
-def open_table(warehouse: Warehouse, name: str) -> DeltaTable | None:
-    """The Delta table, or None when it was never written."""
+def open_table(warehouse: Warehouse, name: str, *, version: int | None = None) -> DeltaTable | None:
+    """The Delta table at its latest version (or ``version``), or None when it was never written.
+
+    Writers use this; readers use :func:`open_committed`, which leaves out what a write in progress added.
+    """
     try:
-        return DeltaTable(warehouse.table_uri(name), storage_options=warehouse.storage_options or None)
+        return DeltaTable(warehouse.table_uri(name), version=version, storage_options=warehouse.storage_options or None)
     except TableNotFoundError:
         return None
     except OSError as err:
         raise WarehouseError(f"{warehouse.table_uri(name)}: Delta table cannot be opened ({err})") from None
 
 
-def write_partition(warehouse: Warehouse, name: str, table: pa.Table, campaign: str, flight: str) -> None:
-    """Replace one flight's partition of a table by ``table`` (one Delta commit)."""
+def committed_versions(warehouse: Warehouse) -> dict[str, int] | None:
+    """The version of each stream and bookkeeping table that the latest catalog commit vouches for.
+
+    None when the latest catalog commit names none (a warehouse written before windscope recorded them, or a
+    catalog commit made by another tool): readers then read every table at its latest version.
+
+    Raises:
+        WarehouseError: the catalog commit's record of them is damaged.
+    """
+    catalog = open_table(warehouse, CATALOG)
+    if catalog is None:
+        return None
+    last = next(iter(catalog.history(1)), {})
+    recorded = last.get(VOUCHED_VERSIONS_KEY)
+    if recorded is None:
+        return None
+    try:
+        versions = json.loads(recorded)
+        if not isinstance(versions, dict) or not all(isinstance(v, int) for v in versions.values()):
+            raise ValueError("not a table -> version object")
+    except (TypeError, ValueError) as err:
+        raise WarehouseError(
+            f"{warehouse.table_uri(CATALOG)}: version {last.get('version')}: commit metadata {VOUCHED_VERSIONS_KEY} "
+            f"is damaged ({err}); `windscope check` the warehouse"
+        ) from None
+    return {str(k): int(v) for k, v in versions.items()}
+
+
+def open_committed(warehouse: Warehouse, name: str, versions: dict[str, int] | None = None) -> DeltaTable | None:
+    """A table as the latest catalog commit vouches for it (the view every reader of committed flights wants).
+
+    A write in progress, or one killed before its catalog commit (a rewrite of a committed flight included),
+    adds table versions after the one the catalog names; readers do not see them. Tables the catalog does not
+    vouch for (views, predictions, or any table of a warehouse written before the catalog named versions) are
+    opened at their latest version.
+
+    Args:
+        warehouse: the warehouse.
+        name: a table name.
+        versions: :func:`committed_versions`, when the caller already has them (None: read them).
+    """
+    vouched = committed_versions(warehouse) if versions is None else versions
+    if vouched and name in vouched:
+        return open_table(warehouse, name, version=vouched[name])
+    return open_table(warehouse, name)
+
+
+def write_partition(
+    warehouse: Warehouse,
+    name: str,
+    table: pa.Table,
+    campaign: str,
+    flight: str,
+    *,
+    vouches_for: dict[str, int] | None = None,
+) -> None:
+    """Replace one flight's partition of a table by ``table`` (one Delta commit).
+
+    ``vouches_for`` (catalog commits) records the table versions the commit makes visible to readers
+    (:func:`committed_versions`). Tables that gained columns since the first release accept them on an older
+    warehouse (schema merge: older rows read back as nulls there).
+    """
+    properties = None
+    if vouches_for is not None:
+        properties = CommitProperties(custom_metadata={VOUCHED_VERSIONS_KEY: json.dumps(vouches_for, sort_keys=True)})
     write_deltalake(
         warehouse.table_uri(name),
         _physical(table.cast(table_schema(name))),
@@ -143,6 +158,8 @@ def write_partition(warehouse: Warehouse, name: str, table: pa.Table, campaign: 
         mode="overwrite",
         predicate=flight_predicate(campaign, flight),
         storage_options=warehouse.storage_options or None,
+        schema_mode="merge" if name in LATER_COLUMNS else None,
+        commit_properties=properties,
     )
 
 
@@ -174,18 +191,20 @@ def read_table(
 ) -> pa.Table:
     """A table's rows with its windscope schema, optionally only some (campaign, flight) partitions.
 
+    Without ``version`` the table is read as the latest catalog commit vouches for it (:func:`open_committed`).
+
     Args:
         warehouse: the warehouse.
         name: a stream (``imu``...) or ``catalog``, ``clocks``, ``files``.
         flights: keep only these flights (None: all).
-        version: a Delta table version (None: the latest).
+        version: a Delta table version (None: the one the latest catalog commit names).
 
     Returns:
         The rows, cast to :func:`table_schema`; an empty table when the table does not exist.
     """
     schema = table_schema(name)
     if version is None:
-        dt = open_table(warehouse, name)
+        dt = open_committed(warehouse, name)
     else:
         try:
             dt = DeltaTable(
@@ -207,7 +226,18 @@ def read_table(
         for campaign, flight in wanted:
             term = (pc.field("campaign") == campaign) & (pc.field("flight") == flight)
             expression = term if expression is None else expression | term
-    table = dataset.to_table(filter=expression)
+    return conform(dataset.to_table(filter=expression), name)
+
+
+def conform(table: pa.Table, name: str) -> pa.Table:
+    """Rows read from a table's files, with exactly its windscope schema (:func:`table_schema`).
+
+    Columns added after a warehouse was written (:data:`windscope.schemas.book.LATER_COLUMNS`) are null there.
+    """
+    schema = table_schema(name)
+    for column in LATER_COLUMNS.get(name, ()):
+        if column not in table.schema.names:
+            table = table.append_column(column, pa.nulls(table.num_rows, schema.field(column).type))
     return table.select(schema.names).cast(schema)
 
 
