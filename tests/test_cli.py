@@ -60,7 +60,7 @@ def test_quick_demo_runs_end_to_end(tmp_path: Path) -> None:
     report = Path(result["report"])
     assert report.is_file() and "gru_hybrid_rpm" in report.read_text(encoding="utf-8")
     human = _run("demo", "--quick", "--out", str(tmp_path / "demo"))
-    assert human.returncode == 0 and "gru_hybrid_rpm" in human.stdout and "vs truth" in human.stdout
+    assert human.returncode == 0 and "gru_hybrid_rpm" in human.stdout and "vs truth" in human.stdout and "floor" in human.stdout
     again = _run("demo", "--quick", "--out", str(tmp_path / "demo"), "--json")
     assert json.loads(again.stdout)["flights_already_stored"] == 3
 

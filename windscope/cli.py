@@ -347,9 +347,13 @@ def evaluate(
 
 
 def _print_scores(models: dict[str, dict[str, Any]], floor: dict[str, Any] | None = None) -> None:
-    """The comparison table: test RMSE against the station and the truth, and against the station floor."""
-    table = Table(title="test flights: RMSE (m/s)")
-    for column in ("model", "vs station", "vs truth", "vs the floor", "validation vs station"):
+    """The comparison table: test RMSE against the station and the truth, and the station floor on the same
+    samples; then the campaign-wide floors (every airborne row)."""
+    table = Table(
+        title="RMSE (m/s) on the test flights",
+        caption="floor: the reference station taken as the wind at the drone, on the same samples",
+    )
+    for column in ("model", "vs station", "vs truth", "floor", "vs floor", "validation"):
         table.add_column(column, justify="left" if column == "model" else "right")
 
     def number(value: Any) -> str:
@@ -361,19 +365,20 @@ def _print_scores(models: dict[str, dict[str, Any]], floor: dict[str, Any] | Non
         truth = (test.get("truth") or {}).get("rmse")
         station = ((metrics.get("floor") or {}).get("test") or {}).get(f"station:{_reference_of(metrics)}") or {}
         floor_rmse = (station.get("truth") or {}).get("rmse")
-        ratio = "-" if truth is None or not floor_rmse else f"{truth / floor_rmse:.2f}x"
         table.add_row(
             name,
             number((test.get("reference") or {}).get("rmse")),
             number(truth),
-            ratio,
+            number(floor_rmse),
+            "-" if truth is None or not floor_rmse else f"{truth / floor_rmse:.2f}x",
             number(((splits.get("validation") or {}).get("reference") or {}).get("rmse")),
         )
     out.print(table)
+    labels = {"truth": "reference station vs truth", "stations": "station vs station"}
     for against, errors in (floor or {}).items():
         if isinstance(errors, dict) and errors.get("rmse") is not None:
             out.print(
-                f"floor ({against}): RMSE {errors['rmse']:.3f} m/s "
+                f"floor over every airborne row, {labels.get(against, against)}: RMSE {errors['rmse']:.3f} m/s "
                 f"(E {errors['rmse_e']:.3f}, N {errors['rmse_n']:.3f}) over {errors['n']:,} samples"
             )
 
@@ -615,6 +620,40 @@ def identify(
         out.print(f"[yellow]warning:[/yellow] {warning}", highlight=False)
 
 
+# The demo's observers: the thesis' best (hybrid GRU with rotor speeds, rotated and reduced as the views are) and
+# the two physics baselines it is measured against.
+_DEMO_MODELS = (("gru", "hybrid"), ("constant_drag", "drag_airspeed"), ("polynomial", "drag_airspeed"))
+
+
+def _demo_models(
+    warehouse: str, reports: Path, say: Any
+) -> tuple[dict[str, dict[str, Any]], str | None, dict[str, float]]:
+    """Train and evaluate the demo's observers; returns their metrics by id, the first one's report, timings."""
+    from windscope.models.config import ModelConfig
+    from windscope.models.evaluate import evaluate as run_evaluate
+    from windscope.models.training import train_model
+
+    models: dict[str, dict[str, Any]] = {}
+    first_report: str | None = None
+    timings = {"train_s": 0.0, "evaluate_s": 0.0}
+    for kind, scope in _DEMO_MODELS:
+        config = ModelConfig(kind=kind, scope=scope)
+
+        def stage(text: str, name: str = config.id) -> None:
+            say(f"{name}: {text}")
+
+        started = time.perf_counter()
+        trained = train_model(warehouse, config, on_stage=stage)
+        timings["train_s"] += time.perf_counter() - started
+        started = time.perf_counter()
+        assert trained.directory is not None  # train_model saved it
+        summary = run_evaluate(warehouse, trained.directory, report_dir=reports / config.id, progress=say)
+        timings["evaluate_s"] += time.perf_counter() - started
+        models[config.id] = summary.metrics
+        first_report = first_report or summary.report
+    return models, first_report, timings
+
+
 @app.command()
 def demo(
     out_dir: Annotated[Path, typer.Option("--out", help="folder for the campaign and its products")] = Path("demo-out"),
@@ -622,7 +661,8 @@ def demo(
     seed: Annotated[int, typer.Option(help="simulation seed")] = 1,
     as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
 ) -> None:
-    """The main path on the embedded default: simulate, ingest and sync, feature views, verify, export a dataset."""
+    """The main path on the embedded default: simulate, ingest and sync, feature views, train and evaluate the
+    hybrid GRU and the physics baselines (reports), verify, export a dataset."""
     from windscope.schemas.manifest import load_campaign
     from windscope.sim.campaign import simulate_campaign
     from windscope.sim.config import load_config
@@ -651,6 +691,8 @@ def demo(
         )
         timings["views_s"] = time.perf_counter() - started
         floor = _campaign_floor(warehouse, load_campaign(campaign_dir), views_summary.to_dict()["reference"])
+        models, report, model_timings = _demo_models(warehouse, out_dir / "reports", status.update)
+        timings |= model_timings
         status.update("verifying")
         verdict = run_check(warehouse)
         status.update("exporting")
@@ -664,6 +706,9 @@ def demo(
         "rows": summary.rows,
         "views": views_summary.to_dict(),
         "floor": floor,
+        "models": models,
+        "report": report,
+        "replay": None,
         "check_ok": verdict.ok,
         "seconds": {k: round(v, 1) for k, v in timings.items()},
     }
@@ -675,13 +720,9 @@ def demo(
             f"({result['flights_already_stored']} already stored) into {warehouse}; check "
             f"{'ok' if verdict.ok else 'FAILED'}; dataset in {exported.out}"
         )
-        for against, errors in floor.items():
-            if errors.get("rmse") is not None:
-                out.print(
-                    f"floor ({against}): RMSE {errors['rmse']:.2f} m/s "
-                    f"(E {errors['rmse_e']:.2f}, N {errors['rmse_n']:.2f}) over {errors['n']:,} samples"
-                )
-        out.print(f"next: windscope catalog --warehouse {warehouse}   (or: windscope sync --warehouse {warehouse})")
+        _print_scores(models, floor)
+        out.print(f"report: {report}", highlight=False)
+        out.print(f"next: windscope models --warehouse {warehouse}   (or: windscope catalog --warehouse {warehouse})")
     if not verdict.ok:
         raise typer.Exit(1)
 
