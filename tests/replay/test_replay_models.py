@@ -12,7 +12,7 @@ import pytest
 from rrd import entity_paths, load, rows, verify
 
 from windscope.errors import WarehouseError
-from windscope.replay import load_flight, model_id, replay
+from windscope.replay import load_flight, model_id, models_with_predictions, replay, replay_held_out_flight
 from windscope.store.catalog import open_warehouse
 from windscope.store.predictions import write_predictions
 from windscope.store.tables import open_table
@@ -105,3 +105,14 @@ def test_a_model_folder_names_its_model_by_the_id_in_config_json(tmp_path: Path)
         model_id(folder)
     (folder / "config.json").write_text(json.dumps({"id": "gru_hybrid_rpm-1a2b", "kind": "gru"}), encoding="utf-8")
     assert model_id(folder) == "gru_hybrid_rpm-1a2b"
+
+
+def test_the_demo_replays_the_held_out_flight_with_the_models_predicted_for_it(
+    quick_warehouse: str, quick_flights: list[str], predicted: dict[str, pa.Table], tmp_path: Path
+) -> None:
+    assert models_with_predictions(quick_warehouse, CAMPAIGN, quick_flights[1]) == sorted(predicted)
+    assert models_with_predictions(quick_warehouse, CAMPAIGN, quick_flights[0]) == []
+    summary = replay_held_out_flight(quick_warehouse, CAMPAIGN, tmp_path)
+    # The quick campaign holds out its first flight (campaign.toml's test_flights), which has no predictions here.
+    assert summary.flights == (f"{CAMPAIGN}/{quick_flights[0]}",)
+    assert summary.saved == str(tmp_path / f"{quick_flights[0]}.rrd") and verify(Path(summary.saved)).returncode == 0

@@ -34,8 +34,10 @@ __all__ = [
     "CampaignFolder",
     "ReplaySummary",
     "blueprint_for",
+    "models_with_predictions",
     "record_flights",
     "replay",
+    "replay_held_out_flight",
     "serve_campaign",
     "write_campaign",
 ]
@@ -163,6 +165,34 @@ def replay(
         saved=None if save is None else str(save),
         seconds=time.perf_counter() - started,
     )
+
+
+def models_with_predictions(warehouse: str, campaign: str, flight: str) -> list[str]:
+    """The ids of the models that have predictions for a flight (sorted); none when nothing was predicted."""
+    from windscope.store.predictions import read_predictions
+
+    return sorted(set(read_predictions(warehouse, campaign, flight)["model"].to_pylist()))
+
+
+def replay_held_out_flight(warehouse: str, campaign: str, folder: str | Path) -> ReplaySummary:
+    """Replay the campaign's first held-out test flight (else its first flight) with every model predicted for it.
+
+    The demo's replay step: ``FOLDER/<flight>.rrd``.
+
+    Raises:
+        WarehouseError: the campaign has no flights here.
+    """
+    from windscope.store.catalog import campaign_facts
+
+    wh = open_warehouse(warehouse)
+    facts = campaign_facts(wh, campaign)
+    stored = sorted(f for c, f in committed_flights(wh) if c == campaign)
+    held_out = [f for f in facts.test_flights if f in stored]
+    if not stored:
+        raise WarehouseError(f"{wh.uri}: no flights of campaign {campaign!r} to replay")
+    flight = (held_out or stored)[0]
+    models = models_with_predictions(warehouse, campaign, flight)
+    return replay(warehouse, [flight], campaign=campaign, models=models, save=Path(folder) / f"{flight}.rrd")
 
 
 @dataclass(frozen=True)
