@@ -536,7 +536,7 @@ def predict(
         summary = predict_flights(warehouse, model, campaign=campaign, flights=flights, progress=status.update)
     result = summary.to_dict()
     if as_json:
-        _print_json({"model": result["model"], "flights": result["flights"], "rows": result["rows"], **result})
+        _print_json(result)  # {"model", "flights", "rows", "splits", "table_version"}
         return
     splits = ", ".join(f"{k} {v:,}" for k, v in result["splits"].items()) or "none"
     out.print(
@@ -552,6 +552,8 @@ def models(
     as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
 ) -> None:
     """List the trained models of a warehouse with their headline metrics."""
+    from rich.table import Column
+
     from windscope.models.registry import list_models
 
     rows = list_models(warehouse)
@@ -565,7 +567,10 @@ def models(
     def shown(value: Any) -> str:
         return "-" if value is None else f"{value:.3f}"
 
-    table = Table("model", "kind", "scope", "rpm", "target", "val RMSE", "test RMSE ref", "test RMSE truth")
+    # Model ids are copied into --model paths: never wrapped.
+    table = Table(
+        Column("model", no_wrap=True), "kind", "scope", "rpm", "target", "val RMSE", "test RMSE ref", "test RMSE truth"
+    )
     for r in rows:
         table.add_row(
             r["model"],

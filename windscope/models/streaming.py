@@ -10,12 +10,15 @@ a gap does in the views.
 
 :func:`export_torchscript` writes a GRU/LSTM/ANN with its encoding, normalisation and wind triangle as one
 TorchScript module (no windscope needed to run it: ``torch.jit.load(path)(windows)``, windows of shape
-(n, window, columns) in the order of ``config.json``'s ``columns``).
+(n, window, columns) in the order of ``config.json``'s ``columns``). torch 2.13 deprecates TorchScript in favour of
+``torch.export``; it is kept here because a TorchScript file runs in libtorch's C++ runtime on a companion computer
+without Python, which is the on-board use the thesis proposes, and because it needs no new dependency.
 """
 
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -23,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 from torch import nn
+from torch.jit._trace import TracerWarning
 
 from windscope.errors import WindscopeError
 from windscope.models.config import NETWORK_KINDS, TRIANGLE
@@ -169,7 +173,10 @@ def _network_forward(model: TrainedModel) -> torch.jit.ScriptModule | None:
         return None
     exported = _Exported(model).eval()
     example = torch.zeros((1, model.window, len(model.columns)), dtype=torch.float32)
-    with torch.inference_mode():
+    # The tracer warns that nn.GRU's input-size checks become constants: they are, for this model's fixed shapes.
+    with torch.inference_mode(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", TracerWarning)
+        warnings.simplefilter("ignore", DeprecationWarning)  # see the module docstring: TorchScript on purpose
         return torch.jit.trace(exported, example, check_trace=False)  # type: ignore[no-untyped-call,no-any-return]
 
 

@@ -1,0 +1,161 @@
+"""Wind observers on the default simulated campaign: GRU training time, batched inference, streaming latency.
+
+Targets (issue 13): GRU training, 50 epochs on the rotated+reduced training set of the default campaign, at most
+60 s on 2 cores (thesis: 324 s, MATLAB on a cluster); batched inference at most 1.3e-6 s per example (thesis table
+5.3: LSTM 1.29e-4 s, ANN 1.75e-5 s, GPR 8.17e-4 s); streaming step latency p99 under 1 ms.
+
+Usage: ``.venv/bin/python benchmarks/bench_models.py [--warehouse WH] [--epochs N] [--quick] [--repeats N]``
+(default: simulate the default campaign, seed 1, or with ``--quick`` the quick one, ingest it and build its views in
+a temporary warehouse first; none of that is timed. ``--warehouse`` is copied, never changed). Training time is the
+fit alone (examples already loaded), with the thesis' settings (Adam, 1e-3 x0.2 every 10 epochs, batch 30, one
+torch thread: the models' default, so runs are reproducible). Batched inference runs ``predict_windows`` on the
+validation and test windows (one torch thread, and the GRU also with two). Streaming feeds a test flight's rows one
+at a time to a :class:`~windscope.models.streaming.StreamingEstimator` of the trained GRU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from common import judged, load_average, parse_arguments, publish, timed
+
+from windscope.models.config import ModelConfig
+from windscope.models.data import learning_sets, read_flight
+from windscope.models.registry import TrainedModel
+from windscope.models.streaming import StreamingEstimator
+from windscope.models.training import fit
+from windscope.sim.campaign import simulate_campaign
+from windscope.sim.config import load_config
+from windscope.store.ingest import ingest
+from windscope.views import load_windows, materialise_views
+
+TRAIN_TARGET_S = 60.0
+THESIS_TRAIN_S = 324.0
+INFERENCE_TARGET_S = 1.3e-6
+STREAM_P99_TARGET_MS = 1.0
+STREAM_STEPS = 4000
+INFERENCE_KINDS = ("gru", "lstm", "ann", "gpr", "constant_drag", "polynomial")
+
+
+def _config(kind: str, epochs: int) -> ModelConfig:
+    if kind in ("constant_drag", "polynomial"):
+        return ModelConfig(kind=kind, scope="drag_airspeed")
+    return ModelConfig(kind=kind, epochs=epochs)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--warehouse", type=Path, help="a warehouse with views of the default campaign (copied)")
+    parser.add_argument("--epochs", type=int, help="GRU training epochs (default 50; --quick 2)")
+    args = parse_arguments(parser, repeats=1, quick_repeats=1)
+    epochs = args.epochs or (2 if args.quick else 50)
+    with tempfile.TemporaryDirectory() as scratch_name:
+        scratch = Path(scratch_name)
+        warehouse = scratch / "warehouse"
+        if args.warehouse is not None:
+            shutil.copytree(args.warehouse, warehouse)
+        else:
+            campaign = scratch / "campaign"
+            print(f"simulating the {'quick' if args.quick else 'default'} campaign (seed 1)...")
+            simulate_campaign(campaign, load_config(None, quick=args.quick, seed=1))
+            print("ingesting and building views...")
+            ingest([campaign], str(warehouse))
+            materialise_views(str(warehouse), cells=40 if args.quick else 300)
+        load_at_start = load_average()
+        gru_config = ModelConfig(kind="gru", epochs=epochs)
+        train, validation, data = learning_sets(str(warehouse), gru_config)
+        print(f"training a GRU for {epochs} epochs on {train.size:,} examples...")
+        runs, models = [], []
+        for _ in range(args.repeats):
+            started = time.perf_counter()
+            estimator, history, _ = fit(gru_config, train, validation)
+            runs.append(time.perf_counter() - started)
+            models.append(TrainedModel(gru_config, estimator, data, history))
+        train_s = statistics.median(runs)
+        gru = models[-1]
+        best = min(r["validation_rmse"] for r in gru.history)
+
+        inference: dict[str, float] = {}
+        examples = 0
+        for kind in INFERENCE_KINDS:
+            config = _config(kind, 1)
+            if kind == "gru":
+                model = gru
+            else:
+                k_train, k_val, k_data = learning_sets(str(warehouse), config)
+                model = TrainedModel(config, fit(config, k_train, k_val)[0], k_data)
+            windows = np.concatenate(
+                [load_windows(str(warehouse), list(config.columns), split=s)[0] for s in ("validation", "test")]
+            )
+            examples = windows.shape[0]
+            for threads in (1, 2) if kind == "gru" else (1,):
+                torch.set_num_threads(threads)
+                model.predict_windows(windows[:256])  # warm-up: first-call allocations
+                timing = timed(lambda m=model, w=windows: m.predict_windows(w), max(args.repeats, 3))
+                name = f"{kind}, {threads} torch thread{'s' if threads > 1 else ''}"
+                inference[name] = timing.median / examples
+                print(f"{name}: {inference[name]:.3g} s per example")
+
+        test_flight = data["test_flights"][0].split("/", 1)
+        state, features = read_flight(str(warehouse), test_flight[0], test_flight[1])
+        rows = state.join(features.drop("campaign", "flight"), on="utc_ns").sort("utc_ns").to_dicts()
+        stream = StreamingEstimator(gru)
+        latencies = []
+        for i in range(STREAM_STEPS):
+            row = rows[i % len(rows)]
+            started = time.perf_counter()
+            stream.update(row)
+            latencies.append(time.perf_counter() - started)
+        steady = np.asarray(latencies[50:]) * 1e3
+        p50, p99 = float(np.percentile(steady, 50)), float(np.percentile(steady, 99))
+    quick = args.quick
+    figures = [
+        judged(
+            f"GRU training, {epochs} epochs, rotated+reduced examples ({train.size:,})",
+            train_s,
+            "s",
+            op="<=",
+            target=TRAIN_TARGET_S,
+            quick=quick or epochs != 50,
+        ),
+        judged("GRU training speed-up over the thesis' 324 s", THESIS_TRAIN_S / train_s * epochs / 50, "x"),
+        *(
+            judged(
+                f"batched inference per example, {kind}",
+                seconds,
+                "s",
+                op="<=",
+                target=INFERENCE_TARGET_S,
+                quick=quick,
+            )
+            for kind, seconds in inference.items()
+        ),
+        judged("streaming step latency p50 (GRU)", p50, "ms"),
+        judged("streaming step latency p99 (GRU)", p99, "ms", op="<", target=STREAM_P99_TARGET_MS, quick=quick),
+    ]
+    details = "\n".join(
+        [
+            f"- Input: {'quick' if quick else 'default'} campaign, seed 1; training {train.size:,} examples, "
+            f"validation {validation.size:,}; inference on {examples:,} validation+test windows.",
+            f"- GRU: best validation RMSE against the reference {best:.3f} m/s after {len(gru.history)} epochs; "
+            f"training runs {', '.join(f'{r:.1f}' for r in runs)} s (one torch thread, fused Adam).",
+            "- Thesis table 5.3 (MATLAB): LSTM 1.29e-4 s, ANN 1.75e-5 s, GPR 8.17e-4 s per example. A GRU or LSTM "
+            "of 90 and 48 units over 10 steps is about 1 MFLOP per example, so 1.3e-6 s would need ~770 GFLOP/s: "
+            "more than two CPU cores give; the ANN (~40 kFLOP) can meet it.",
+            f"- Streaming: {STREAM_STEPS} updates of a StreamingEstimator (TorchScript-traced GRU, one thread), "
+            "first 50 left out; each update is one window of 10 samples through the network.",
+            "- Command: `.venv/bin/python benchmarks/bench_models.py" + (" --quick`" if quick else "`"),
+        ]
+    )
+    publish(args, "Wind observers (train, batched inference, streaming)", figures, details, load_at_start)
+
+
+if __name__ == "__main__":
+    main()
