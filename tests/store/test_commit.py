@@ -16,7 +16,7 @@ from windscope.ingest.clock import ClockModel
 from windscope.ingest.timebase import ClockEstimate
 from windscope.schemas.book import BOOK_SCHEMAS, CATALOG, CLOCKS, LATER_COLUMNS
 from windscope.schemas.streams import SCHEMA_VERSION
-from windscope.store.catalog import open_warehouse, schema_incompatibility
+from windscope.store.catalog import committed_flights, open_warehouse, schema_incompatibility
 from windscope.store.check import check
 from windscope.store.commit import NEXT_SUFFIX, clock_evidence, clock_row, pool
 from windscope.store.ingest import IngestSummary, ingest
@@ -219,3 +219,36 @@ def test_a_clocks_table_written_before_per_flight_evidence_reads_back_with_nulls
     fresh: dict[str, Any] = rows.slice(0, 1).to_pylist()[0] | {"flight": "new"}
     write_partition(wh, CLOCKS, pa.Table.from_pylist([fresh], schema=BOOK_SCHEMAS[CLOCKS]), "quick-sim", "new")
     assert read_table(wh, CLOCKS).num_rows == rows.num_rows + 1
+
+
+def test_a_new_flight_is_committed_without_reading_the_committed_ones(
+    quick_campaign: Path, quick_warehouse: tuple[Path, IngestSummary], tmp_path: Path
+) -> None:
+    import tomllib
+
+    from windscope.schemas.manifest import MANIFEST_NAME, dumps_toml
+    from windscope.sim.campaign import simulate_campaign
+    from windscope.sim.config import quick_config
+
+    other = tmp_path / "other"
+    simulate_campaign(other, quick_config(seed=2))
+    campaign = Path(shutil.copytree(quick_campaign, tmp_path / "campaign"))
+    document = tomllib.loads((campaign / MANIFEST_NAME).read_text(encoding="utf-8"))
+    extra = tomllib.loads((other / MANIFEST_NAME).read_text(encoding="utf-8"))["flights"][0] | {"id": "new_f1"}
+    for device, relative in extra["files"].items():
+        (campaign / "new" / relative).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(other / relative, campaign / "new" / relative)
+        extra["files"][device] = f"new/{relative}"
+    document["flights"].append(extra)
+    (campaign / MANIFEST_NAME).write_text(dumps_toml(document), encoding="utf-8")
+    root = _copy(quick_warehouse, tmp_path)
+    wh = Warehouse.at(root)
+    # Without their archives (the raw bytes) and stream rows the committed flights could not be read again at all.
+    for campaign_name, flight in sorted(committed_flights(wh)):
+        Path(wh.path(wh.archive_key(campaign_name, flight))).unlink()
+    for part in (root / "tables" / "imu").rglob("*.parquet"):
+        part.write_bytes(b"gone")
+    summary = ingest([campaign], str(root))
+    assert summary.flights_ingested == ("quick-sim/new_f1",)
+    assert summary.files_skipped == 14
+    assert read_table(wh, CLOCKS, flights=[("quick-sim", "new_f1")]).num_rows == len(extra["files"])
