@@ -23,6 +23,7 @@ from deltalake import DeltaTable, write_deltalake
 
 from windscope.sim.campaign import simulate_campaign
 from windscope.sim.config import load_config
+from windscope.store.catalog import campaigns_facts
 from windscope.store.ingest import ingest
 from windscope.store.layout import PARTITION_COLUMNS
 from windscope.views import ViewsSummary, load_windows, materialise_views
@@ -147,7 +148,7 @@ WINDOW_COLUMNS = [
 
 def truth_name(warehouse: Path) -> str:
     """The single campaign of a benchmark warehouse."""
-    names = [p.stem for p in (warehouse / "campaigns").glob("*.json")]
+    names = list(campaigns_facts(str(warehouse)))
     if len(names) != 1:
         raise SystemExit(f"{warehouse}: expected one campaign, found {names}")
     return names[0]
