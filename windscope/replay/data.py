@@ -80,7 +80,7 @@ class Station:
 
 @dataclass(frozen=True)
 class Histogram:
-    """Counts of the flight's state rows per (drag_bx, drag_by) bin; ``counts[i, j]``: bx bin i, by bin j."""
+    """Counts of the flight's airborne state rows per (drag_bx, drag_by) bin; ``counts[i, j]``: bx bin i, by bin j."""
 
     counts: npt.NDArray[np.int64]
     bx_edges: Array
@@ -218,13 +218,20 @@ def _station_winds(facts: CampaignFacts, wind_ref: pa.Table, missing: list[str])
     return tuple(stations)
 
 
-def _histogram(drag_body: Series) -> Histogram | None:
+def _histogram(drag_body: Series, airborne: npt.NDArray[np.bool_]) -> Histogram | None:
+    """Airborne rows only: on the ground the rotor thrust does not balance the weight and eq 2.3 gives no drag."""
     bx, by = drag_body.column("drag_bx"), drag_body.column("drag_by")
-    keep = np.isfinite(bx) & np.isfinite(by)
+    keep = airborne & np.isfinite(bx) & np.isfinite(by)
     if not keep.any():
         return None
     counts, bx_edges, by_edges = np.histogram2d(bx[keep], by[keep], bins=_HISTOGRAM_BINS)
     return Histogram(counts.astype(np.int64), bx_edges, by_edges)
+
+
+def _airborne(features: pa.Table) -> npt.NDArray[np.bool_]:
+    """The features view's airborne flag per row, in time order (null, without rotor speeds, is not airborne)."""
+    flags = features.sort_by("utc_ns")["airborne"].fill_null(False)
+    return np.asarray(flags.to_numpy(zero_copy_only=False), dtype=np.bool_)
 
 
 def _predictions(wh: Warehouse, campaign: str, flight: str, models: Sequence[str]) -> dict[str, Series]:
@@ -355,7 +362,7 @@ def load_flight(
         drag_global=drag_global,
         drag_body=drag_body,
         winds_at_drone=winds,
-        histogram=_histogram(drag_body),
+        histogram=_histogram(drag_body, _airborne(features)),
         site=site,
         missing=tuple(missing),
         notes=tuple(notes),

@@ -257,7 +257,9 @@ def _log_histogram(log: _Logger) -> None:
         return
     # Rows are drag_by from high to low and columns drag_bx from low to high, so the image reads like a plot.
     image = histogram.counts.T[::-1]
-    log.rec.log(log.paths.histogram, rr.Tensor(image, dim_names=("drag_by", "drag_bx")), static=True)
+    # The colour map spans the counts (the default is the whole int64 range, which shows nothing).
+    tensor = rr.Tensor(image, dim_names=("drag_by", "drag_bx"), value_range=(0, max(int(image.max()), 1)))
+    log.rec.log(log.paths.histogram, tensor, static=True)
 
 
 def _notes(log: _Logger, shown: Sequence[str]) -> str:
@@ -273,7 +275,7 @@ def _notes(log: _Logger, shown: Sequence[str]) -> str:
             "",
             f"drag_bx {h.bx_edges[0]:.2f} to {h.bx_edges[-1]:.2f} N (left to right), "
             f"drag_by {h.by_edges[0]:.2f} to {h.by_edges[-1]:.2f} N (bottom to top), "
-            f"{len(h.bx_edges) - 1} bins per axis, {int(h.counts.sum()):,} state rows.",
+            f"{len(h.bx_edges) - 1} bins per axis, {int(h.counts.sum()):,} airborne state rows.",
             "",
         ]
     if data.notes:
