@@ -59,10 +59,10 @@ def test_quick_demo_runs_end_to_end(tmp_path: Path) -> None:
         assert 0.05 < metrics["splits"]["test"]["truth"]["rmse"] < 3.0, name
     report = Path(result["report"])
     assert report.is_file() and "gru_hybrid_rpm" in report.read_text(encoding="utf-8")
-    human = _run("demo", "--quick", "--out", str(tmp_path / "demo"))
-    assert human.returncode == 0 and "gru_hybrid_rpm" in human.stdout and "vs truth" in human.stdout and "floor" in human.stdout
-    again = _run("demo", "--quick", "--out", str(tmp_path / "demo"), "--json")
-    assert json.loads(again.stdout)["flights_already_stored"] == 3
+    # Run again, for people: nothing is ingested twice, and the comparison table is printed.
+    again = _run("demo", "--quick", "--out", str(tmp_path / "demo"))
+    assert again.returncode == 0 and "(3 already stored)" in again.stdout, again.stderr
+    assert "gru_hybrid_rpm" in again.stdout and "vs truth" in again.stdout and "floor" in again.stdout
 
 
 def test_every_command_prints_for_people_without_a_traceback(quick_campaign: Path, tmp_path: Path) -> None:
