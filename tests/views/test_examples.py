@@ -13,6 +13,7 @@ from windscope.views import (
     choose_test_flights,
     grid_cells,
     load_windows,
+    read_flight_views,
     reduce_grid,
     rotate_windows,
     windows_from_frames,
@@ -22,10 +23,10 @@ TEST_FLIGHT = "2021-09-12_f1"
 
 
 def _frames(views: Views, flight: str) -> tuple[pl.DataFrame, pl.DataFrame]:
-    return (
-        views.read("state").filter(pl.col("flight") == flight),
-        views.read("features").filter(pl.col("flight") == flight),
-    )
+    state, features = read_flight_views(str(views.root), "quick-sim", flight)
+    assert state.height == features.height > 0
+    assert (state["flight"] == flight).all() and state["utc_ns"].is_sorted()
+    return state, features
 
 
 def test_windows_never_cross_flights_or_gaps(views: Views) -> None:
@@ -167,6 +168,8 @@ def test_choose_test_flights_follows_the_thesis_rule() -> None:
 def test_load_windows_errors_say_what_to_do(views: Views) -> None:
     with pytest.raises(WarehouseError, match="no views yet; run `windscope views --warehouse"):
         load_windows(str(views.ingested), ["vel_e"], split="train")
+    with pytest.raises(WarehouseError, match="no views yet; run `windscope views --warehouse"):
+        read_flight_views(str(views.ingested), "quick-sim", TEST_FLIGHT)
     with pytest.raises(WarehouseError, match="split 'holdout' unknown; choose from train"):
         load_windows(str(views.root), ["vel_e"], split="holdout")
     with pytest.raises(WarehouseError, match=r"column\(s\) speed are in neither state nor features"):

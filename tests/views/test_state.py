@@ -7,7 +7,7 @@ import polars as pl
 from views_support import CAMPAIGN, PERIOD, STATIONS, Views
 
 from windscope.schemas.views import state_schema
-from windscope.views import STATE_STREAMS, flight_state, read_truth
+from windscope.views import STATE_STREAMS, flight_state, position_source, read_truth
 
 
 def _streams(views: Views, flight: str) -> dict[str, pl.DataFrame]:
@@ -87,3 +87,13 @@ def test_flight_state_without_truth_or_rotors_flags_them_as_gaps(views: Views) -
     assert built["gap_truth"].all() and "wind_e_sonic_b" not in built.columns
     assert not built["gap_imu"].all()
     assert flight_state({}, campaign=CAMPAIGN, flight=flight, stations=STATIONS) is None
+
+
+def test_position_source_is_the_most_accurate_then_the_longest() -> None:
+    position = pl.DataFrame(
+        {"source": ["ubx", "ubx", "ap", "ap", "ap", "rtk"], "h_acc": [0.5, 0.7, 0.6, 0.6, 0.6, None]}
+    )
+    # ubx and ap share a median h_acc of 0.6 m and ap has more rows; rtk, with no accuracy at all, ranks last.
+    assert position_source(position) == "ap"
+    assert position_source(position.filter(pl.col("source") != "ap")) == "ubx"
+    assert position_source(position.clear()) is None

@@ -28,6 +28,7 @@ import numpy.typing as npt
 import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
+import pyarrow.dataset as pads
 
 from windscope.errors import WarehouseError
 from windscope.physics import rotate_z, wrap_angle
@@ -48,6 +49,7 @@ __all__ = [
     "flight_windows",
     "grid_cells",
     "load_windows",
+    "read_flight_views",
     "reduce_grid",
     "rotate_windows",
     "split_test_flights",
@@ -468,6 +470,27 @@ def build_examples(
     )
 
 
+def _view_datasets(wh: Warehouse, names: Sequence[str]) -> dict[str, pads.Dataset]:
+    tables = {name: open_table(wh, name) for name in names}
+    if any(dt is None for dt in tables.values()):
+        raise WarehouseError(f"{wh.uri}: no views yet; run `windscope views --warehouse {wh.uri}` first")
+    return {name: dt.to_pyarrow_dataset() for name, dt in tables.items() if dt is not None}
+
+
+def read_flight_views(warehouse: str | Warehouse, campaign: str, flight: str) -> tuple[pl.DataFrame, pl.DataFrame]:
+    """One flight's stored ``state`` and ``features`` rows, each sorted by ``utc_ns`` (no rows: empty frames).
+
+    What :func:`windows_from_frames` takes, read from a warehouse.
+
+    Raises:
+        WarehouseError: no warehouse there, or no views yet.
+    """
+    datasets = _view_datasets(open_warehouse(warehouse), ("state", "features"))
+    where = (pc.field("campaign") == campaign) & (pc.field("flight") == flight)
+    state, features = (as_frame(datasets[name].to_table(filter=where)).sort("utc_ns") for name in ("state", "features"))
+    return state, features
+
+
 def load_windows(
     warehouse: str | Warehouse, columns: Sequence[str], *, split: str, window: int = 10
 ) -> tuple[Array, pl.DataFrame]:
@@ -489,10 +512,7 @@ def load_windows(
     wh = open_warehouse(warehouse)
     if split not in SPLITS:
         raise WarehouseError(f"split {split!r} unknown; choose from {', '.join(SPLITS)}")
-    tables = {name: open_table(wh, name) for name in ("state", "features", "examples")}
-    if any(dt is None for dt in tables.values()):
-        raise WarehouseError(f"{wh.uri}: no views yet; run `windscope views --warehouse {wh.uri}` first")
-    datasets = {name: dt.to_pyarrow_dataset() for name, dt in tables.items() if dt is not None}
+    datasets = _view_datasets(wh, ("state", "features", "examples"))
     known = set(datasets["state"].schema.names) | set(datasets["features"].schema.names)
     unknown = [c for c in columns if c not in known]
     if unknown:

@@ -36,7 +36,7 @@ from windscope.views._frames import Array, as_frame
 
 BoolArray = npt.NDArray[np.bool_]
 
-__all__ = ["STATE_STREAMS", "TRUTH_COLUMNS", "flight_state", "grid_period_ns", "read_truth"]
+__all__ = ["STATE_STREAMS", "TRUTH_COLUMNS", "flight_state", "grid_period_ns", "position_source", "read_truth"]
 
 _NS = 1_000_000_000
 _GNSS_MAX_GAP_NS = _NS
@@ -87,6 +87,22 @@ def read_truth(path: Path, flight: str) -> pl.DataFrame | None:
         )
     frame = scan.filter(pl.col("flight") == flight).select("utc_ns", *TRUTH_COLUMNS).collect()
     return frame if frame.height else None
+
+
+def position_source(position: pl.DataFrame) -> str | None:
+    """The ``position`` source the state takes GNSS from: best median ``h_acc``, then most rows, then by name.
+
+    Args:
+        position: rows of the ``position`` stream (at least ``source`` and ``h_acc``) of one flight.
+
+    Returns:
+        The source, or None without rows.
+    """
+    if position.height == 0:
+        return None
+    ranked = position.group_by("source").agg(pl.col("h_acc").median().alias("acc"), pl.len().alias("rows"))
+    best = ranked.sort(["acc", "rows", "source"], descending=[False, True, False], nulls_last=True)["source"][0]
+    return str(best)
 
 
 def _stream(streams: Mapping[str, pl.DataFrame], name: str) -> pl.DataFrame:
@@ -228,9 +244,7 @@ def flight_state(
 
     position = _stream(streams, "position")
     if position.height:
-        ranked = position.group_by("source").agg(pl.col("h_acc").median().alias("acc"), pl.len().alias("rows"))
-        best = ranked.sort(["acc", "rows", "source"], descending=[False, True, False], nulls_last=True)["source"][0]
-        position = position.filter(pl.col("source") == best)
+        position = position.filter(pl.col("source") == position_source(position))
     values, _ = _interpolated(
         position["utc_ns"].to_numpy(),
         position.select(_GNSS).fill_null(np.nan).to_numpy().reshape(-1, len(_GNSS)),
