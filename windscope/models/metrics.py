@@ -5,9 +5,14 @@
 wind speed, and the RMSE of the direction (wrapped to +-180 deg, only where the true speed is at least
 0.5 m/s, below which a direction means little), with the number of samples.
 
-The floor is what no observer trained against a ground station can beat: the reference anemometer taken as
-the wind at the drone (simulated campaigns, against the true wind there) and the disagreement of two stations
-about 10 m apart (the thesis: 0.26 m/s, 73-80 % of its best model's error).
+The floor is the error the reference itself carries: the reference anemometer taken as the wind at the drone
+(simulated campaigns, against the true wind there) and the disagreement of two stations about 10 m apart (the
+thesis: 0.26 m/s, 73-80 % of its best model's error). A score against the station cannot show an observer better
+than that; a score against the truth can.
+
+The time-series statistics of the thesis' figures: a NaN-aware centred moving average (RMSE versus averaging
+window, fig 5.20), eq 7.1's moving-window RMSE, the maximum-likelihood Weibull fit of wind speeds (fig 5.21) and a
+Welch power spectrum.
 """
 
 from __future__ import annotations
@@ -20,7 +25,6 @@ import polars as pl
 
 __all__ = [
     "DIRECTION_MIN_SPEED",
-    "convection_wind",
     "experimental_floor",
     "moving_average",
     "moving_window_rmse",
@@ -188,45 +192,3 @@ def power_spectrum(values: npt.ArrayLike, rate_hz: float, segment: int = 256) ->
     if count == 0:
         return np.zeros(0), np.zeros(0)
     return np.asarray(np.fft.rfftfreq(segment, 1.0 / rate_hz), dtype=np.float64), total / count
-
-
-def convection_wind(
-    utc_ns: npt.ArrayLike,
-    station_e: npt.ArrayLike,
-    station_n: npt.ArrayLike,
-    drone_e: npt.ArrayLike,
-    drone_n: npt.ArrayLike,
-    station_position: tuple[float, float],
-    *,
-    mean_window: int = 240,
-    min_speed: float = DIRECTION_MIN_SPEED,
-) -> Array:
-    """The convection model (eq 5.10): the station's wind shifted in time by the drone's along-wind distance.
-
-    Taylor's frozen turbulence: a gust passing the station at ``t`` reaches a drone ``d`` metres further
-    downwind at ``t + d / U``, so the wind at the drone is ``V_station(t - d / U)``. ``U`` is the station's mean
-    wind over ``mean_window`` samples (centred) and ``d`` the drone's offset from the station projected on it.
-    The thesis prints eq 5.10 per axis (``dt_E = (p_DE - p_AE) / V_AwE``), which divides by a component that
-    passes through zero whenever the wind turns; the along-wind form is the same physics without that
-    singularity. Where the mean speed is below ``min_speed`` (no meaningful direction) the station is used
-    unshifted. Returns an array of shape (n, 2); NaN where the shifted time falls outside the station's record.
-    """
-    t = np.asarray(utc_ns, dtype=np.int64)
-    se, sn = np.asarray(station_e, dtype=np.float64), np.asarray(station_n, dtype=np.float64)
-    de = np.asarray(drone_e, dtype=np.float64) - station_position[0]
-    dn = np.asarray(drone_n, dtype=np.float64) - station_position[1]
-    mean_e, mean_n = moving_average(se, mean_window), moving_average(sn, mean_window)
-    speed = np.hypot(mean_e, mean_n)
-    moving = np.isfinite(speed) & (speed >= min_speed)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        delay_s = np.where(moving, (de * mean_e + dn * mean_n) / speed**2, 0.0)
-    seconds = (t - t[0]).astype(np.float64) / 1e9 if t.size else np.zeros(0)
-    known = np.isfinite(se) & np.isfinite(sn)
-    out = np.full((t.size, 2), np.nan)
-    if known.sum() < 2:
-        return out
-    at = seconds - np.nan_to_num(delay_s, nan=np.inf)
-    inside = (at >= seconds[known][0]) & (at <= seconds[known][-1])
-    for j, values in enumerate((se, sn)):
-        out[:, j] = np.where(inside, np.interp(at, seconds[known], values[known]), np.nan)
-    return out

@@ -85,11 +85,11 @@ def plot_split_errors(metrics: Mapping[str, Any], path: Path) -> Path:
     twin = axes[0, 2].twinx()
     for i, name in enumerate(against):
         colour = COLOURS[name]
-        for j, (axis, hatch) in enumerate((("rmse_e", ""), ("rmse_n", "//"))):
+        for j, (axis, shade) in enumerate((("rmse_e", 1.0), ("rmse_n", 0.55))):
             values = [(metrics["splits"][s].get(name) or {}).get(axis) or 0.0 for s in splits]
             offset = (2 * i + j - len(against) + 0.5) * width
             label = f"{'E' if axis == 'rmse_e' else 'N'} vs {name}"
-            axes[0, 0].bar(x + offset, values, width, color=colour, hatch=hatch, edgecolor="white", label=label)
+            axes[0, 0].bar(x + offset, values, width, color=colour, alpha=shade, label=label)
         nrmse = [100 * ((metrics["splits"][s].get(name) or {}).get("nrmse") or 0.0) for s in splits]
         axes[0, 1].bar(x + (i - (len(against) - 1) / 2) * 2 * width, nrmse, 2 * width, color=colour, label=name)
         speed = [(metrics["splits"][s].get(name) or {}).get("rmse_speed") or 0.0 for s in splits]
