@@ -252,3 +252,24 @@ def test_a_new_flight_is_committed_without_reading_the_committed_ones(
     assert summary.flights_ingested == ("quick-sim/new_f1",)
     assert summary.files_skipped == 14
     assert read_table(wh, CLOCKS, flights=[("quick-sim", "new_f1")]).num_rows == len(extra["files"])
+
+
+def test_a_data_file_a_killed_rewrite_left_is_a_leftover_only_while_its_marker_says_so(
+    quick_campaign: Path, quick_warehouse: tuple[Path, IngestSummary], tmp_path: Path
+) -> None:
+    root = _copy(quick_warehouse, tmp_path)
+    wh = Warehouse.at(root)
+    partition = root / "tables" / "gnss" / f"campaign={_FLIGHT[0]}" / f"flight={_FLIGHT[1]}"
+    stray = partition / "part-staged.parquet"
+    stray.write_bytes(next(partition.glob("*.parquet")).read_bytes())
+    assert not check(root).ok  # without a rewrite in progress, a file no commit added is damage
+    marker = Path(wh.path(wh.rewrite_key(*_FLIGHT)))
+    marker.parent.mkdir(parents=True)
+    marker.write_text(json.dumps({"campaign": _FLIGHT[0], "flight": _FLIGHT[1]}))
+    result = check(root)
+    assert result.ok, result.problems
+    assert any("part-staged.parquet is a data file of the rewrite" in leftover for leftover in result.leftovers)
+    ingest([quick_campaign], str(root))
+    assert not stray.exists() and not marker.exists()
+    after = check(root)
+    assert after.ok and after.leftovers == (), after

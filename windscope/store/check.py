@@ -27,8 +27,9 @@ listed in ``leftovers``, and the next ``windscope ingest`` deletes them before i
 - *interrupted rewrite*: a committed flight's new version written beside the old one and killed before the
   catalog commit that switches to it (table versions after the one the catalog vouches for, which readers and
   check keep using, and a ``<flight>.mcap.next`` archive), or killed between that commit and the archive's rename
-  (the ``.next`` archive is then the one verified). The next ingest rolls the first back and completes the second
-  (see :mod:`windscope.store.commit`).
+  (the ``.next`` archive is then the one verified); data files a killed write left in the folders of a flight whose
+  rewrite marker (``rewrites/<campaign>/<flight>.json``) is present. The next ingest rolls the first back and
+  completes the second (see :mod:`windscope.store.commit`).
 
 The rule follows from the write order (data before commit, every table before the catalog, temporary names before
 renames): a kill can add files and uncommitted rows, never remove or change a committed file, so anything a
@@ -53,6 +54,7 @@ from windscope.store.commit import (
     leftover_archives,
     partial_files,
     pending_archives,
+    rewrites_in_progress,
     uncommitted_flights,
 )
 from windscope.store.layout import CATALOG, CLOCKS, FILES, Warehouse
@@ -89,7 +91,12 @@ class CheckResult:
 
 
 def _unlogged(
-    wh: Warehouse, name: str, committed: set[tuple[str, str]], problems: list[str], leftovers: list[str]
+    wh: Warehouse,
+    name: str,
+    committed: set[tuple[str, str]],
+    rewriting: set[tuple[str, str]],
+    problems: list[str],
+    leftovers: list[str],
 ) -> None:
     for path in unlogged_files(wh, name):
         flight = partition_of(path)
@@ -98,6 +105,11 @@ def _unlogged(
             leftovers.append(
                 f"uncommitted: {where} is a data file of {flight[0]}/{flight[1]} from a write killed before its "
                 "commit; the next `windscope ingest` into this warehouse removes it"
+            )
+        elif flight is not None and flight in rewriting:
+            leftovers.append(
+                f"interrupted rewrite: {where} is a data file of the rewrite of {flight[0]}/{flight[1]} killed "
+                "before its commit; the next `windscope ingest` into this warehouse removes it"
             )
         else:
             problems.append(f"orphaned: {where} is in no commit of table {name}; delete it")
@@ -241,7 +253,13 @@ def check(warehouse: str | Warehouse, storage_options: dict[str, str] | None = N
     hashed = sum(
         _check_table(wh, name, recorded, committed, problems, leftovers, versions) for name in (*STREAMS, CLOCKS)
     )
+    rewriting = rewrites_in_progress(wh)
+    leftovers.extend(
+        f"interrupted rewrite: {wh.path(key)} marks a rewrite of {c}/{f} that did not complete; the next "
+        "`windscope ingest` into this warehouse completes or undoes it"
+        for (c, f), key in sorted(rewriting.items())
+    )
     for name in (*STREAMS, CLOCKS, FILES, CATALOG):
-        _unlogged(wh, name, committed, problems, leftovers)
+        _unlogged(wh, name, committed, set(rewriting), problems, leftovers)
     hashed += _check_archives(wh, recorded, catalog_rows, problems, leftovers)
     return CheckResult(ok=not problems, problems=tuple(problems), files=hashed, leftovers=tuple(leftovers))

@@ -15,7 +15,8 @@ written). Readers read those tables at the versions the last catalog commit name
   ingest deletes them (:func:`repair`) and ``check`` lists them as leftovers meanwhile;
 - a *committed* flight being rewritten (its pooled clock drift moved, or ``windscope sync``) gets its new version
   written beside the old one: new table versions that readers ignore until the catalog commit switches to them,
-  and its archive as ``<flight>.mcap.next``, renamed over the old archive right after that commit. A kill before
+  and its archive as ``<flight>.mcap.next``, renamed over the old archive right after that commit; a marker
+  (``rewrites/<campaign>/<flight>.json``) says a rewrite is in progress from its first write to its end. A kill before
   the switch leaves the old version intact, and :func:`repair` rolls the tables back to it; a kill between the
   switch and the rename leaves a ``.next`` archive whose sha256 the committed ``files`` rows already name, and
   :func:`repair` completes the rename.
@@ -76,6 +77,7 @@ __all__ = [
     "read_flight",
     "reestimate",
     "repair",
+    "rewrites_in_progress",
     "stored_flight",
     "uncommitted_flights",
 ]
@@ -346,6 +348,10 @@ def commit_flight(
     """
     plan = data.plan
     c, f = plan.key
+    if committed:
+        # Tells check and repair that data files a killed write leaves in this committed flight's folders are the
+        # rewrite's, not damage.
+        _write_json(warehouse, warehouse.rewrite_key(c, f), {"campaign": c, "flight": f})
     on_utc = {
         device: {s: _on_utc(t, data.estimates[device].model) for s, t in tables.items()}
         for device, tables in data.devices.items()
@@ -435,6 +441,7 @@ def commit_flight(
     write_partition(warehouse, CATALOG, catalog_table, c, f, vouches_for=_latest_versions(warehouse))
     if committed:
         warehouse.fs.move(warehouse.path(written_key), warehouse.path(key))
+        warehouse.fs.delete_file(warehouse.path(warehouse.rewrite_key(c, f)))
     return rows
 
 
@@ -537,11 +544,24 @@ def uncommitted_flights(wh: Warehouse, committed: set[tuple[str, str]]) -> set[t
     return leftovers
 
 
+def rewrites_in_progress(wh: Warehouse) -> dict[tuple[str, str], str]:
+    """Committed flights whose rewrite was started and has not completed, with the key of each one's marker."""
+    out = {}
+    for path in sorted(files_under(wh.fs, wh.path("rewrites"))):
+        if path.endswith(PARTIAL_SUFFIX):
+            continue
+        key = f"rewrites/{path}"
+        with wh.fs.open_input_stream(wh.path(key)) as handle:
+            marker = json.loads(handle.read().decode("utf-8"))
+        out[(str(marker["campaign"]), str(marker["flight"]))] = key
+    return out
+
+
 def partial_files(wh: Warehouse) -> list[str]:
-    """Temporary ``*.partial`` files of archive and campaign-facts writes that never reached their rename."""
+    """Temporary ``*.partial`` files of archive, campaign-facts and rewrite-marker writes that were never renamed."""
     return sorted(
         f"{folder}/{path}"
-        for folder in ("archive", "campaigns")
+        for folder in ("archive", "campaigns", "rewrites")
         for path in files_under(wh.fs, wh.path(folder))
         if path.endswith(PARTIAL_SUFFIX)
     )
@@ -622,10 +642,14 @@ def repair(warehouse: Warehouse, committed: set[tuple[str, str]], locked: bool) 
     for name in PINNED_TABLES:
         delete_flights(warehouse, name, leftovers)
     if locked:
+        rewriting = rewrites_in_progress(warehouse)
         for name in (*PINNED_TABLES, CATALOG):
             for path in unlogged_files(warehouse, name):
                 flight = partition_of(path)
-                if flight is not None and flight not in committed:
-                    leftovers.add(flight)
+                if flight is not None and (flight not in committed or flight in rewriting):
+                    if flight not in committed:
+                        leftovers.add(flight)
                     warehouse.fs.delete_file(f"{warehouse.table_path(name)}/{path}")
+        for key in rewriting.values():
+            warehouse.fs.delete_file(warehouse.path(key))
     return [f"{c}/{f}" for c, f in sorted(leftovers)]

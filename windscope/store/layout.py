@@ -14,6 +14,7 @@ Layout::
     WH/archive/<campaign>/<flight>.mcap
     WH/archive/<campaign>/<flight>.mcap.next   a committed flight's rewritten archive, until renamed into place
     WH/campaigns/<campaign>.json     campaign facts (site, vehicle, stations, licence) for export datacards
+    WH/rewrites/<campaign>/<flight>.json   a committed flight's rewrite in progress (removed when it completes)
     WH/.windscope.lock               writer lock (local warehouses)
 """
 
@@ -106,6 +107,10 @@ class Warehouse:
     def campaign_key(self, campaign: str) -> str:
         """Relative path of the campaign facts file."""
         return f"campaigns/{campaign}.json"
+
+    def rewrite_key(self, campaign: str, flight: str) -> str:
+        """Relative path of the marker a rewrite of a committed flight leaves while it is in progress."""
+        return f"rewrites/{campaign}/{flight}.json"
 
     @property
     def lock_path(self) -> str:
