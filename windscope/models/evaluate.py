@@ -387,7 +387,7 @@ def evaluate_estimator(
     say("validation examples")
     windows, validation_rows = load_windows(wh, estimator.columns, split="validation", window=estimator.window)
     validation_rows = validation_rows.with_row_index("i").filter(pl.col("campaign").is_in(list(facts)))
-    validation_estimate = estimator.predict_windows(windows)
+    validation_estimate = estimator.predict_windows(windows) if len(windows) else np.zeros((0, 2))
     by_flight = examples.partition_by(["campaign", "flight"], as_dict=True, maintain_order=True)
     for key, rows in sorted(by_flight.items(), key=lambda item: (str(item[0][0]), str(item[0][1]))):
         campaign, flight = str(key[0]), str(key[1])

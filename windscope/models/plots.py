@@ -44,6 +44,14 @@ COLOURS = {
     "station": "#8c564b",
 }
 _DPI = 100
+# Averaging curves by what is compared with the truth or the reference: "model/...", "station/...", ...
+_CURVE_COLOURS = {
+    "model": COLOURS["estimate"],
+    "station": COLOURS["reference"],
+    "convection": COLOURS["convection"],
+    "stations-weighted": "#e377c2",
+    "stations": COLOURS["station"],
+}
 # Per-epoch fields of history.json that are bookkeeping, not learning curves.
 _NOT_PLOTTED = ("epoch", "epochs", "seconds", "learning_rate", "best")
 
@@ -102,7 +110,7 @@ def plot_split_errors(metrics: Mapping[str, Any], path: Path) -> Path:
         (axes[0, 1], "NRMSE", "%"),
         (axes[0, 2], "wind speed (bars) and direction (diamonds)", "m/s"),
     ):
-        ax.set_xticks(x, [s.replace("test/", "test\n") for s in splits], fontsize=8)
+        ax.set_xticks(x, [s.replace("test/", "") for s in splits], fontsize=8, rotation=20, ha="right")
         ax.set_title(title)
         ax.set_ylabel(unit)
         ax.grid(axis="y", alpha=0.3)
@@ -196,7 +204,7 @@ def plot_averaging(metrics: Mapping[str, Any], path: Path) -> Path:
     windows = metrics["averaging"]["window_s"]
     for name, values in metrics["averaging"]["curves"].items():
         kind = name.split("/")[0].split(" ")[0]
-        colour = {"model": COLOURS["estimate"], "stations": COLOURS["station"]}.get(kind, COLOURS.get(kind))
+        colour = _CURVE_COLOURS.get(kind)
         style = "--" if name.endswith("/truth") and kind == "model" else "-"
         shown = [np.nan if v is None else v for v in values]
         ax.plot(windows, shown, style, marker="o", ms=3, color=colour, label=name)

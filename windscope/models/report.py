@@ -219,7 +219,7 @@ def write_report(evaluation: Evaluation, folder: str | Path, *, history: Any = N
                 metrics["truth"], "not known (real campaign): scored against the reference only"
             ),
         ),
-        ("best station as the wind at the drone", best or "&ndash;"),
+        ("best station as the wind at the drone", best or "none (the true wind is not known)"),
     ]
     rows = "".join(f"<tr><th>{html.escape(k)}</th><td class='name'>{html.escape(str(v))}</td></tr>" for k, v in facts)
     sections = [
