@@ -6,16 +6,19 @@ import json
 import shutil
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pytest
 
 from windscope.errors import ClockSyncError
-from windscope.ingest.clock import ClockModel
+from windscope.ingest.clock import VERDICTS, ClockModel
 from windscope.ingest.detect import read_any
 from windscope.ingest.timebase import ClockEstimate, DeviceData, pool_drifts, sync_campaign, sync_flight
-from windscope.schemas.manifest import ClockOverride, load_campaign
+from windscope.physics import GRAVITY
+from windscope.schemas.manifest import ClockOverride, Vehicle, load_campaign
 
 
 def _errors(root: Path) -> dict[str, tuple[float, float]]:
@@ -135,7 +138,153 @@ def test_sync_cli_prints_the_contract(quick_campaign: Path, tmp_path: Path) -> N
     assert set(result) == {f.id for f in load_campaign(quick_campaign).flights}
     for devices in result.values():
         for model in devices.values():
-            assert {"offset_s", "drift_ppm", "uncertainty_s", "method"} <= set(model)
+            assert {"offset_s", "drift_ppm", "uncertainty_s", "method", "verdict"} <= set(model)
+            assert model["verdict"] in VERDICTS
     failed = subprocess.run([windscope, "sync", str(tmp_path)], check=False, capture_output=True, text=True)
     assert failed.returncode == 1
     assert failed.stderr.strip().startswith("error:") and "Traceback" not in failed.stderr
+
+
+Motion = Callable[[np.ndarray], np.ndarray]
+
+
+def _synthetic_flight(
+    rng: np.random.Generator, vertical_speed: Motion, acceleration: Motion, latency_s: float, imu_hz: float = 25.0
+) -> dict[str, DeviceData]:
+    """A level flight controller (IMU, 10 Hz attitude) and a 5 Hz GNSS receiver, moving only vertically.
+
+    The flight controller's clock is GPS time of its GPS rows, which are logged ``latency_s`` after their epoch.
+    """
+    epoch = 1_650_000_000_000_000_000
+    t_imu = np.arange(0.0, 300.0, 1.0 / imu_hz)
+    t_att = np.arange(0.0, 300.0, 0.1)
+    t_gnss = np.arange(1.0, 299.0, 0.2)
+    specific = np.zeros((len(t_imu), 3))
+    specific[:, 2] = GRAVITY + acceleration(t_imu) + rng.normal(0.0, 0.1, len(t_imu))
+    imu = pa.table(
+        {
+            "device_ns": pa.array(np.rint(t_imu * 1e9).astype(np.int64)),
+            "instance": pa.array(np.zeros(len(t_imu), dtype=np.int64)),
+            **{f"acc_{a}": pa.array(specific[:, i]) for i, a in enumerate("xyz")},
+            **{f"gyr_{a}": pa.array(np.zeros(len(t_imu))) for a in "xyz"},
+        }
+    )
+    attitude = pa.table(
+        {
+            "device_ns": pa.array(np.rint(t_att * 1e9).astype(np.int64)),
+            **{name: pa.array(np.zeros(len(t_att))) for name in ("roll", "pitch", "yaw")},
+        }
+    )
+    gnss = pa.table(
+        {
+            "utc_ns": pa.array(epoch + np.rint(t_gnss * 1e9).astype(np.int64)),
+            "fix_type": pa.array(np.full(len(t_gnss), 3, dtype=np.int64)),
+            "vel_e": pa.array(rng.normal(0.0, 0.03, len(t_gnss))),
+            "vel_n": pa.array(rng.normal(0.0, 0.03, len(t_gnss))),
+            "vel_u": pa.array(vertical_speed(t_gnss) + rng.normal(0.0, 0.03, len(t_gnss))),
+        }
+    )
+    # GPS rows are logged latency_s after their epoch, so GPS week/ms places the boot clock that much early.
+    gps_time = ClockModel(
+        offset_ns=epoch - round(latency_s * 1e9), drift_ppm=0.0, d0_ns=0, uncertainty_s=0.2, method="gps-week-ms"
+    )
+    rover = ClockModel(offset_ns=0, drift_ppm=0.0, d0_ns=epoch, uncertainty_s=1e-8, method="gnss-epoch")
+    devices = {
+        "fc": DeviceData({"imu": imu, "attitude": attitude}, gps_time),
+        "gnss": DeviceData({"gnss": gnss}, rover),
+    }
+    return devices
+
+
+VEHICLE = Vehicle(name="test", mass_kg=3.0, thrust_constant=3e-5, rotor_count=4, spin=(1, 1, -1, -1))
+
+
+def test_rich_motion_is_matched_with_an_honest_sigma() -> None:
+    rng = np.random.default_rng(4)
+    # Band-limited random vertical motion: one clear minimum.
+    freqs = rng.uniform(0.05, 1.5, 30)
+    phases = rng.uniform(0, 2 * np.pi, 30)
+
+    def speed(t: np.ndarray) -> np.ndarray:
+        return 0.3 * np.sin(2 * np.pi * freqs[None, :] * t[:, None] + phases).sum(1) / np.sqrt(30)
+
+    def acceleration(t: np.ndarray) -> np.ndarray:
+        waves = 2 * np.pi * freqs[None, :] * np.cos(2 * np.pi * freqs[None, :] * t[:, None] + phases)
+        return 0.3 * waves.sum(1) / np.sqrt(30)
+
+    devices = _synthetic_flight(rng, speed, acceleration, 0.12)
+    model = sync_flight(devices, VEHICLE)["fc"].model
+    assert model.verdict == "ok" and model.method == "imu-vs-gnss-velocity"
+    error = model.offset_s - (1_650_000_000.0)
+    assert abs(error) < 0.005 and abs(error) <= 3 * model.uncertainty_s
+    assert 0 < model.uncertainty_s < 0.005
+
+
+def test_periodic_motion_with_rival_minima_keeps_the_prior_and_warns() -> None:
+    # A pure 0.15 s oscillation: the IMU (at 400 Hz, so that its integral is exact) matches GNSS equally well
+    # every 150 ms, twice inside the 0-350 ms prior.
+    omega = 2 * np.pi / 0.15
+    rng = np.random.default_rng(5)
+    devices = _synthetic_flight(
+        rng, lambda t: 0.05 * np.sin(omega * t), lambda t: 0.05 * omega * np.cos(omega * t), 0.12, imu_hz=400.0
+    )
+    estimate = sync_flight(devices, VEHICLE)["fc"]
+    assert estimate.model.verdict == "ambiguous"
+    assert estimate.model.method == "gps-week-ms"  # the prior, not a match
+    assert estimate.model.uncertainty_s == pytest.approx(0.35 / np.sqrt(12))
+    assert any("ambiguous signal" in w for w in estimate.warnings)
+
+
+def test_no_motion_is_weak_and_keeps_the_prior() -> None:
+    rng = np.random.default_rng(6)
+    devices = _synthetic_flight(rng, np.zeros_like, np.zeros_like, 0.12)
+    estimate = sync_flight(devices, VEHICLE)["fc"]
+    assert estimate.model.verdict == "weak"
+    # The prior's centre: GPS time plus half the latency bound, sigma of a uniform over it.
+    assert estimate.model.offset_s == pytest.approx(1_650_000_000.0 - 0.12 + 0.175, abs=1e-6)
+    assert any("weak signal" in w for w in estimate.warnings)
+
+
+def test_an_impossible_drift_is_rejected(quick_campaign: Path) -> None:
+    campaign = load_campaign(quick_campaign)
+    devices = _flight_devices(quick_campaign)
+    fc = devices["pixhawk"]
+    assert fc.clock is not None
+    devices["pixhawk"] = DeviceData(fc.streams, fc.clock.shifted(0, drift_ppm=900.0))
+    estimate = sync_flight(devices, campaign.vehicle)["pixhawk"]
+    assert estimate.model.drift_ppm == 0.0 and estimate.model.verdict == "rejected-drift"
+    assert any("outside +-200 ppm" in w for w in estimate.warnings)
+
+    # A pooled drift comes only from flights inside the bound.
+    def measured(drift: float) -> ClockEstimate:
+        model = ClockModel(
+            offset_ns=0,
+            drift_ppm=drift,
+            d0_ns=0,
+            uncertainty_s=0.002,
+            method="thrust-vs-specific-force",
+            drift_uncertainty_ppm=5.0,
+            pivot_ns=100_000_000_000,
+        )
+        return ClockEstimate("rpm", model, None, ())
+
+    pooled = pool_drifts({"a": {"rpm": measured(20.0)}, "b": {"rpm": measured(30.0)}, "c": {"rpm": measured(450.0)}})
+    assert {round(p["rpm"].model.drift_ppm, 6) for p in pooled.values()} == {25.0}
+
+
+def test_a_start_time_far_from_the_truth_is_never_matched_to_a_distant_peak(quick_campaign: Path) -> None:
+    campaign = load_campaign(quick_campaign)
+    truth = json.loads((quick_campaign / "truth" / "clocks.json").read_text())
+    flight = campaign.flights[1]  # the circle
+    devices = _flight_devices(quick_campaign, 1)
+    rpm = devices["rpm"]
+    assert rpm.clock is not None
+    for shift_s, found in ((3.0, True), (40.0, False)):
+        devices["rpm"] = DeviceData(rpm.streams, rpm.clock.shifted(round(shift_s * 1e9)))
+        estimate = sync_flight(devices, campaign.vehicle)["rpm"]
+        error = estimate.model.offset_s - truth[flight.id]["rpm"]["offset_s"]
+        if found:  # inside the RTC's prior: the search reaches it
+            assert estimate.model.verdict == "ok" and abs(error) < 0.02
+        else:  # 40 s off is beyond any RTC error: nothing is matched and nothing is claimed
+            assert estimate.model.verdict in ("weak", "ambiguous") and estimate.warnings
+            assert abs(error) > 1.0 and estimate.model.uncertainty_s > 1.0

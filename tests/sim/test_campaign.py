@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import hashlib
 import json
@@ -18,7 +19,7 @@ from windscope.errors import ManifestError, SimulationError
 from windscope.physics import GRAVITY, RPM_TO_RAD_S, drag_global, rotation_matrix, thrust_from_rpm
 from windscope.schemas.manifest import load_campaign
 from windscope.sim.campaign import simulate_campaign
-from windscope.sim.config import default_config, load_config, quick_config
+from windscope.sim.config import SENSOR_PRESETS, VEHICLE_PRESETS, default_config, load_config, quick_config
 from windscope.sim.vehicle import VehicleParams, body_drag
 
 
@@ -233,3 +234,83 @@ def test_refuses_to_overwrite_and_too_short_flights(quick_campaign: Path, tmp_pa
     path.write_text("test_flights = []\n" + path.read_text())
     with pytest.raises(SimulationError, match="too short for take-off"):
         simulate_campaign(tmp_path / "c", load_config(path, quick=True))
+
+
+def _one_flight(tmp_path: Path, pattern: str, *, vehicle: str | None = None, sensors: str | None = None) -> Path:
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    path = tmp_path / "sim.toml"
+    path.write_text(
+        'test_flights = []\n[[flights]]\nid = "t1"\ndate = "2022-01-28"\nstart_utc = "20:00:00"\n'
+        f'pattern = "{pattern}"\nairborne_s = 75.0\nwind_speed = 2.0\nwind_from_deg = 90.0\nspeed_mps = 3.0\n'
+    )
+    root = tmp_path / "c"
+    simulate_campaign(root, load_config(path, quick=True, vehicle=vehicle, sensors=sensors))
+    return root
+
+
+def test_hex_preset_flies_six_rotors_and_says_so(tmp_path: Path) -> None:
+    root = _one_flight(tmp_path, "figure8", vehicle="hex", sensors="slow")
+    campaign = load_campaign(root)
+    assert campaign.vehicle.rotor_count == 6 and campaign.vehicle.mass_kg == 4.5
+    flight = campaign.flights[0]
+    header = next(line for line in flight.files["rpm"].read_text().splitlines() if not line.startswith("#"))
+    assert header.count("rpm") == 6
+    log = mavutil.mavlink_connection(str(flight.files["pixhawk"]))
+    params, counts = {}, Counter()
+    while (msg := log.recv_match()) is not None:
+        counts[msg.get_type()] += 1
+        if msg.get_type() == "PARM":
+            params[msg.Name] = msg.Value
+    assert params["FRAME_CLASS"] == 2.0 and params["GPS_RATE_MS"] == 1000.0
+    assert counts["IMU"] / counts["GPS"] == pytest.approx(10.0, rel=0.03)  # the slow sensors: 10 Hz IMU, 1 Hz GNSS
+    state = pq.read_table(root / "truth" / "state.parquet").to_pandas()
+    airborne = state[state["airborne"]]
+    hover = float(np.sqrt(4.5 * GRAVITY / (6 * 3.0e-5))) / RPM_TO_RAD_S
+    assert airborne[[f"rpm_{i}" for i in range(1, 7)]].median().median() == pytest.approx(hover, rel=0.1)
+
+
+def test_rcou_follows_thrust_on_the_thrust_curve_and_speed_by_default() -> None:
+    speed, thrust = VehicleParams(), VEHICLE_PRESETS["heavy"]
+    omega = np.array([0.0, 0.25, 0.5, 1.0]) * thrust.rpm_max * RPM_TO_RAD_S
+    assert speed.pwm(omega * speed.rpm_max / thrust.rpm_max).tolist() == [1000.0, 1300.0, 1500.0, 1900.0]
+    pwm = thrust.pwm(omega)
+    throttle = (pwm[1:] - 1100.0) / 800.0
+    expo = thrust.thrust_expo
+    assert (1 - expo) * throttle + expo * throttle**2 == pytest.approx([0.25**2, 0.5**2, 1.0])
+    linear = dataclasses.replace(thrust, thrust_expo=0.0).pwm(omega)
+    assert (linear[1:] - 1100.0) / 800.0 == pytest.approx([0.25**2, 0.5**2, 1.0])
+
+
+def test_rotor_noise_is_felt_per_rotor(tmp_path: Path) -> None:
+    spreads = []
+    for noise in (0.0, 60.0):
+        folder = tmp_path / f"noise{noise:g}"
+        folder.mkdir()
+        path = folder / "sim.toml"
+        path.write_text(
+            f"test_flights = []\n[vehicle]\nrotor_noise_rpm = {noise}\n[[flights]]\nid = \"t1\"\n"
+            'date = "2022-01-28"\nstart_utc = "20:00:00"\npattern = "steady"\nairborne_s = 75.0\n'
+            "wind_speed = 2.0\nwind_from_deg = 90.0\n"
+        )
+        simulate_campaign(folder / "c", load_config(path, quick=True))
+        state = pq.read_table(folder / "c" / "truth" / "state.parquet").to_pandas()
+        pair = (state["rpm_1"] - state["rpm_2"])[state["airborne"]]
+        # Two rotors of the same spin on one diagonal: independent noise shows in their fast difference.
+        spreads.append(float((pair - pair.rolling(20, center=True).mean()).std()))
+    assert spreads[1] > 2 * spreads[0]
+
+
+def test_steady_pattern_holds_one_altitude(tmp_path: Path) -> None:
+    root = _one_flight(tmp_path, "steady")
+    state = pq.read_table(root / "truth" / "state.parquet").to_pandas()
+    height = state.loc[state["airborne"], "pos_u"]
+    middle = height.iloc[len(height) // 3 : 2 * len(height) // 3]
+    assert float(middle.max() - middle.min()) < 0.3
+
+
+def test_unknown_preset_names_the_choices() -> None:
+    with pytest.raises(SimulationError, match=r"unknown vehicle preset 'blimp'; choose one of thesis, light"):
+        load_config(None, vehicle="blimp")
+    with pytest.raises(SimulationError, match=r"unknown sensors preset 'x'; choose one of thesis, slow, fast"):
+        load_config(None, sensors="x")
+    assert set(SENSOR_PRESETS) == {"thesis", "slow", "fast"}

@@ -1,29 +1,50 @@
-"""The campaign time base: one clock model per (flight, device), estimated and explained.
+"""The campaign time base: one clock model per (flight, device), estimated, explained and honest about itself.
 
-Each device starts from the clock its own file gives (``ReadResult.clock``): GPS week and ms in the
-flight controller's GPS rows, the rover's GNSS epochs, the logging computer's stamps, the RPM logger's RTC
-start time. Where physics links two devices the model is then refined by signal matching:
+Each device starts from the clock its own file gives (``ReadResult.clock``). That clock is a **prior**: what
+the device's own time says, with its honest uncertainty:
 
-- **Flight controller vs GNSS** (thesis sec 3.3): the flight controller logs its GPS rows after the
-  receiver's latency, so GPS week/ms alone misplaces its boot clock by tens to a couple of hundred ms. IMU
-  specific force rotated to ENU by the logged attitude, minus gravity, and integrated over the intervals
-  between GNSS epochs must equal the change of the rover's velocity over those intervals. The offset that
-  minimises the squared mismatch (an accelerometer bias is fitted alongside, each axis weighted by its own
-  noise) is found on a 5 ms grid, then a 0.25 ms one, to sub-sample resolution.
-- **RPM logger vs flight controller**: the rotors' thrusts over each counting window must explain what the
-  IMU measured over the same window: the vertical specific force (their sum) and the roll, pitch and yaw
-  accelerations (their differences), up to fitted gains. A coarse scan over +-10 s finds the RTC's error, a
-  fine one the offset. The drift comes from the rotor commands the flight controller logs (RCOU): rich in fast
-  detail, and their constant lead over the measured speeds (the motors' response) does not bias a slope.
-- **Drift per device**: a crystal's error belongs to the device, and one flight of 4 Hz rotor data constrains
-  it poorly, so :func:`pool_drifts` combines a device's drift over the campaign's flights and moves each
-  flight's offset so that its best-known moment keeps its UTC.
+- GPS week and ms in the flight controller's GPS rows (or PX4's GPS UTC): exact time, but the rows are logged
+  after the receiver's latency, so the boot clock is late by a latency between 0 and
+  ``GPS_ROW_LATENCY_S`` (a bounded, uniform prior);
+- the RPM logger's RTC start time: whole seconds (the true start is on average half a second later) and
+  an undisciplined RTC's error (the reader's ``uncertainty_s``, a Gaussian prior);
+- NTP-disciplined logger stamps (5 ms), GNSS epochs (the receiver's time accuracy), a manual override (exact).
 
-Manual overrides from ``campaign.toml`` replace any estimate. Offsets are found by grid searches refined with a
-quadratic vertex; their uncertainty comes from leaving out contiguous blocks of samples in turn (a block
-jackknife: neighbouring residuals are correlated, so the cost's curvature would be optimistic), and
-``confidence`` maps it to [0, 1]. A flight that gives too little signal is reported in ``warnings`` and keeps the
-best model it has. Raw stamps are never changed: the models only say how to map them to UTC.
+Where physics links two devices, the match is a **likelihood** for the correction to the prior:
+
+- **Flight controller vs GNSS** (thesis sec 3.3): IMU specific force rotated to ENU by the logged attitude,
+  minus gravity, integrated over the intervals between GNSS epochs, must equal the change of the rover's
+  velocity over those intervals (an accelerometer bias is fitted alongside, each axis weighted by its noise).
+- **RPM logger vs flight controller**: the rotors' thrusts over each counting window must explain the IMU's
+  vertical specific force (their sum) and its roll, pitch and yaw accelerations (their differences), up to
+  fitted gains. Thrust is ``k omega^2`` of the measured speeds: no map from the logged motor commands (RCOU,
+  PWM through the ESC and the thrust curve, ``MOT_THST_EXPO``) is needed, so none is assumed. The offset and
+  the logger's drift are fitted jointly.
+
+**Combining them.** The match's cost (sum of squared normalised residuals) is scanned over the prior's
+range only (four sigma of a Gaussian prior, the bounds of a bounded one), never over a fixed window. The
+cost becomes a negative log-likelihood with the residual variance at the optimum and the effective number
+of independent samples: the curvature of the cost at the optimum gives the naive precision, and the
+spread of the score over contiguous batches of samples (batch means; neighbouring residuals are correlated)
+gives the honest one (a sandwich ``H^-1 J H^-1``), never less than a block jackknife's. The prior's penalty
+is added and the candidate minima (every separated local minimum of the coarse scan, each refined) are
+compared:
+
+- one minimum clearly best (the next separated one at least ``AMBIGUOUS_NLL`` log-likelihood units worse)
+  and sharper than the prior: verdict ``ok``, the posterior estimate and sigma are used;
+- rival minima: verdict ``ambiguous``; a cost too flat to sharpen the prior: verdict ``weak``. Both keep
+  the prior (its centre and its sigma) and warn;
+- nothing to match against: verdict ``prior``.
+
+**Drift.** A crystal's error is bounded: a drift outside ``DRIFT_LIMIT_PPM`` is impossible, so it is rejected
+(verdict ``rejected-drift``), the offset is refitted with the prior drift and :func:`pool_drifts` later
+gives the device's pooled drift. A device's drift belongs to the device and one flight constrains it
+poorly, so :func:`pool_drifts` combines the flights' drifts (inverse variance, with the spread between
+flights added, flights more than 4 sigma off left out) and moves each flight's offset so that its best-known
+moment (``pivot_ns``) keeps its UTC.
+
+Manual overrides from ``campaign.toml`` replace any estimate. Raw stamps are never changed: the models only
+say how to map them to UTC.
 """
 
 from __future__ import annotations
@@ -36,25 +57,56 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from windscope.errors import ClockSyncError
 from windscope.ingest.clock import ClockModel
 from windscope.physics import GRAVITY, RPM_TO_RAD_S, rotation_matrix
 from windscope.schemas.manifest import Campaign, ClockOverride, Vehicle
 
-__all__ = ["ClockEstimate", "DeviceData", "pool_drifts", "sync_campaign", "sync_flight"]
+__all__ = [
+    "AMBIGUOUS_NLL",
+    "DRIFT_LIMIT_PPM",
+    "GPS_ROW_LATENCY_S",
+    "ClockEstimate",
+    "DeviceData",
+    "pool_drifts",
+    "sync_campaign",
+    "sync_flight",
+]
 
 Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 EXACT_METHODS = ("gnss-epoch",)
-GNSS_LAG_RANGE_S = 0.4
+GPS_METHODS = ("gps-week-ms", "gps-utc-usec")
+GPS_ROW_LATENCY_S = (0.0, 0.35)  # GPS rows are logged this much after their epoch, at most
+PRIOR_EDGE_S = 0.01  # how softly a bounded prior ends (row jitter, millisecond stamps)
+PRIOR_SPAN_SIGMAS = 4.0  # a Gaussian prior is searched this many sigmas either side
+WHOLE_SECOND_METHODS = ("rtc-start",)  # stamps truncated to whole seconds: the truth is 0.5 s later on average
 GNSS_LAG_STEP_S = 0.005
 GNSS_WINDOW_EPOCHS = 4
-RPM_COARSE_RANGE_S = 10.0
+SLOW_KNOT_S = 20.0  # slowly varying errors (bias, attitude error, drag) are removed on knots this far apart
 DRIFT_MIN_AIRBORNE_S = 120.0  # a shorter flight keeps its prior drift: it cannot tell
-WEAK_SIGNAL_S = 0.01  # an offset less certain than this is reported as weakly constrained
+DRIFT_LIMIT_PPM = 200.0  # no crystal or resonator is off by more
 DRIFT_PRIOR_PPM = 50.0  # what a crystal may be off by when a flight cannot tell
+# What a match cannot see: it aligns the signals as the devices filtered them, not the clocks. The flight
+# controller's accelerometer and attitude filters and the receiver's velocity filter each delay their signal
+# by some milliseconds (a 20 Hz low-pass, ArduPilot's INS_ACCEL_FILTER default, by about 8 ms at its corner);
+# the rotor counter's window edges and the ESC's speed loop do the same to the rotor speeds. Their unknown
+# differences are added to the matches' sigmas.
+FILTER_DELAY_S = 0.003
+COUNTING_DELAY_S = 0.002
+WEAK_SIGNAL_S = 0.01  # an offset less certain than this is reported as weakly constrained
+WEAK_FRACTION = 0.5  # a match whose sigma is above this fraction of the prior's did not sharpen it
+AMBIGUOUS_NLL = 3.0  # a separated minimum within this much negative log-likelihood of the best is a rival
+AMBIGUOUS_WANDERS = 1.0  # ... or within this many of the cost's trial-to-trial wanders
+MIN_CONTRAST = 0.05  # a best alignment that removes less of the mismatch than this is no match
+CANDIDATES = 6  # coarse local minima refined and compared
+BATCHES = 6  # contiguous batches of samples for the score's spread
+JACKKNIFE_BLOCKS = 8
+CHI2_1_MEDIAN = 0.4549  # the median of a chi-square variable with one degree of freedom
+SEGMENTS = 4  # stretches of time whose sub-estimates are checked against each other
 POOLED_METHODS = ("thrust-vs-specific-force",)
 
 
@@ -76,19 +128,66 @@ class ClockEstimate:
     warnings: tuple[str, ...] = field(default=())
 
     def to_dict(self) -> dict[str, Any]:
-        """The ``windscope sync --json`` entry: offset_s, drift_ppm, uncertainty_s, method and the details."""
+        """The ``windscope sync --json`` entry: offset_s, drift_ppm, uncertainty_s, method, verdict and details."""
         return {
             "offset_s": self.model.offset_s,
             "drift_ppm": self.model.drift_ppm,
             "uncertainty_s": self.model.uncertainty_s,
+            "drift_uncertainty_ppm": self.model.drift_uncertainty_ppm,
             "method": self.model.method,
+            "verdict": self.model.verdict,
             "confidence": self.model.confidence,
             "d0_ns": self.model.d0_ns,
+            "pivot_ns": self.model.pivot_ns,
             "note": self.model.note,
             "initial_offset_s": self.initial.offset_s if self.initial else None,
             "initial_method": self.initial.method if self.initial else None,
             "warnings": list(self.warnings),
         }
+
+
+@dataclass(frozen=True)
+class _Prior:
+    """What a device's own clock says about the correction (s) to its offset: bounded (uniform) or Gaussian."""
+
+    centre_s: float
+    sigma_s: float
+    low_s: float
+    high_s: float
+    bounded: bool
+    source: str
+
+    @staticmethod
+    def uniform(low_s: float, high_s: float, source: str) -> _Prior:
+        return _Prior(0.5 * (low_s + high_s), (high_s - low_s) / np.sqrt(12.0), low_s, high_s, True, source)
+
+    @staticmethod
+    def gaussian(centre_s: float, sigma_s: float, source: str) -> _Prior:
+        span = PRIOR_SPAN_SIGMAS * sigma_s
+        return _Prior(centre_s, sigma_s, centre_s - span, centre_s + span, False, source)
+
+    def penalty(self, correction_s: float) -> float:
+        """Negative log prior density, up to a constant."""
+        if self.bounded:
+            outside = max(self.low_s - correction_s, 0.0, correction_s - self.high_s)
+            return 0.5 * (outside / PRIOR_EDGE_S) ** 2
+        return 0.5 * ((correction_s - self.centre_s) / self.sigma_s) ** 2
+
+    def search_range(self) -> tuple[float, float]:
+        margin = 3.0 * PRIOR_EDGE_S if self.bounded else 0.0
+        return self.low_s - margin, self.high_s + margin
+
+
+def _offset_prior(clock: ClockModel) -> _Prior:
+    """The prior on the correction to a device's own clock, from how that clock was found."""
+    if clock.method in GPS_METHODS:
+        low, high = GPS_ROW_LATENCY_S
+        return _Prior.uniform(low, high, f"GPS time of logged rows, late by {low * 1000:.0f}-{high * 1000:.0f} ms")
+    if clock.method in WHOLE_SECOND_METHODS:
+        sigma = float(np.hypot(clock.uncertainty_s, 1.0 / np.sqrt(12.0)))
+        return _Prior.gaussian(0.5, sigma, f"whole-second start time, +0.5 s +- {sigma:.1f} s")
+    sigma = max(clock.uncertainty_s, PRIOR_EDGE_S) if np.isfinite(clock.uncertainty_s) else 1.0
+    return _Prior.gaussian(0.0, sigma, f"{clock.method} +- {sigma * 1000:.0f} ms")
 
 
 def _first_stamp(data: DeviceData) -> int:
@@ -107,6 +206,7 @@ def _manual(data: DeviceData, override: ClockOverride) -> ClockModel:
         method="manual",
         confidence=1.0,
         note=override.reason or "set by hand in campaign.toml",
+        verdict="ok",
     )
 
 
@@ -171,55 +271,218 @@ def _row_costs(residuals: Residuals, theta: Array) -> Array:
     return np.asarray((r * r).reshape(r.shape[0], -1).sum(axis=1), dtype=np.float64)
 
 
-def _quadratic_vertex(points: Array, costs: Array) -> Array:
-    """The minimum of a quadratic fitted to costs at points (k, p) around a minimum (p = 1 or 2 parameters)."""
+def _quadratic(points: Array, costs: Array) -> tuple[Array, Array] | None:
+    """Vertex and Hessian of a quadratic fitted to costs at points (k, p) around a minimum (p = 1 or 2), or None."""
     if points.shape[1] == 1:
-        x = points[:, 0]
-        c2, c1, _ = np.polyfit(x, costs, 2)
-        return np.array([-c1 / (2 * c2)]) if c2 > 0 else points[np.argmin(costs)]
+        c2, c1, _ = np.polyfit(points[:, 0], costs, 2)
+        return (np.array([-c1 / (2 * c2)]), np.array([[2 * c2]])) if c2 > 0 else None
     x, y = points[:, 0], points[:, 1]
     design = np.stack([x * x, y * y, x * y, x, y, np.ones_like(x)], -1)
     a, b, c, d, e, _ = np.linalg.lstsq(design, costs, rcond=None)[0]
     hessian = np.array([[2 * a, c], [c, 2 * b]])
     if np.linalg.det(hessian) <= 0 or a <= 0:
-        return np.asarray(points[np.argmin(costs)], dtype=np.float64)
-    return np.asarray(np.linalg.solve(hessian, [-d, -e]), dtype=np.float64)
+        return None
+    return np.asarray(np.linalg.solve(hessian, [-d, -e]), dtype=np.float64), hessian
 
 
-def _minimise(
-    residuals: Residuals, theta: Array, widths: Array, steps: Array, n_blocks: int = 8
-) -> tuple[Array, Array]:
-    """Coordinate grid search, coarse then fine, a quadratic vertex, and a block-jackknife covariance.
+@dataclass(frozen=True)
+class _Fit:
+    """A refined minimum: parameters, their honest covariance, the cost there and its effective sample count."""
 
-    The cost is piecewise smooth (samples are interpolated), so derivative-based steps stall; a grid does
-    not. Residuals of neighbouring samples are correlated (slow aerodynamic effects, sensor drifts), so the
-    curvature of the cost would overstate the precision: contiguous blocks of samples are left out in turn
-    and the spread of the re-estimated minimum is the uncertainty.
+    theta: Array
+    covariance: Array
+    cost: float
+    rows: int
+    entries: int  # residual entries (rows x columns)
+    n_eff: float
+
+    @property
+    def sigma(self) -> Array:
+        return np.sqrt(np.diag(self.covariance))
+
+
+def _curvature_fit(residuals: Residuals, theta: Array, steps: Array) -> _Fit | None:
+    """The minimum near ``theta`` with a sandwich covariance (curvature and batch-mean score spread).
+
+    A quadratic through the per-row costs on a 3^p stencil gives the vertex and the Hessian ``H`` of the
+    total cost. The per-row scores (central differences) summed over contiguous batches give ``J``, the
+    variance of the total score with the residuals' correlation inside a batch included; ``H^-1 J H^-1`` is
+    then raised, if need be, to a block jackknife's spread (leave one block out, re-fit the vertex), and
+    by the Birge ratio of independent sub-estimates of the first parameter (each residual column, in each
+    of ``SEGMENTS`` stretches of time): where they disagree beyond their own sigmas, the model misses
+    something the residuals' noise does not show, and the sigma grows by that factor.
     """
-    theta = np.asarray(theta, dtype=np.float64).copy()
-    for width, step in ((widths, steps), (2 * steps, steps / 4)):  # coarse, then fine around the best
-        for p in range(len(theta)):
-            grid = theta[p] + np.arange(-width[p], width[p] + step[p] / 2, step[p])
-            trial = np.repeat(theta[None], len(grid), 0)
-            trial[:, p] = grid
-            costs = [float(_row_costs(residuals, t).sum()) for t in trial]
-            theta[p] = grid[int(np.argmin(costs))]
-    offsets = np.array(np.meshgrid(*[[-1.0, 0.0, 1.0]] * len(theta), indexing="ij")).reshape(len(theta), -1).T
+    p = len(theta)
+    offsets = np.array(np.meshgrid(*[[-1.0, 0.0, 1.0]] * p, indexing="ij")).reshape(p, -1).T
     points = theta + offsets * steps
-    rows = np.stack([_row_costs(residuals, pt) for pt in points], -1)  # (samples, stencil)
-    best = theta + _quadratic_vertex(points - theta, rows.sum(0))
+    squares = []
+    for pt in points:
+        r = residuals(pt)
+        squares.append((r * r).reshape(r.shape[0], -1))
+    per_entry = np.stack(squares, -1)  # (samples, columns, stencil)
+    rows = per_entry.sum(axis=1)  # (samples, stencil)
+    fitted = _quadratic(points - theta, rows.sum(0))
+    if fitted is None:
+        return None
+    vertex, hessian = fitted
+    best = theta + vertex
+    n = rows.shape[0]
+    scores = np.empty((n, p))
+    for k in range(p):
+        plus = int(np.flatnonzero(np.all(offsets == np.eye(p)[k], axis=1))[0])
+        minus = int(np.flatnonzero(np.all(offsets == -np.eye(p)[k], axis=1))[0])
+        scores[:, k] = (rows[:, plus] - rows[:, minus]) / (2 * steps[k])
+    # Move the scores to the vertex (each row's curvature is taken as the mean one) so that they sum to zero.
+    scores -= scores.mean(axis=0)
+    batches = np.stack([b.sum(axis=0) for b in np.array_split(scores, BATCHES)])
+    spread = BATCHES / (BATCHES - 1) * batches.T @ batches
+    h_inv = np.linalg.inv(hessian)
+    sandwich = h_inv @ spread @ h_inv
     estimates = []
-    for block in np.array_split(np.arange(rows.shape[0]), n_blocks):
-        keep = np.ones(rows.shape[0], dtype=bool)
+    for block in np.array_split(np.arange(n), JACKKNIFE_BLOCKS):
+        keep = np.ones(n, dtype=bool)
         keep[block] = False
-        estimates.append(theta + _quadratic_vertex(points - theta, rows[keep].sum(0)))
-    spread = np.array(estimates) - np.mean(estimates, axis=0)
-    return best, (n_blocks - 1) / n_blocks * spread.T @ spread
+        left = _quadratic(points - theta, rows[keep].sum(0))
+        estimates.append(theta + (left[0] if left is not None else vertex))
+    jack = np.array(estimates) - np.mean(estimates, axis=0)
+    jackknife = (JACKKNIFE_BLOCKS - 1) / JACKKNIFE_BLOCKS * jack.T @ jack
+    inflate = max(1.0, float(np.max(np.diag(jackknife) / np.maximum(np.diag(sandwich), 1e-30))))
+    covariance = sandwich * inflate
+    covariance = covariance * _birge_ratio(per_entry, offsets, steps[0], hessian[0, 0], covariance[0, 0])
+    cost = float(_row_costs(residuals, best).sum())
+    entries = int(residuals(best).size)
+    # The naive covariance treats every residual as independent: 2 v H^-1 with v the residual variance.
+    naive = 2.0 * cost / entries * h_inv[0, 0]
+    n_eff = n * naive / covariance[0, 0] if covariance[0, 0] > 0 else float(n)
+    return _Fit(best, covariance, cost, n, entries, float(min(n_eff, n)))
 
 
-def _lag_vs_gnss(fc: DeviceData, clock: ClockModel, gnss: pa.Table) -> tuple[float, float, str]:
-    """Offset correction (s) of the flight controller's clock from IMU vs GNSS velocity, its sigma, and a note."""
-    fixed = gnss.filter(pa.compute.greater_equal(gnss.column("fix_type"), 3))
+def _birge_ratio(per_entry: Array, offsets: Array, step: float, curvature: float, variance: float) -> float:
+    """How much sub-estimates (column x time segment) of the first parameter disagree beyond their sigmas (>= 1).
+
+    Each group's vertex comes from the stencil's slice along the first parameter; its variance is the whole
+    fit's scaled by the information it holds (its curvature against the total), so the ratio is a robust
+    reduced chi-square of the groups about their median.
+    """
+    line = [int(np.flatnonzero(np.all(offsets == [d] + [0.0] * (offsets.shape[1] - 1), axis=1))[0]) for d in (-1, 0, 1)]
+    x = np.array([-step, 0.0, step])
+    vertices, weights = [], []
+    for segment in np.array_split(per_entry[:, :, line], SEGMENTS):
+        for column in range(segment.shape[1]):
+            c2, c1, _ = np.polyfit(x, segment[:, column].sum(axis=0), 2)
+            if c2 > 0:
+                vertices.append(-c1 / (2 * c2))
+                weights.append(2 * c2)
+    if len(vertices) < 3 or variance <= 0:
+        return 1.0
+    v, w = np.array(vertices), np.array(weights)
+    mean = float(np.median(v))
+    # Each group's squared z; their median over that of chi-square with one degree of freedom (0.455), so that
+    # a group with almost no curvature (a near-flat stretch, its vertex thrown far) cannot decide alone.
+    z_square = w * (v - mean) ** 2 / (curvature * variance)
+    return max(1.0, float(np.median(z_square)) / CHI2_1_MEDIAN)
+
+
+@dataclass(frozen=True)
+class _Match:
+    """The outcome of a prior-bounded scan: the correction, its sigma and how far to trust it."""
+
+    correction_s: float
+    sigma_s: float
+    verdict: str  # "ok", "weak" or "ambiguous"
+    rival_nll: float  # how much worse the next separated minimum is (inf: none)
+    rival_s: float | None
+    n_eff: float
+    fit: _Fit | None
+    detail: str
+
+
+def _scan(residuals: Callable[[float], Array], prior: _Prior, coarse_s: float, fine_s: float) -> _Match:
+    """Scan a one-parameter match over the prior's range and weigh every separated minimum against the best."""
+    low, high = prior.search_range()
+    grid = np.arange(low, high + coarse_s / 2, coarse_s)
+    coarse = np.array([float(np.sum(residuals(float(g)) ** 2)) for g in grid])
+    interior = np.flatnonzero(
+        (coarse <= np.concatenate([[np.inf], coarse[:-1]])) & (coarse <= np.concatenate([coarse[1:], [np.inf]]))
+    )
+    order = list(interior[np.argsort(coarse[interior])][:CANDIDATES])
+    nearest = int(interior[np.argmin(np.abs(grid[interior] - prior.centre_s))])
+    if nearest not in order:
+        order.append(nearest)
+
+    def wrapped(theta: Array) -> Array:
+        return residuals(float(theta[0]))
+
+    fits: list[_Fit] = []
+    for index in order:
+        fine = grid[index] + np.arange(-coarse_s, coarse_s + fine_s / 2, fine_s)
+        start = fine[int(np.argmin([float(np.sum(residuals(float(f)) ** 2)) for f in fine]))]
+        fit = _curvature_fit(wrapped, np.array([start]), np.array([fine_s]))
+        if fit is not None and abs(fit.theta[0] - start) <= coarse_s:
+            fits.append(fit)
+    if not fits:
+        return _Match(prior.centre_s, prior.sigma_s, "weak", 0.0, None, 0.0, None, "no curvature at any minimum")
+    sharpest = min(fits, key=lambda f: f.cost)
+    # Costs become negative log-likelihoods with the residual variance and the effective sample count.
+    scale = 2.0 * sharpest.cost / sharpest.entries * sharpest.rows / sharpest.n_eff
+    nll = [(f.cost - sharpest.cost) / scale + prior.penalty(float(f.theta[0])) for f in fits]
+    best = int(np.argmin(nll))
+    fit = fits[best]
+    sigma_l = float(fit.sigma[0])
+    separation = max(4.0 * sigma_l, 2.0 * coarse_s)
+    rivals = [k for k, f in enumerate(fits) if abs(f.theta[0] - fit.theta[0]) > separation]
+    rival = min(rivals, key=lambda k: nll[k]) if rivals else None
+    rival_nll = nll[rival] - nll[best] if rival is not None else float("inf")
+    rival_s = float(fits[rival].theta[0]) if rival is not None else None
+    correction, sigma = float(fit.theta[0]), sigma_l
+    if not prior.bounded:
+        weight = 1.0 / sigma_l**2 + 1.0 / prior.sigma_s**2
+        correction = (correction / sigma_l**2 + prior.centre_s / prior.sigma_s**2) / weight
+        sigma = float(1.0 / np.sqrt(weight))
+    # The likelihood trusts the residual model; the scan itself says how much the cost wanders from trial to
+    # trial where nothing matches (its median absolute deviation over the prior's range). A true match is
+    # deeper than the next separated minimum by more than that wander, and removes a share of the mismatch.
+    typical = float(np.median(coarse))
+    wander = 1.4826 * float(np.median(np.abs(coarse - typical)))
+    contrast = 1.0 - fit.cost / typical
+    margin = (fits[rival].cost - fit.cost) / wander if rival is not None and wander > 0 else float("inf")
+    detail = f"n_eff {fit.n_eff:.0f} of {fit.rows}, contrast {contrast:.2f}"
+    if rival is not None:
+        detail += f", next minimum {rival_nll:.0f} log-likelihood and {margin:.1f} wanders worse"
+    if sigma_l > WEAK_FRACTION * prior.sigma_s or contrast < MIN_CONTRAST:
+        verdict = "weak"
+    elif rival_nll < AMBIGUOUS_NLL or margin < AMBIGUOUS_WANDERS:
+        verdict = "ambiguous"
+    elif prior.bounded and prior.penalty(float(fit.theta[0])) > AMBIGUOUS_NLL:
+        verdict, rival_s = "ambiguous", prior.centre_s  # the data's minimum lies beyond what the prior allows
+    else:
+        verdict = "ok"
+    return _Match(correction, sigma, verdict, rival_nll, rival_s, fit.n_eff, fit, detail)
+
+
+def _kept_prior(clock: ClockModel, prior: _Prior, verdict: str, why: str, **changes: Any) -> ClockModel:
+    """The device's own clock moved to its prior's centre, with the prior's sigma: what is known without a match."""
+    return clock.shifted(
+        round(prior.centre_s * 1e9),
+        uncertainty_s=float(np.hypot(prior.sigma_s, changes.pop("extra_sigma_s", 0.0))),
+        confidence=_confidence(prior.sigma_s),
+        verdict=verdict,
+        note=f"{clock.note}; kept the prior ({prior.source}): {why}",
+        **changes,
+    )
+
+
+def _slow_basis(t_s: Array, knot_s: float) -> Array:
+    """Hat functions of time with knots every ``knot_s`` (a piecewise-linear, slowly varying term), (n, knots)."""
+    knots = np.arange(t_s.min(), t_s.max() + knot_s, knot_s)
+    if len(knots) < 2:
+        return np.ones((len(t_s), 1))
+    return np.clip(1.0 - np.abs(t_s[:, None] - knots[None, :]) / knot_s, 0.0, None)
+
+
+def _lag_vs_gnss(fc: DeviceData, clock: ClockModel, gnss: pa.Table, prior: _Prior) -> _Match:
+    """Correction (s) of the flight controller's clock from IMU vs GNSS velocity, scanned over the prior."""
+    fixed = gnss.filter(pc.greater_equal(gnss.column("fix_type"), 3))
     epoch_ns = int(clock.to_utc(np.array([_first_stamp(fc)]))[0])
     inertial = _inertial(fc, clock, epoch_ns)
     t_gnss = (np.asarray(fixed.column("utc_ns").to_numpy(), dtype=np.int64) - epoch_ns) / 1e9
@@ -232,34 +495,26 @@ def _lag_vs_gnss(fc: DeviceData, clock: ClockModel, gnss: pa.Table) -> tuple[flo
     start, end = t_gnss[:-k], t_gnss[k:]
     dv = vel[k:] - vel[:-k]
     dt = end - start
-    lags = np.arange(-GNSS_LAG_RANGE_S, GNSS_LAG_RANGE_S + GNSS_LAG_STEP_S / 2, GNSS_LAG_STEP_S)
-    costs = np.empty(len(lags))
-    for i, lag in enumerate(lags):
+
+    # A slowly varying acceleration error (accelerometer bias, the attitude estimate's slow error tilting
+    # gravity) adds b(t) dt to each interval; it carries no timing, so it is fitted and removed per axis.
+    slow = _slow_basis(0.5 * (start + end), SLOW_KNOT_S) * dt[:, None]
+    slow_pinv = np.linalg.pinv(slow)
+
+    def unweighted(lag: float) -> Array:
         # An IMU sample stamped t is truly at t + lag: GNSS interval [s, e] is [s - lag, e - lag] on its clock.
-        predicted = inertial.interval(inertial.velocity, start - lag, end - lag)
-        residual = dv - predicted
-        bias = (residual * dt[:, None]).sum(0) / (dt * dt).sum()  # an accelerometer bias, fitted per axis
-        costs[i] = float(((residual - bias * dt[:, None]) ** 2).sum())
-    best = int(np.argmin(costs))
-    if best in (0, len(lags) - 1):
-        return float(lags[best]), float("inf"), f"minimum at the edge of the +-{GNSS_LAG_RANGE_S} s search"
+        residual = dv - inertial.interval(inertial.velocity, start - lag, end - lag)
+        return np.asarray(residual - slow @ (slow_pinv @ residual), dtype=np.float64)
 
-    def unweighted(theta: Array) -> Array:
-        residual = dv - inertial.interval(inertial.velocity, start - theta[0], end - theta[0])
-        bias = (residual * dt[:, None]).sum(0) / (dt * dt).sum()
-        return np.asarray(residual - bias * dt[:, None], dtype=np.float64)
-
-    # Vertical GNSS velocity is noisier than horizontal: weight each axis by its own residual noise.
-    scale = unweighted(np.array([lags[best]])).std(axis=0)
-
-    def residuals(theta: Array) -> Array:
-        return np.asarray(unweighted(theta) / scale, dtype=np.float64)
-
-    theta, covariance = _minimise(residuals, np.array([lags[best]]), np.array([0.01]), np.array([0.001]))
-    lag, sigma = float(theta[0]), float(np.sqrt(covariance[0, 0]))
-    rms = float(np.sqrt(np.mean(unweighted(theta) ** 2)))
-    note = f"IMU vs GNSS velocity over {len(dv)} intervals of {k} epochs; residual {rms:.3f} m/s"
-    return lag, sigma, note
+    # Vertical GNSS velocity is noisier than horizontal: weight each axis by its own residual noise, measured
+    # at the prior's centre so that every trial lag is judged on the same scale.
+    scale = unweighted(prior.centre_s).std(axis=0)
+    match = _scan(lambda lag: unweighted(lag) / scale, prior, GNSS_LAG_STEP_S, GNSS_LAG_STEP_S / 5)
+    rms = float(np.sqrt(np.mean(unweighted(match.correction_s) ** 2)))
+    detail = f"IMU vs GNSS velocity over {len(dv)} intervals of {k} epochs; residual {rms:.3f} m/s; {match.detail}"
+    return _Match(
+        match.correction_s, match.sigma_s, match.verdict, match.rival_nll, match.rival_s, match.n_eff, match.fit, detail
+    )
 
 
 def _rotor_response(inertial: _Inertial, t_end: Array, window_s: float) -> Array:
@@ -270,42 +525,20 @@ def _rotor_response(inertial: _Inertial, t_end: Array, window_s: float) -> Array
     return np.concatenate([force, (rates_end - rates_start) / window_s], axis=1)
 
 
-def _rpm_cost(inertial: _Inertial, thrusts: Array, t_end: Array, window_s: float, lags: Array, mask: Array) -> Array:
-    """Mismatch between rotor thrusts and the IMU's response over the counting windows, per trial lag.
-
-    Rotor thrusts make the vertical force and, through their differences, the roll, pitch and yaw torques;
-    the IMU measures the specific force and (by the gyro's change over a window) the angular acceleration.
-    Each response is fitted as a linear map of the four window-mean thrusts (gains absorb the unknown
-    inertia, arm length and yaw-torque ratio), and the normalised residuals are summed.
-    """
-    design = np.concatenate([thrusts[mask], np.ones((int(mask.sum()), 1))], axis=1)
-    pinv = np.linalg.pinv(design)
-    costs = np.empty(len(lags))
-    for i, lag in enumerate(lags):
-        response = _rotor_response(inertial, t_end[mask] + lag, window_s)
-        residual = response - design @ (pinv @ response)
-        costs[i] = float((residual**2 / response.var(axis=0)).sum())
-    return costs
-
-
-def _command_integral(fc: DeviceData, clock: ClockModel, epoch_ns: int, count: int) -> tuple[Array, Array] | None:
-    """Running integral of the flight controller's motor commands (held between RCOU rows), or None without them."""
-    rotors = fc.streams.get("rotors")
-    if rotors is None or rotors.num_rows < 100:
-        return None
-    names = [f"pwm_{i}" for i in range(1, count + 1)]
-    if any(rotors.column(n).null_count == rotors.num_rows for n in names):
-        return None
-    t_s = (clock.to_utc(_stamps(rotors)) - epoch_ns) / 1e9
-    pwm = np.stack([_column(rotors, n) for n in names], -1)
-    held = np.concatenate([np.zeros((1, count)), np.cumsum(pwm[:-1] * np.diff(t_s)[:, None], axis=0)])
-    return t_s, held
+def _drift_ppm_range(clock: ClockModel) -> Array:
+    """Trial drift corrections (1/1) that keep the device's drift inside what a crystal can do, and a bit beyond."""
+    reach = 1.25 * DRIFT_LIMIT_PPM
+    return np.arange(-reach - clock.drift_ppm, reach - clock.drift_ppm + 1.0, 5.0) * 1e-6
 
 
 def _rpm_fit(
-    fc: DeviceData, fc_clock: ClockModel, logger: DeviceData, clock: ClockModel, vehicle: Vehicle
+    fc: DeviceData,
+    fc_clock: ClockModel,
+    logger: DeviceData,
+    clock: ClockModel,
+    vehicle: Vehicle,
 ) -> tuple[ClockModel, list[str]]:
-    """Offset and drift of the RPM logger from thrust vs vertical specific force."""
+    """Offset and drift of the RPM logger from its rotors' thrusts against the IMU's force and torques."""
     warnings: list[str] = []
     rotors = logger.streams["rotors"]
     names = [f"rpm_{i}" for i in range(1, vehicle.rotor_count + 1)]
@@ -320,84 +553,97 @@ def _rpm_fit(
     flying = thrust_acc > 0.7 * GRAVITY
     if flying.sum() < 40:
         raise ClockSyncError("the rotors never carried the vehicle: no thrust signal to align the RPM logger")
-    coarse = np.arange(-RPM_COARSE_RANGE_S, RPM_COARSE_RANGE_S, window_s / 5)
-    coarse_cost = _rpm_cost(inertial, thrusts, t_end, window_s, coarse, flying)
-    lag0 = float(coarse[int(np.argmin(coarse_cost))])
     d_s = (stamps - clock.d0_ns) / 1e9
     airborne = d_s[flying]
     span = float(airborne[-1] - airborne[0])
     d_mid = 0.5 * (airborne[0] + airborne[-1])
+    # Each response is a linear map of the window-mean thrusts (gains absorb the unknown inertia, arm length
+    # and yaw-torque ratio); what the map cannot explain is the residual.
     design = np.concatenate([thrusts[flying], np.ones((int(flying.sum()), 1))], axis=1)
     pseudo_inverse = np.linalg.pinv(design)
     t_fly, d_fly = t_end[flying], d_s[flying] - d_mid
 
-    def raw_residuals(lag: Array) -> Array:
+    def raw_residuals(lag: Array | float) -> Array:
         response = _rotor_response(inertial, t_fly + lag, window_s)
         return np.asarray(response - design @ (pseudo_inverse @ response), dtype=np.float64)
 
-    # Weight each response (vertical force, roll, pitch, yaw acceleration) by its own residual noise.
-    scale = raw_residuals(np.full(len(t_fly), lag0)).std(axis=0)
+    prior = _offset_prior(clock)
+    # Judge every trial lag on one scale: each response weighted by its own spread as the IMU saw it.
+    scale = _rotor_response(inertial, t_fly + prior.centre_s, window_s).std(axis=0)
+    match = _scan(lambda lag: raw_residuals(lag) / scale, prior, window_s / 5, window_s / 50)
+    fc_sigma = fc_clock.uncertainty_s  # the logger is placed against the controller's IMU: its error carries over
+    if match.verdict != "ok":
+        rival = f" (rival at {match.rival_s:+.3f} s)" if match.rival_s is not None else ""
+        why = (
+            f"thrust vs IMU {match.verdict}: best {match.correction_s:+.3f} s +- {match.sigma_s * 1000:.0f} ms"
+            f"{rival}, {match.detail}"
+        )
+        warnings.append(f"{match.verdict} signal for the RPM logger: {why}; kept its start time")
+        model = _kept_prior(
+            clock,
+            prior,
+            match.verdict,
+            why,
+            extra_sigma_s=fc_sigma,
+            method=clock.method,
+            drift_uncertainty_ppm=DRIFT_PRIOR_PPM,
+            pivot_ns=int(clock.d0_ns + round(d_mid * 1e9)),
+        )
+        return model, warnings
+    verdict = "ok"
+    lag0 = match.correction_s
+    scale = raw_residuals(lag0).std(axis=0)
     fit_drift = span >= DRIFT_MIN_AIRBORNE_S
-    commands = _command_integral(fc, fc_clock, epoch_ns, vehicle.rotor_count)
-    slope, slope_var, motor_note = 0.0, 0.0, ""
-    if fit_drift and commands is not None:
-        # The drift from the rotor commands: rich in fast detail, and their constant lag behind the rotors
-        # (the motors' response time) does not bias a slope.
-        t_cmd, held = commands
-        rpm_fly = np.nan_to_num(rpm[flying])
-
-        def command_residuals(theta: Array) -> Array:
-            lag = theta[0] + theta[1] * d_fly
-            end = t_fly + lag
-            mean_pwm = (
-                np.stack(
-                    [
-                        np.interp(end, t_cmd, held[:, j]) - np.interp(end - window_s, t_cmd, held[:, j])
-                        for j in range(held.shape[1])
-                    ],
-                    -1,
-                )
-                / window_s
-            )
-            out = np.empty_like(rpm_fly)
-            for j in range(rpm_fly.shape[1]):
-                design = np.stack([mean_pwm[:, j], np.ones(len(end))], -1)
-                coef = np.linalg.lstsq(design, rpm_fly[:, j], rcond=None)[0]
-                out[:, j] = rpm_fly[:, j] - design @ coef
-            return np.asarray(out, dtype=np.float64)
-
-        theta_cmd, cov_cmd = _minimise(
-            command_residuals, np.array([lag0, 0.0]), np.array([0.2, 120e-6]), np.array([0.005, 4e-6])
-        )
-        slope, slope_var = float(theta_cmd[1]), float(cov_cmd[1, 1])
-        motor_note = f"; rotor commands lead the measured speeds by {(theta_cmd[0] - lag0) * 1000:.0f} ms"
-
-    def imu_residuals(theta: Array) -> Array:
-        drift = theta[1] if len(theta) > 1 else slope  # the drift is fitted here only without rotor commands
-        return np.asarray(raw_residuals(theta[0] + drift * d_fly) / scale, dtype=np.float64)
-
-    if fit_drift and commands is None:
-        theta, covariance = _minimise(
-            imu_residuals, np.array([lag0, 0.0]), np.array([0.06, 120e-6]), np.array([0.002, 4e-6])
-        )
-        slope, slope_var = float(theta[1]), float(covariance[1, 1])
-    else:
-        theta, covariance = _minimise(imu_residuals, np.array([lag0]), np.array([0.06]), np.array([0.002]))
-    # theta[0] is the correction at mid-flight; the model's offset is at d0.
-    offset = float(theta[0]) - slope * d_mid
-    offset_sigma = float(np.sqrt(covariance[0, 0] + d_mid**2 * slope_var))
-    drift_ppm = clock.drift_ppm + slope * 1e6
+    fit: _Fit | None = match.fit
+    slope, slope_var = 0.0, 0.0
+    offset_var = match.sigma_s**2
     if fit_drift:
-        source = "rotor commands" if commands is not None else "thrust vs IMU"
+
+        def joint(theta: Array) -> Array:
+            return np.asarray(raw_residuals(theta[0] + theta[1] * d_fly) / scale, dtype=np.float64)
+
+        theta = np.array([lag0, 0.0])
+        for grid_index, grid in ((1, _drift_ppm_range(clock)), (0, lag0 + np.arange(-0.01, 0.0101, 0.001))):
+            trial = np.repeat(theta[None], len(grid), 0)
+            trial[:, grid_index] = grid
+            theta = trial[int(np.argmin([float(_row_costs(joint, t).sum()) for t in trial]))]
+        fine = np.arange(-6e-6, 6.1e-6, 1e-6)
+        theta[1] = (
+            theta[1] + fine[int(np.argmin([float(_row_costs(joint, theta + np.array([0.0, f])).sum()) for f in fine]))]
+        )
+        joint_fit = _curvature_fit(joint, theta, np.array([0.002, 2e-6]))
+        drift_ppm = clock.drift_ppm + (joint_fit.theta[1] * 1e6 if joint_fit is not None else np.inf)
+        if joint_fit is None or abs(drift_ppm) > DRIFT_LIMIT_PPM:
+            shown = (
+                "has no minimum in the cost"
+                if joint_fit is None
+                else f"{drift_ppm:+.0f} ppm is outside +-{DRIFT_LIMIT_PPM:.0f} ppm (no crystal is that far off)"
+            )
+            warnings.append(f"RPM logger drift {shown}: rejected; kept {clock.drift_ppm:g} ppm until the pooled drift")
+            verdict, fit_drift = "rejected-drift", False
+        else:
+            fit = joint_fit
+            lag0, slope = float(joint_fit.theta[0]), float(joint_fit.theta[1])
+            offset_var = float(joint_fit.covariance[0, 0])
+            slope_var = float(joint_fit.covariance[1, 1])
+    # lag0 is the correction at mid-flight; the model's offset is at d0, a lever of d_mid on the drift's error
+    # (the prior's when the drift was not fitted).
+    offset = lag0 - slope * d_mid
+    lever_var = d_mid**2 * (slope_var if fit_drift else (DRIFT_PRIOR_PPM * 1e-6) ** 2)
+    offset_sigma = float(np.sqrt(max(offset_var + lever_var, 0.0) + fc_sigma**2 + COUNTING_DELAY_S**2))
+    drift_ppm = clock.drift_ppm + slope * 1e6
+    n_eff = f"n_eff {fit.n_eff:.0f} of {fit.rows}" if fit is not None else match.detail
+    if fit_drift:
         note = (
-            f"offset from thrust vs IMU over {span:.0f} s airborne, drift from {source}: "
-            f"{drift_ppm:+.1f} ppm +- {np.sqrt(slope_var) * 1e6:.1f}{motor_note}"
+            f"thrust vs IMU over {span:.0f} s airborne ({n_eff}; {match.detail}): offset and drift "
+            f"{drift_ppm:+.1f} +- {np.sqrt(slope_var) * 1e6:.1f} ppm"
         )
     else:
-        note = f"thrust vs IMU over {span:.0f} s airborne"
-        warnings.append(
-            f"only {span:.0f} s airborne: too short to estimate the RPM logger's drift; kept {drift_ppm:g} ppm"
-        )
+        note = f"thrust vs IMU over {span:.0f} s airborne ({n_eff}; {match.detail})"
+        if verdict == "ok":
+            warnings.append(
+                f"only {span:.0f} s airborne: too short to estimate the RPM logger's drift; kept {drift_ppm:g} ppm"
+            )
     model = clock.shifted(
         round(offset * 1e9),
         drift_ppm=drift_ppm,
@@ -407,6 +653,7 @@ def _rpm_fit(
         note=f"{note}; start time corrected by {offset:+.3f} s",
         drift_uncertainty_ppm=float(np.sqrt(slope_var)) * 1e6 if fit_drift else DRIFT_PRIOR_PPM,
         pivot_ns=int(clock.d0_ns + round(d_mid * 1e9)),
+        verdict=verdict,
     )
     return model, warnings
 
@@ -423,6 +670,53 @@ def _role(data: DeviceData) -> str:
     return "other"
 
 
+def _bounded_drift(data: DeviceData, clock: ClockModel, notes: list[str]) -> ClockModel:
+    """A device clock whose own drift is physically impossible, re-anchored mid-log with no drift."""
+    if abs(clock.drift_ppm) <= DRIFT_LIMIT_PPM:
+        return clock
+    stamps = np.concatenate([_stamps(t) for t in data.streams.values() if t.num_rows])
+    middle = int(0.5 * (int(stamps.min()) + int(stamps.max())))
+    moved = round(clock.drift_ppm * 1e-6 * (middle - clock.d0_ns))
+    notes.append(
+        f"the file's own clock drifts {clock.drift_ppm:+.0f} ppm, outside +-{DRIFT_LIMIT_PPM:.0f} ppm: "
+        "rejected; kept its time mid-log with no drift"
+    )
+    return clock.shifted(moved, drift_ppm=0.0, drift_uncertainty_ppm=DRIFT_PRIOR_PPM, verdict="rejected-drift")
+
+
+def _align_controller(
+    device: str, data: DeviceData, clock: ClockModel, reference: DeviceData | None, notes: list[str]
+) -> ClockModel:
+    prior = _offset_prior(clock)
+    if reference is None:
+        notes.append(
+            "no GNSS receiver with its own time in this flight: the GPS-row latency of the flight controller "
+            f"is not measured; kept the prior ({prior.source})"
+        )
+        return _kept_prior(clock, prior, "prior", "no GNSS receiver to match")
+    try:
+        match = _lag_vs_gnss(data, clock, reference.streams["gnss"], prior)
+    except ClockSyncError as err:
+        notes.append(f"IMU vs GNSS velocity not possible: {err}; kept the prior ({prior.source})")
+        return _kept_prior(clock, prior, "prior", str(err))
+    if match.verdict != "ok":
+        rival = f", rival at {match.rival_s * 1000:+.0f} ms" if match.rival_s is not None else ""
+        why = f"IMU vs GNSS {match.verdict}: best {match.correction_s * 1000:+.0f} ms{rival}; {match.detail}"
+        notes.append(f"{match.verdict} signal for {device}: {why}; kept the prior ({prior.source})")
+        return _kept_prior(clock, prior, match.verdict, why)
+    sigma = float(np.hypot(match.sigma_s, FILTER_DELAY_S))
+    if sigma > WEAK_SIGNAL_S:
+        notes.append(f"weak signal: offset uncertain by {sigma * 1000:.0f} ms ({match.detail})")
+    return clock.shifted(
+        round(match.correction_s * 1e9),
+        method="imu-vs-gnss-velocity",
+        uncertainty_s=sigma,
+        confidence=_confidence(sigma),
+        note=f"{match.detail}; GPS-row latency {match.correction_s * 1000:+.1f} ms",
+        verdict=clock.verdict if clock.verdict == "rejected-drift" else "ok",
+    )
+
+
 def sync_flight(
     devices: Mapping[str, DeviceData],
     vehicle: Vehicle,
@@ -432,11 +726,11 @@ def sync_flight(
 
     Args:
         devices: device id -> its streams and the clock its file gave.
-        vehicle: mass and thrust constant, for thrust vs specific force.
+        vehicle: mass, thrust constant and rotor count, for thrust vs specific force.
         overrides: device id -> a clock model fixed by hand (campaign.toml ``clock_overrides``).
 
     Returns:
-        device id -> :class:`ClockEstimate`, for every device.
+        device id -> :class:`ClockEstimate`, for every device; ``model.verdict`` says how far to trust it.
 
     Raises:
         ClockSyncError: a device has no time of its own, no override, and nothing to align it with.
@@ -449,34 +743,13 @@ def sync_flight(
         if device in overrides:
             chosen[device] = _manual(data, overrides[device])
         elif data.clock is not None:
-            chosen[device] = data.clock
+            chosen[device] = _bounded_drift(data, data.clock, notes[device])
     references = [d for d, r in roles.items() if r == "gnss_reference"]
     for device in (d for d, r in roles.items() if r == "flight_controller"):
         if device in overrides or device not in chosen:
             continue
-        if not references:
-            notes[device].append(
-                "no GNSS receiver with its own time in this flight: the GPS-row latency of the flight controller "
-                "is not corrected (up to ~0.2 s)"
-            )
-            continue
-        try:
-            lag, sigma, note = _lag_vs_gnss(devices[device], chosen[device], devices[references[0]].streams["gnss"])
-        except ClockSyncError as err:
-            notes[device].append(f"IMU vs GNSS velocity not possible: {err}")
-            continue
-        if not np.isfinite(sigma):
-            notes[device].append(f"IMU vs GNSS velocity gave no clear minimum ({note}); kept {chosen[device].method}")
-            continue
-        if sigma > WEAK_SIGNAL_S:
-            notes[device].append(f"weak signal: offset uncertain by {sigma * 1000:.0f} ms ({note})")
-        chosen[device] = chosen[device].shifted(
-            round(lag * 1e9),
-            method="imu-vs-gnss-velocity",
-            uncertainty_s=sigma,
-            confidence=_confidence(sigma),
-            note=f"{note}; GPS-row latency {lag * 1000:+.1f} ms",
-        )
+        reference = devices[references[0]] if references else None
+        chosen[device] = _align_controller(device, devices[device], chosen[device], reference, notes[device])
     controllers = [d for d, r in roles.items() if r == "flight_controller" and d in chosen]
     for device in (d for d, r in roles.items() if r == "rotor_logger"):
         if device in overrides:
@@ -490,7 +763,7 @@ def sync_flight(
         fc = controllers[0]
         chosen[device], extra = _rpm_fit(devices[fc], chosen[fc], devices[device], chosen[device], vehicle)
         notes[device] += extra
-        if chosen[device].uncertainty_s > WEAK_SIGNAL_S:
+        if chosen[device].verdict == "ok" and chosen[device].uncertainty_s > WEAK_SIGNAL_S:
             notes[device].append(f"weak signal: offset uncertain by {chosen[device].uncertainty_s * 1000:.0f} ms")
     estimates: dict[str, ClockEstimate] = {}
     for device, data in devices.items():
@@ -507,9 +780,11 @@ def pool_drifts(flights: Mapping[str, Mapping[str, ClockEstimate]]) -> dict[str,
     """Share each matched device's drift across the flights of a campaign.
 
     A crystal's frequency error belongs to the device and changes only a little with temperature, while a
-    single flight constrains it poorly (a few minutes of 4 Hz rotor data). The drift estimates of a device
-    over all flights are combined (inverse-variance mean, flights more than 4 sigma away left out), and each
-    flight's offset is moved so that its best-known moment (``pivot_ns``, mid-flight) keeps its UTC.
+    single flight constrains it poorly (a few minutes of 4 Hz rotor data). The drifts a device's flights
+    measured (verdict ``ok``, inside the physical bound) are combined: an inverse-variance mean, flights more
+    than 4 sigma away left out, and the spread between flights beyond their own sigmas (temperature) added
+    to what each flight receives. Each flight's offset is moved so that its best-known moment (``pivot_ns``,
+    mid-flight) keeps its UTC. A pooled drift outside the bound is never applied.
     """
     out = {flight: dict(devices) for flight, devices in flights.items()}
     by_device: dict[str, list[tuple[str, ClockModel]]] = {}
@@ -519,34 +794,41 @@ def pool_drifts(flights: Mapping[str, Mapping[str, ClockEstimate]]) -> dict[str,
             if model.method in POOLED_METHODS and model.pivot_ns is not None and model.drift_uncertainty_ppm > 0:
                 by_device.setdefault(device, []).append((flight, model))
     for device, entries in by_device.items():
-        # Flights too short to measure a drift receive the pooled one but do not vote.
+        # Flights too short to measure a drift (or whose drift was rejected) receive the pooled one but do not vote.
         drifts = np.array([m.drift_ppm for _, m in entries])
         sigmas = np.array([m.drift_uncertainty_ppm for _, m in entries])
-        voters = sigmas < DRIFT_PRIOR_PPM
+        voters = (sigmas < DRIFT_PRIOR_PPM) & (np.abs(drifts) <= DRIFT_LIMIT_PPM)
+        voters &= np.array([m.verdict == "ok" for _, m in entries])
         if voters.sum() < (2 if voters.all() else 1):
             continue
         used = voters.copy()
+        between = 0.0
         for _ in range(3):
-            w = used / sigmas**2
+            w = used / (sigmas**2 + between)
             pooled = float((w * drifts).sum() / w.sum())
-            used = voters & (np.abs(drifts - pooled) <= 4 * sigmas)
+            used = voters & (np.abs(drifts - pooled) <= 4 * np.sqrt(sigmas**2 + between))
             if not used.any():  # every flight disagrees with every other: keep them all rather than none
                 used = voters.copy()
-        pooled_sigma = float(1.0 / np.sqrt((used / sigmas**2).sum()))
+            between = _between_flights(drifts[used], sigmas[used])
+        w = used / (sigmas**2 + between)
+        pooled_sigma = float(1.0 / np.sqrt(w.sum()))
+        if abs(pooled) > DRIFT_LIMIT_PPM:
+            continue
+        received = float(np.sqrt(pooled_sigma**2 + between))  # what one flight's drift is known to
         for (flight, model), alone, alone_sigma in zip(entries, drifts, sigmas, strict=True):
             assert model.pivot_ns is not None
             lever_s = (model.pivot_ns - model.d0_ns) / 1e9
             at_pivot = max(model.uncertainty_s**2 - (lever_s * alone_sigma * 1e-6) ** 2, 0.0)
             shift_ns = round((alone - pooled) * 1e-6 * lever_s * 1e9)
-            sigma = float(np.sqrt(at_pivot + (lever_s * pooled_sigma * 1e-6) ** 2))
+            sigma = float(np.sqrt(at_pivot + (lever_s * received * 1e-6) ** 2))
             note = (
                 f"{model.note}; drift pooled over {int(used.sum())} flights of this device: {pooled:+.1f} +- "
-                f"{pooled_sigma:.1f} ppm (this flight alone: {alone:+.1f} +- {alone_sigma:.1f})"
+                f"{received:.1f} ppm (this flight alone: {alone:+.1f} +- {alone_sigma:.1f})"
             )
             pooled_model = model.shifted(
                 shift_ns,
                 drift_ppm=pooled,
-                drift_uncertainty_ppm=pooled_sigma,
+                drift_uncertainty_ppm=received,
                 uncertainty_s=sigma,
                 confidence=_confidence(sigma),
                 note=note,
@@ -555,6 +837,17 @@ def pool_drifts(flights: Mapping[str, Mapping[str, ClockEstimate]]) -> dict[str,
             remaining = tuple(w for w in estimate.warnings if "too short to estimate" not in w)
             out[flight][device] = ClockEstimate(device, pooled_model, estimate.initial, remaining)
     return out
+
+
+def _between_flights(drifts: Array, sigmas: Array) -> float:
+    """The variance of the true drift between flights beyond their own sigmas (DerSimonian-Laird)."""
+    if len(drifts) < 3:
+        return 0.0
+    w = 1.0 / sigmas**2
+    mean = float((w * drifts).sum() / w.sum())
+    q = float((w * (drifts - mean) ** 2).sum())
+    denominator = float(w.sum() - (w * w).sum() / w.sum())
+    return max(0.0, (q - (len(drifts) - 1)) / denominator) if denominator > 0 else 0.0
 
 
 Progress = Callable[[str], None]
