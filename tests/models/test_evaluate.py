@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 import re
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -163,3 +165,29 @@ def test_a_real_campaign_without_truth_is_scored_against_the_station(
     assert all(set(v) == {"reference"} for v in metrics["splits"].values())
     assert "model/truth" not in metrics["averaging"]["curves"]
     assert metrics["floor"]["best_station"] is None and "stations" in metrics["floor"]
+
+
+def test_the_command_names_the_missing_truth_column_in_one_line(
+    evaluated: tuple[Path, EvaluateSummary], quick_campaign: Path, tmp_path: Path
+) -> None:
+    warehouse, summary = evaluated
+    windscope = Path(sys.executable).parent / "windscope"
+    folder = _truth_without(quick_campaign, tmp_path, "wind_e")
+    done = subprocess.run(
+        [
+            str(windscope),
+            "evaluate",
+            "--warehouse",
+            str(warehouse),
+            "--model",
+            summary.model_dir,
+            "--truth",
+            str(folder),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=300,
+    )
+    assert done.returncode == 1 and done.stderr.count("\n") == 1, done.stderr
+    assert "truth file lacks column 'wind_e'" in done.stderr and "Traceback" not in done.stderr
