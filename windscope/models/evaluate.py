@@ -1,23 +1,24 @@
 """Evaluate a wind observer on a warehouse's views as the thesis does (CLI: ``windscope evaluate``).
 
-The observer is anything with ``predict(state, features) -> DataFrame(utc_ns, wind_e, wind_n)`` for one flight's
-view rows (a trained model folder loaded by :func:`windscope.models.load_model`, or a physics baseline). Scores
-follow the ``examples`` view, so that every model is judged on the same samples:
+The observer is a trained model (:func:`windscope.models.load_model`; the physics baselines are models too): see
+:class:`Estimator`. Scores follow the ``examples`` view, so that every model is judged on the same samples:
 
-- ``validation``: the validation examples (rotated windows of the learning flights, sec 6.3.3). Each flight is
-  rotated by each example's alpha (eqs 6.6-6.10: horizontal vectors turn, yaw gains alpha) and predicted whole;
-  the estimate at the example's target row is compared with the rotated reference station (and truth).
-- ``test`` and ``test/<flight>``: the test examples (complete, unrotated test flights).
+- ``validation``: the validation examples (rotated windows of the learning flights, sec 6.3.3), gathered and
+  rotated by :func:`windscope.views.load_windows` (eqs 6.6-6.10) and estimated with ``predict_windows``; each is
+  compared with the reference station (and the truth) at its target row, rotated by the same alpha.
+- ``test`` and ``test/<flight>``: the test examples (complete, unrotated test flights), each flight estimated whole
+  with ``predict`` and scored at the examples' target rows.
 
 ``against`` is ``reference`` (the model's reference station, else the campaign's first) and, where the true wind
 at the drone is known, ``truth``: from the ``state`` view when it was materialised with the simulator's truth,
 or from ``truth_dir`` (any campaign folder following the truth contract of DESIGN.md: ``truth/wind.parquet``
 with ``utc_ns, flight, wind_e, wind_n``), averaged onto the state grid as the views do.
 
-Floors on the same test samples (what no observer trained against a ground station can be expected to beat):
-each station taken as the wind at the drone (against truth), the convection model (eq 5.10: the reference
-station's wind shifted by the drone's along-wind distance; against truth and the reference), and, over every
-airborne row where two stations both report, one station against the other.
+Floors on the same test samples (the error of the ground truth the observers learn from): each station taken as
+the wind at the drone (against truth), the convection model (eq 5.10: the reference station's wind shifted by the
+drone's along-wind distance) and the inverse-distance weighting of every station (the ``--target`` choices of
+:mod:`windscope.models.targets`; against truth and the reference), and, over every airborne row where two
+stations both report, one station against the other.
 
 Time-series statistics are over the test flights: RMSE versus a moving-average window (1 s to 300 s, both
 signals averaged alike, fig 5.20), eq 7.1's moving-window RMSE, speed distributions with Weibull fits (fig 5.21)
@@ -174,8 +175,7 @@ def read_truth_dir(folder: str | os.PathLike[str]) -> pl.DataFrame:
             raise CampaignError(
                 f"{path}: truth file lacks column '{column}' (needed: {', '.join(TRUTH_COLUMNS)}; see DESIGN.md)"
             )
-    stations = [c for c in names if c.startswith(("wind_e_", "wind_n_"))]
-    return pl.read_parquet(path, columns=[*TRUTH_COLUMNS, *stations]).with_columns(
+    return pl.read_parquet(path, columns=list(TRUTH_COLUMNS)).with_columns(
         pl.col("utc_ns").cast(pl.Int64), pl.col("flight").cast(pl.String)
     )
 
@@ -219,8 +219,6 @@ class _Views:
             )
         self._datasets = {name: dt.to_pyarrow_dataset() for name, dt in tables.items() if dt is not None}
         self.examples = self._read("examples", None)
-        self.state_columns = list(self._datasets["state"].schema.names)
-        self.feature_columns = list(self._datasets["features"].schema.names)
 
     def _read(self, name: str, key: tuple[str, str] | None) -> pl.DataFrame:
         import pyarrow.compute as pc
