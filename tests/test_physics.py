@@ -11,6 +11,8 @@ from windscope.physics import (
     acceleration_from_specific_force,
     airspeed_constant_drag,
     drag_global,
+    enu_flu_euler_from_ned_frd,
+    enu_flu_euler_from_ned_frd_quaternion,
     rotate_z,
     rotate_z_expr,
     rotation_matrix,
@@ -100,3 +102,60 @@ def test_rotating_the_global_frame_rotates_global_drag_and_leaves_body_drag_unch
         np.testing.assert_allclose(drag_rot[:, 1], expected_n, atol=1e-12)
         np.testing.assert_allclose(drag_rot[:, 2], drag[:, 2], atol=1e-12)
         np.testing.assert_allclose(to_body(R_rot, drag_rot), to_body(R, drag), atol=1e-12)
+
+
+def test_ned_frd_euler_keeps_roll_negates_pitch_and_turns_a_heading_into_yaw_from_east() -> None:
+    roll, pitch, yaw = enu_flu_euler_from_ned_frd(np.array([0.2]), np.array([0.1]), np.array([np.pi]))
+    assert yaw[0] == pytest.approx(-np.pi / 2) and roll[0] == 0.2 and pitch[0] == -0.1
+    # Heading 270 deg (West) is yaw pi; the wrap keeps the upper bound: pi, never -pi.
+    assert enu_flu_euler_from_ned_frd(0.0, 0.0, np.radians(270.0))[2] == pytest.approx(np.pi)
+    assert enu_flu_euler_from_ned_frd(0.0, 0.0, -np.pi / 2)[2] > 0
+
+
+@pytest.mark.parametrize("heading_deg", [0.0, 45.0, 90.0, 180.0, 270.0])
+def test_the_nose_points_along_the_heading_and_tilts_as_ned_says(heading_deg: float) -> None:
+    h = np.radians(heading_deg)
+    R = rotation_matrix(*enu_flu_euler_from_ned_frd(0.0, 0.0, h))
+    np.testing.assert_allclose(R @ [1.0, 0.0, 0.0], [np.sin(h), np.cos(h), 0.0], atol=1e-12)
+    # NED pitch up (positive) lifts the nose; NED roll right (positive) lifts the left wing (FLU +y).
+    nose_up = rotation_matrix(*enu_flu_euler_from_ned_frd(0.0, 0.3, h)) @ [1.0, 0.0, 0.0]
+    left_wing = rotation_matrix(*enu_flu_euler_from_ned_frd(0.3, 0.0, h)) @ [0.0, 1.0, 0.0]
+    assert nose_up[2] == pytest.approx(np.sin(0.3)) and left_wing[2] == pytest.approx(np.sin(0.3))
+
+
+@pytest.mark.parametrize("heading_deg", [0.0, 45.0, 90.0, 180.0, 270.0])
+def test_pure_heading_quaternion_gives_yaw_from_east(heading_deg: float) -> None:
+    h = np.radians(heading_deg)
+    roll, pitch, yaw = enu_flu_euler_from_ned_frd_quaternion(np.array([[np.cos(h / 2), 0, 0, np.sin(h / 2)]]))
+    # Compared as a direction: at a heading of 270 deg the yaw is +-pi to rounding.
+    np.testing.assert_allclose([np.cos(yaw[0]), np.sin(yaw[0])], [np.sin(h), np.cos(h)], atol=1e-12)
+    assert -np.pi < yaw[0] <= np.pi
+    assert roll[0] == pytest.approx(0.0, abs=1e-12) and pitch[0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_quaternion_roll_is_kept_and_pitch_changes_sign() -> None:
+    a = 0.3
+    q = np.array([[np.cos(a / 2), np.sin(a / 2), 0, 0], [np.cos(a / 2), 0, np.sin(a / 2), 0]])
+    roll, pitch, _ = enu_flu_euler_from_ned_frd_quaternion(q)
+    assert roll[0] == pytest.approx(a) and pitch[0] == pytest.approx(0.0, abs=1e-12)
+    assert roll[1] == pytest.approx(0.0, abs=1e-12) and pitch[1] == pytest.approx(-a)
+
+
+def test_quaternion_and_euler_routes_give_the_same_attitude() -> None:
+    rng = np.random.default_rng(7)
+    n = 200
+    roll, pitch, heading = rng.uniform(-1.0, 1.0, n), rng.uniform(-1.2, 1.2, n), rng.uniform(-np.pi, np.pi, n)
+    # The NED/FRD quaternion of Z-Y-X Euler angles: q = qz(heading) qy(pitch) qx(roll), scaled (not normalised).
+    cr, sr, cp, sp, cy, sy = (f(a / 2) for a in (roll, pitch, heading) for f in (np.cos, np.sin))
+    q = 3.0 * np.column_stack(
+        [
+            cy * cp * cr + sy * sp * sr,
+            cy * cp * sr - sy * sp * cr,
+            cy * sp * cr + sy * cp * sr,
+            sy * cp * cr - cy * sp * sr,
+        ]
+    )
+    from_q = enu_flu_euler_from_ned_frd_quaternion(q)
+    from_euler = enu_flu_euler_from_ned_frd(roll, pitch, heading)
+    for got, expected in zip(from_q, from_euler, strict=True):
+        np.testing.assert_allclose(got, expected, atol=1e-9)

@@ -15,6 +15,7 @@ __all__ = [
     "CorruptFileError",
     "FormatError",
     "ManifestError",
+    "ReaderOptionError",
     "SimulationError",
     "TruncatedFileError",
     "UnknownFormatError",
@@ -74,6 +75,10 @@ class TruncatedFileError(FormatError):
 
 class UnknownFormatError(FormatError):
     """No reader recognises the file's content."""
+
+
+class ReaderOptionError(WindscopeError):
+    """A reader was given an option it does not take, or a value of an option it cannot use."""
 
 
 class CampaignError(WindscopeError):

@@ -10,11 +10,14 @@ the airspeed (the drone's velocity relative to the air) and the aerodynamic forc
 
 from __future__ import annotations
 
-from typing import TypeVar
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 import numpy.typing as npt
-import polars as pl
+
+if TYPE_CHECKING:
+    # Only rotate_z_expr needs polars; the readers use this module and must not pay for importing it.
+    import polars as pl
 
 __all__ = [
     "AIR_DENSITY",
@@ -23,6 +26,8 @@ __all__ = [
     "acceleration_from_specific_force",
     "airspeed_constant_drag",
     "drag_global",
+    "enu_flu_euler_from_ned_frd",
+    "enu_flu_euler_from_ned_frd_quaternion",
     "enu_to_geodetic",
     "euler_from_matrix",
     "geodetic_to_enu",
@@ -41,7 +46,7 @@ RPM_TO_RAD_S = 2.0 * np.pi / 60.0
 AIR_DENSITY = 1.225
 
 Array = npt.NDArray[np.float64]
-_Column = TypeVar("_Column", Array, pl.Expr)
+_Column = TypeVar("_Column", Array, "pl.Expr")
 
 
 def wrap_angle(angle: npt.ArrayLike) -> Array:
@@ -71,6 +76,61 @@ def euler_from_matrix(R: Array) -> tuple[Array, Array, Array]:
     pitch = -np.arcsin(np.clip(R[..., 2, 0], -1.0, 1.0))
     yaw = wrap_angle(np.arctan2(R[..., 1, 0], R[..., 0, 0]))
     return roll, pitch, yaw
+
+
+def _wrap_heading(angle: Array) -> Array:
+    # The readers' own spelling of the wrap to (-pi, pi]; it rounds differently from wrap_angle in the last bit,
+    # and stored attitude values must stay bit-identical to those already in warehouses.
+    wrapped: Array = np.pi - np.mod(np.pi - angle, 2.0 * np.pi)
+    return wrapped
+
+
+def enu_flu_euler_from_ned_frd(
+    roll: npt.ArrayLike, pitch: npt.ArrayLike, yaw: npt.ArrayLike
+) -> tuple[Array, Array, Array]:
+    """Z-Y-X Euler angles of an FRD body in NED (ArduPilot, PX4, MAVLink) in the ENU/FLU convention of the schemas.
+
+    Turning both frames (NED to ENU, FRD to FLU) keeps the roll, negates the pitch and turns a heading ``h``
+    (clockwise from North) into the yaw ``pi/2 - h`` (counter-clockwise from East).
+
+    Args:
+        roll: FRD roll (rad).
+        pitch: FRD pitch (rad, positive nose up).
+        yaw: heading (rad, clockwise from North).
+
+    Returns:
+        roll (unchanged), pitch (negated) and yaw = pi/2 - heading wrapped to (-pi, pi], all float64.
+    """
+    enu_yaw = _wrap_heading(np.pi / 2 - np.asarray(yaw, dtype=np.float64))
+    return np.asarray(roll, dtype=np.float64), -np.asarray(pitch, dtype=np.float64), enu_yaw
+
+
+def enu_flu_euler_from_ned_frd_quaternion(q: npt.ArrayLike) -> tuple[Array, Array, Array]:
+    """Roll, pitch and yaw (rad, ENU/FLU convention) from quaternions rotating FRD body vectors to NED (PX4).
+
+    ``R_enu_flu = A R_ned_frd B`` with ``A`` swapping x/y and negating z and ``B = diag(1, -1, -1)``, then the
+    Z-Y-X Euler angles of ``R_enu_flu``: the same angles :func:`enu_flu_euler_from_ned_frd` gives from the
+    NED/FRD Euler angles of the same attitude. Quaternions need not be normalised (a zero one gives zeros).
+
+    Args:
+        q: array of shape (n, 4) holding w, x, y, z.
+
+    Returns:
+        roll, pitch, yaw arrays, yaw wrapped to (-pi, pi].
+    """
+    quaternions = np.asarray(q, dtype=np.float64)
+    norm = np.linalg.norm(quaternions, axis=1, keepdims=True)
+    w, x, y, z = (quaternions / np.where(norm > 0, norm, 1.0)).T
+    r00 = 1 - 2 * (y * y + z * z)
+    r10 = 2 * (x * y + w * z)
+    r20 = 2 * (x * z - w * y)
+    r21 = 2 * (y * z + w * x)
+    r22 = 1 - 2 * (x * x + y * y)
+    # Entries of A R B: row 0 = (r10, -r11, -r12), row 1 = (r00, -r01, -r02), row 2 = (-r20, r21, r22).
+    yaw = np.arctan2(r00, r10)
+    pitch = np.arcsin(np.clip(r20, -1.0, 1.0))
+    roll = np.arctan2(r21, r22)
+    return roll, pitch, _wrap_heading(yaw)
 
 
 def to_global(R: Array, body: Array) -> Array:
@@ -133,6 +193,8 @@ def rotate_z(x: npt.ArrayLike, y: npt.ArrayLike, alpha: npt.ArrayLike) -> tuple[
 
 def rotate_z_expr(x: pl.Expr, y: pl.Expr, alpha: pl.Expr | float) -> tuple[pl.Expr, pl.Expr]:
     """:func:`rotate_z` as polars expressions (``alpha`` a column expression or a constant)."""
+    import polars as pl
+
     if isinstance(alpha, pl.Expr):
         return _rotated(x, y, alpha.cos(), alpha.sin())
     return _rotated(x, y, float(np.cos(alpha)), float(np.sin(alpha)))

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import functools
+import inspect
+import operator
 import shutil
 import struct
 from pathlib import Path
@@ -9,8 +12,9 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from windscope.errors import UnknownFormatError
-from windscope.ingest.detect import detect, read_any
+from windscope.errors import ReaderOptionError, UnknownFormatError
+from windscope.ingest.detect import FORMATS, detect, read_any, read_campaign_file
+from windscope.ingest.registry import READERS
 
 REAL = Path(__file__).resolve().parents[1] / "data" / "real"
 
@@ -73,8 +77,58 @@ def test_mapping_file_and_csv_with_a_sibling_mapping(tmp_path: Path) -> None:
     )
     assert detect(mapping) == "mapped-csv"
     assert detect(csv) == "mapped-csv"
-    result = read_any(csv, north_offset_deg=10.0)  # an option mapped.read does not take is ignored
+    result = read_any(csv)
     assert result.report.format == "mapped-csv" and result.streams["wind_ref"].num_rows == 1
+
+
+def test_read_any_refuses_an_option_the_reader_does_not_take(tmp_path: Path) -> None:
+    csv = tmp_path / "east.dat"
+    csv.write_text("time,ws\n1717000000,3.5\n")
+    (tmp_path / "east.dat.mapping.toml").write_text(
+        'file = "east.dat"\nstream = "wind_ref"\n[time]\ncolumn = "time"\n'
+        '[columns]\nspeed = "ws"\ndirection = { value = 90.0 }\nstatus = { value = 0 }\n'
+    )
+    with pytest.raises(
+        ReaderOptionError,
+        match=r"east\.dat: the mapped-csv reader takes no option 'north_offset_deg' \(it takes timezone\)",
+    ):
+        read_any(csv, north_offset_deg=10.0)
+    with pytest.raises(ReaderOptionError, match=r"the ulog reader takes no option 'rate_hz', 'timezone' \(it takes no"):
+        read_any(REAL / "px4-sample.ulg", timezone="UTC", rate_hz=4.0)
+    assert read_any(csv, timezone="+01:00").streams["wind_ref"].num_rows == 1
+
+
+def test_every_registered_reader_takes_exactly_its_declared_options() -> None:
+    # The registry's declarations are what read_any checks against: they must be the readers' own signatures.
+    assert FORMATS == ("dataflash", "ulog", "tlog", "ubx", "gill", "rpm", "mapped-csv")
+    for name, entry in READERS.items():
+        parameters = inspect.signature(entry.load()).parameters
+        assert list(parameters)[:2] == ["path", "strict"], name
+        assert set(parameters) - {"path", "strict"} == entry.options, name
+        assert entry.campaign_facts <= entry.options, name
+
+
+def test_a_campaign_file_gets_the_campaign_facts_its_format_needs(tmp_path: Path) -> None:
+    body = "Q,000,002.00,M,00,"
+    checksum = f"{functools.reduce(operator.xor, body.encode(), 0):02X}"
+    sonic = tmp_path / "sonic.txt"
+    sonic.write_text(f"2024-05-01 14:00:00 \x02{body}\x03{checksum}\n")
+    got = read_campaign_file(sonic, north_offset_deg=90.0, timezone="Europe/Berlin").streams["wind_ref"].to_pylist()
+    assert got[0]["device_ns"] == 1_714_564_800_000_000_000  # 14:00 at +02:00
+    assert got[0]["direction"] == pytest.approx(90.0)  # the north offset turned the instrument's 0 deg
+    csv = tmp_path / "mast.csv"
+    csv.write_text("time,ws\n2024-05-01 14:00:00,3.5\n")
+    (tmp_path / "mast.csv.mapping.toml").write_text(
+        'file = "mast.csv"\nstream = "wind_ref"\n[time]\ncolumn = "time"\n'
+        '[columns]\nspeed = "ws"\ndirection = { value = 90.0 }\nstatus = { value = 0 }\n'
+    )
+    result = read_campaign_file(csv, north_offset_deg=10.0, timezone="Europe/Berlin")
+    assert result.streams["wind_ref"]["device_ns"].to_pylist() == [1_714_564_800_000_000_000]
+    assert result.report.warnings == [
+        "the station's north_offset_deg (10) is not applied to a mapped-csv file: "
+        "its wind is taken as given (east and north)"
+    ]
+    assert read_campaign_file(REAL / "px4-sample.ulg", timezone="Europe/Berlin").report.format == "ulog"
 
 
 def test_read_any_dispatches_to_the_ulog_and_tlog_readers(tmp_path: Path) -> None:

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from windscope.errors import FormatError, ManifestError
+from windscope.errors import FormatError, ManifestError, ReaderOptionError
 from windscope.ingest import mapped
 from windscope.schemas.streams import reader_schema
 
@@ -148,3 +148,66 @@ def test_integer_fields_reject_fractions(tmp_path: Path) -> None:
     result = mapped.read(_write(tmp_path, mapping, STATION_CSV.replace("36.0,270", "36.5,270", 1)))
     assert result.report.dropped == {"bad value in ws": 1, "bad value in v": 1}
     assert np.array_equal(result.streams["wind_ref"].column("status").to_numpy(), [18])
+
+
+def _station(tmp_path: Path, stamps: list[str], time: str = "") -> Path:
+    (tmp_path / "mast.csv").write_text("t,ws,wd\n" + "".join(f"{stamp},2.0,90\n" for stamp in stamps))
+    path = tmp_path / "mast.toml"
+    path.write_text(
+        f'file = "mast.csv"\nstream = "wind_ref"\n[time]\ncolumn = "t"\n{time}'
+        '[columns]\nspeed = "ws"\ndirection = "wd"\nstatus = { value = 0 }\n'
+    )
+    return path
+
+
+def test_stamps_as_people_write_them_in_one_column(tmp_path: Path) -> None:
+    noon = 1_754_999_999_000_000_000 + 1_000_000_000  # 2025-08-12T12:00:00Z
+    stamps = [
+        "2025-08-12T12:00:00.003+00:00",  # datetime.isoformat()
+        "2025-08-12 14:00:00.003+02:00",
+        "2025-08-12T07:00:00.003-0500",
+        "2025-08-13T01:00:00.003+13",  # the offset moves the date back
+        "2025-08-12T12:00:00.003Z",
+        "2025-08-12 12:00:00.003",
+        "1755000000.003",
+    ]
+    result = mapped.read(_station(tmp_path, stamps), strict=True)
+    assert result.streams["wind_ref"]["device_ns"].to_pylist() == [noon + 3_000_000] * len(stamps)
+    # "iso8601" is the same reader without Unix seconds.
+    result = mapped.read(_station(tmp_path, stamps, 'format = "iso8601"\n'))
+    assert result.report.dropped == {"bad value in t": 1}
+
+
+def test_stamps_without_an_offset_take_the_mapping_or_the_campaign_zone(tmp_path: Path) -> None:
+    noon = 1_755_000_000_000_000_000
+    local = ["2025-08-12 14:00:00", "2025-08-12T12:00:00Z"]
+    read = mapped.read(_station(tmp_path, local), timezone="Europe/Berlin")
+    assert read.streams["wind_ref"]["device_ns"].to_pylist() == [noon, noon]
+    mapping = _station(tmp_path, local, 'timezone = "America/New_York"\n')
+    new_york = mapped.read(mapping, timezone="Europe/Berlin").streams["wind_ref"]["device_ns"].to_pylist()
+    assert new_york == [noon, noon + 6 * 3_600_000_000_000]  # 14:00 at -04:00 is 18:00 UTC (rows in time order)
+    with pytest.raises(ReaderOptionError, match=r"mast\.toml: option timezone of the mapped-csv reader: unknown"):
+        mapped.read(_station(tmp_path, local), timezone="Mars/Olympus")
+
+
+def test_a_local_time_the_clocks_skipped_is_a_bad_row(tmp_path: Path) -> None:
+    # Europe/Berlin skipped 02:00-03:00 on 2024-03-31 (before, such a row failed the whole file as an unknown zone).
+    mapping = _station(tmp_path, ["2024-03-31 01:30:00", "2024-03-31 02:30:00", "2024-03-31 03:30:00"])
+    result = mapped.read(mapping, timezone="Europe/Berlin")
+    assert result.report.dropped == {"bad value in t": 1}
+    assert result.streams["wind_ref"]["device_ns"].to_pylist() == [1_711_845_000_000_000_000, 1_711_848_600_000_000_000]
+
+
+def test_time_stamps_in_a_form_not_understood_quote_the_line(tmp_path: Path) -> None:
+    mapping = _station(tmp_path, ["12/08/2025 12:00", "12/08/2025 12:01"])
+    message = (
+        r"mast\.csv line 2: the time stamp in column 't' is not in a form windscope reads: '12/08/2025 12:00,2\.0,90' "
+        r"\(accepted: ISO 8601 such as .* or Unix seconds such as 1754999999\.25; fix the row, or set the \[time\] "
+        r"format in mast\.toml\)"
+    )
+    with pytest.raises(FormatError, match=message):
+        mapped.read(mapping)
+    mapping = _station(tmp_path, ["2025-08-12T12:00:00Z", "noon"])
+    assert mapped.read(mapping).report.dropped == {"bad value in t": 1}
+    with pytest.raises(FormatError, match=r"mast\.csv line 3: the time stamp in column 't' .*: 'noon,2\.0,90'"):
+        mapped.read(mapping, strict=True)

@@ -6,7 +6,6 @@ import math
 import struct
 from pathlib import Path
 
-import numpy as np
 import pytest
 from pymavlink.dialects.v10 import ardupilotmega as mavlink_v1
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -179,8 +178,3 @@ def test_not_a_tlog(tmp_path: Path) -> None:
     path.write_bytes(b"hello, this is not telemetry\n" * 10)
     with pytest.raises(FormatError, match=r"text\.tlog at byte 0: no MAVLink packet with a ground-station time stamp"):
         tlog.read(path)
-
-
-def test_pure_heading_conversion() -> None:
-    roll, pitch, yaw = tlog.enu_flu_from_ned_frd_euler(np.array([0.2]), np.array([0.1]), np.array([math.pi]))
-    assert yaw[0] == pytest.approx(-math.pi / 2) and roll[0] == 0.2 and pitch[0] == -0.1

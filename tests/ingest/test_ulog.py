@@ -172,23 +172,6 @@ def test_gps_time_gives_clock_with_offset_and_drift(tmp_path: Path) -> None:
     ]
 
 
-@pytest.mark.parametrize("heading_deg", [0.0, 45.0, 90.0, 180.0, 270.0])
-def test_pure_heading_gives_yaw_from_east(heading_deg: float) -> None:
-    h = math.radians(heading_deg)
-    roll, pitch, yaw = ulog.enu_flu_euler_from_ned_frd_quaternion(np.array([[math.cos(h / 2), 0, 0, math.sin(h / 2)]]))
-    expected = math.atan2(math.sin(math.pi / 2 - h), math.cos(math.pi / 2 - h))
-    assert yaw[0] == pytest.approx(expected, abs=1e-12) or abs(abs(yaw[0]) - math.pi) < 1e-12
-    assert roll[0] == pytest.approx(0.0, abs=1e-12) and pitch[0] == pytest.approx(0.0, abs=1e-12)
-
-
-def test_roll_is_kept_and_pitch_changes_sign() -> None:
-    a = 0.3
-    q = np.array([[math.cos(a / 2), math.sin(a / 2), 0, 0], [math.cos(a / 2), 0, math.sin(a / 2), 0]])
-    roll, pitch, _ = ulog.enu_flu_euler_from_ned_frd_quaternion(q)
-    assert roll[0] == pytest.approx(a) and pitch[0] == pytest.approx(0.0, abs=1e-12)
-    assert roll[1] == pytest.approx(0.0, abs=1e-12) and pitch[1] == pytest.approx(-a)
-
-
 def test_truncated_copy_is_reported_or_raised(tmp_path: Path) -> None:
     cut = tmp_path / "cut.ulg"
     cut.write_bytes(REAL.read_bytes()[:2_000_003])

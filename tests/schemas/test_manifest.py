@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import json
+import re
 from pathlib import Path
 
 import pytest
 
 from windscope.errors import ManifestError
+from windscope.schemas.campaign import CampaignFacts
 from windscope.schemas.manifest import dumps_toml, load_campaign
 
 GOOD = """
@@ -110,3 +113,23 @@ def test_dumps_toml_round_trips(tmp_path: Path) -> None:
     }
     campaign = load_campaign(_write(tmp_path, dumps_toml(document)))
     assert campaign.flight("a").notes == 'say "hi"\nthere'
+
+
+def test_site_time_zone_is_optional_and_checked(tmp_path: Path) -> None:
+    assert load_campaign(_write(tmp_path, GOOD)).site.timezone == "UTC"
+    zoned = GOOD.replace("alt = 80.0\n", 'alt = 80.0\ntimezone = "America/Vancouver"\n')
+    assert load_campaign(_write(tmp_path, zoned)).site.timezone == "America/Vancouver"
+    for bad in ("Mars/Olympus", "localtime", "+02:00"):
+        with pytest.raises(ManifestError, match=rf"key 'site.timezone': '{re.escape(bad)}' is not an IANA time zone"):
+            load_campaign(_write(tmp_path, GOOD.replace("alt = 80.0\n", f'alt = 80.0\ntimezone = "{bad}"\n')))
+
+
+def test_the_warehouse_keeps_the_site_time_zone(tmp_path: Path) -> None:
+    zoned = GOOD.replace("alt = 80.0\n", 'alt = 80.0\ntimezone = "Europe/Berlin"\n')
+    # The document as the warehouse stores it: JSON, where tuples become lists.
+    document = json.loads(json.dumps(CampaignFacts.from_campaign(load_campaign(_write(tmp_path, zoned))).to_dict()))
+    site = CampaignFacts.from_dict(document, "campaign.json").site
+    assert site is not None and site.timezone == "Europe/Berlin"
+    del document["site"]["timezone"]  # as written before sites declared a zone
+    site = CampaignFacts.from_dict(document, "campaign.json").site
+    assert site is not None and site.timezone == "UTC"

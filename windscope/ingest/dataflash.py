@@ -31,47 +31,79 @@ import numpy as np
 import numpy.typing as npt
 import pyarrow as pa
 
-from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
+from windscope.errors import CorruptFileError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
+from windscope.ingest.common import MAX_DEVICE_US, read_source
 from windscope.ingest.gpstime import gps_to_utc_ns
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
+from windscope.physics import enu_flu_euler_from_ned_frd
 from windscope.schemas.streams import MAX_ROTORS, reader_schema
 
-__all__ = ["COPTER_MODE_NAMES", "read", "read_messages", "read_messages_with_report"]
+__all__ = [
+    "COPTER_MODE_NAMES",
+    "FMT_FORMAT",
+    "FMT_ID",
+    "FMT_LABELS",
+    "FMT_LENGTH",
+    "FORMAT_CHARS",
+    "HEADER",
+    "FormatChar",
+    "read",
+    "read_messages",
+    "read_messages_with_report",
+]
 
-HEAD1, HEAD2 = 0xA3, 0x95
+HEADER = b"\xa3\x95"
 FMT_ID = 128
 FMT_LENGTH = 89
+FMT_FORMAT = "BBnNZ"
+FMT_LABELS = ("Type", "Length", "Name", "Format", "Columns")
 _SCAN_BLOCK = 1 << 24
+
+
+@dataclass(frozen=True)
+class FormatChar:
+    """What one DataFlash format character stores: ``count`` little-endian ``element`` values, and the divisor
+    pymavlink applies to them (``None``: the raw value is the value)."""
+
+    element: str
+    count: int = 1
+    divisor: float | None = None
+
+    @property
+    def dtype(self) -> np.dtype[Any]:
+        """The numpy type of the whole field (a sub-array for ``count`` > 1)."""
+        return np.dtype((self.element, (self.count,))) if self.count > 1 else np.dtype(self.element)
+
 
 # pymavlink divides by 1/mult rather than multiplying by mult; the quotient must be bit-identical to its own.
 _DIV_100 = 1 / 0.01
 _DIV_1E7 = 1 / 1.0e-7
 
-# Format character -> (numpy dtype of the raw field, divisor applied by pymavlink or None).
-_CHARS: dict[str, tuple[str, float | None]] = {
-    "a": ("(32,)<i2", None),
-    "b": ("i1", None),
-    "B": ("u1", None),
-    "g": ("<f2", None),
-    "h": ("<i2", None),
-    "H": ("<u2", None),
-    "i": ("<i4", None),
-    "I": ("<u4", None),
-    "f": ("<f4", None),
-    "d": ("<f8", None),
-    "n": ("S4", None),
-    "N": ("S16", None),
-    "Z": ("S64", None),
-    "c": ("<i2", _DIV_100),
-    "C": ("<u2", _DIV_100),
-    "e": ("<i4", _DIV_100),
-    "E": ("<u4", _DIV_100),
-    "L": ("<i4", _DIV_1E7),
-    "M": ("i1", None),
-    "q": ("<i8", None),
-    "Q": ("<u8", None),
+#: Every format character (AP_Logger LogStructure.h, plus pymavlink's ``g``): shared with the simulator's writer.
+FORMAT_CHARS: dict[str, FormatChar] = {
+    "a": FormatChar("<i2", count=32),
+    "b": FormatChar("i1"),
+    "B": FormatChar("u1"),
+    "g": FormatChar("<f2"),
+    "h": FormatChar("<i2"),
+    "H": FormatChar("<u2"),
+    "i": FormatChar("<i4"),
+    "I": FormatChar("<u4"),
+    "f": FormatChar("<f4"),
+    "d": FormatChar("<f8"),
+    "n": FormatChar("S4"),
+    "N": FormatChar("S16"),
+    "Z": FormatChar("S64"),
+    "c": FormatChar("<i2", divisor=_DIV_100),
+    "C": FormatChar("<u2", divisor=_DIV_100),
+    "e": FormatChar("<i4", divisor=_DIV_100),
+    "E": FormatChar("<u4", divisor=_DIV_100),
+    "L": FormatChar("<i4", divisor=_DIV_1E7),
+    "M": FormatChar("i1"),
+    "q": FormatChar("<i8"),
+    "Q": FormatChar("<u8"),
 }
 
 COPTER_MODE_NAMES: dict[int, str] = {
@@ -114,11 +146,11 @@ class _Format:
 
     @property
     def record_dtype(self) -> np.dtype[np.void]:
-        fields = [("_hdr", "S3"), *((f"f{i}", _CHARS[c][0]) for i, c in enumerate(self.format))]
+        fields = [("_hdr", "S3"), *((f"f{i}", FORMAT_CHARS[c].dtype) for i, c in enumerate(self.format))]
         return np.dtype(fields)
 
 
-_FMT_FORMAT = _Format(FMT_ID, "FMT", "BBnNZ", ("Type", "Length", "Name", "Format", "Columns"), FMT_LENGTH)
+_FMT_FORMAT = _Format(FMT_ID, "FMT", FMT_FORMAT, FMT_LABELS, FMT_LENGTH)
 
 
 def _text(raw: bytes) -> str:
@@ -132,9 +164,9 @@ def _text(raw: bytes) -> str:
 
 
 def _struct_size(format: str) -> int | None:
-    if any(c not in _CHARS for c in format):
+    if any(c not in FORMAT_CHARS for c in format):
         return None
-    return sum(np.dtype(_CHARS[c][0]).itemsize for c in format)
+    return sum(FORMAT_CHARS[c].dtype.itemsize for c in format)
 
 
 @dataclass
@@ -152,8 +184,8 @@ def _header_candidates(buf: npt.NDArray[np.uint8]) -> npt.NDArray[np.int64]:
     found: list[npt.NDArray[np.int64]] = []
     for lo in range(0, max(n - 2, 0), _SCAN_BLOCK):
         hi = min(lo + _SCAN_BLOCK, n - 2)
-        first = np.flatnonzero(buf[lo:hi] == HEAD1) + lo
-        found.append(first[buf[first + 1] == HEAD2])
+        first = np.flatnonzero(buf[lo:hi] == HEADER[0]) + lo
+        found.append(first[buf[first + 1] == HEADER[1]])
     return np.concatenate(found) if found else np.zeros(0, dtype=np.int64)
 
 
@@ -266,7 +298,7 @@ def _tail(path: Path, data: bytes, position: int, strict: bool, report: IngestRe
     rest = data[position:]
     if not rest:
         return
-    if len(rest) < 3 and rest == bytes([HEAD1, HEAD2])[: len(rest)]:
+    if len(rest) < 3 and rest == HEADER[: len(rest)]:
         report.truncated = True
         report.drop("truncated record")
         if strict:
@@ -282,7 +314,7 @@ def _tail(path: Path, data: bytes, position: int, strict: bool, report: IngestRe
 
 def _column(fmt: _Format, index: int, raw: npt.NDArray[Any]) -> pa.Array:
     char = fmt.format[index]
-    divisor = _CHARS[char][1]
+    divisor = FORMAT_CHARS[char].divisor
     if char in "nNZ":
         if fmt.name == "FILE" and char == "Z":
             return pa.array(raw.tolist(), type=pa.binary())
@@ -368,14 +400,11 @@ def read_messages_with_report(path: str | Path, *, strict: bool = False) -> tupl
         (``records`` per key, ``corrupt_ranges``, ``truncated``, ``dropped`` by reason).
 
     Raises:
+        FormatError: the file cannot be read.
         CorruptFileError: strict, bytes between records that are no record of a known id.
         TruncatedFileError: strict, the file ends inside a record.
     """
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as err:
-        raise FormatError(path, f"cannot read the file: {err.strerror}", hint="check the path") from err
+    path, data = read_source(path)
     report = IngestReport(path=str(path), format="dataflash", size_bytes=len(data))
     scan = _scan(path, data, strict, report)
     buf = np.frombuffer(data, dtype=np.uint8)
@@ -421,6 +450,7 @@ def read_messages(path: str | Path, *, strict: bool = False) -> dict[str, pa.Tab
         Message key (``"ATT"``, ``"IMU[1]"``) -> table of the format's labels with pymavlink's values.
 
     Raises:
+        FormatError: the file cannot be read.
         CorruptFileError: strict, bytes between records that are no record of a known id.
         TruncatedFileError: strict, the file ends inside a record.
     """
@@ -453,7 +483,6 @@ _NEEDED: dict[str, tuple[str, ...]] = {
     "PARM": ("Name", "Value"),
 }
 _TEXT_FIELDS = {"Message", "Name"}
-_MAX_TIME_US = int(np.iinfo(np.int64).max // 1000)
 
 
 def _usable(tables: dict[str, pa.Table], report: IngestReport) -> dict[str, pa.Table]:
@@ -494,7 +523,7 @@ def _usable(tables: dict[str, pa.Table], report: IngestReport) -> dict[str, pa.T
         if "TimeUS" in times:
             # Beyond this a boot time in ns overflows int64: only damaged bytes give such a TimeUS.
             stamps = table.column("TimeUS").to_numpy()
-            in_range = (stamps >= 0) & (stamps <= _MAX_TIME_US)
+            in_range = (stamps >= 0) & (stamps <= MAX_DEVICE_US)
             if not in_range.all():
                 report.drop(f"{key} TimeUS out of range", int(np.count_nonzero(~in_range)))
                 usable[key] = table.filter(pa.array(in_range))
@@ -625,17 +654,10 @@ def _attitude(tables: dict[str, pa.Table]) -> list[dict[str, Any]]:
     table = tables.get("ATT")
     if table is None:
         return []
-    yaw_enu = np.pi / 2 - np.radians(_f64(table, "Yaw"))
-    # Wrap to (-pi, pi]: the lower bound is open.
-    yaw_enu = np.pi - np.mod(np.pi - yaw_enu, 2 * np.pi)
-    return [
-        {
-            "device_ns": _device_ns(table),
-            "roll": np.radians(_f64(table, "Roll")),
-            "pitch": -np.radians(_f64(table, "Pitch")),
-            "yaw": yaw_enu,
-        }
-    ]
+    roll, pitch, yaw = enu_flu_euler_from_ned_frd(
+        np.radians(_f64(table, "Roll")), np.radians(_f64(table, "Pitch")), np.radians(_f64(table, "Yaw"))
+    )
+    return [{"device_ns": _device_ns(table), "roll": roll, "pitch": pitch, "yaw": yaw}]
 
 
 def _gnss(tables: dict[str, pa.Table]) -> list[dict[str, Any]]:
@@ -777,6 +799,7 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
         ``ReadResult(streams, report, clock)``; ``clock`` is None when no GPS row has a week number.
 
     Raises:
+        FormatError: the file cannot be read.
         CorruptFileError: strict, bytes between records that are no record of a known id.
         TruncatedFileError: strict, the file ends inside a record.
     """

@@ -15,33 +15,25 @@ Rules, checked in this order on the first few KiB:
 
 from __future__ import annotations
 
-import importlib
-import inspect
 import re
 import tomllib
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from windscope.errors import UnknownFormatError
-from windscope.ingest.mapped import MAPPING_SUFFIX
+from windscope.ingest.common import MAPPING_SUFFIX, MAX_UTC_US, MIN_UTC_US
+from windscope.ingest.dataflash import FMT_ID, HEADER
+from windscope.ingest.registry import READERS, call_reader
 from windscope.ingest.report import ReadResult
+from windscope.ingest.ubx import fletcher8
 
-__all__ = ["FORMATS", "READER_MODULES", "detect", "read_any"]
+__all__ = ["FORMATS", "detect", "read_any", "read_campaign_file"]
 
-READER_MODULES = {
-    "dataflash": "dataflash",
-    "ulog": "ulog",
-    "tlog": "tlog",
-    "ubx": "ubx",
-    "gill": "gill",
-    "rpm": "rpmlog",
-    "mapped-csv": "mapped",
-}
-FORMATS = tuple(READER_MODULES)
+FORMATS = tuple(READERS)
 
 _HEAD_BYTES = 4096
-_MIN_STAMP_US = 946_684_800_000_000
-_MAX_STAMP_US = 4_102_444_800_000_000
 _GILL_LINE = re.compile(rb"\x02[^\x02\x03\r\n]*\x03[0-9A-Fa-f]{2}|(?:^|[\s,;])Q,[+\-\d]|\$IIMWV,", re.MULTILINE)
 _RPM_MARKERS = (b"# windscope rotor-speed logger", b"rtc_start")
 _RPM_HEADER = re.compile(rb"^millis,rpm_1", re.MULTILINE)
@@ -51,7 +43,7 @@ def _tlog_record_end(head: bytes, pos: int) -> int | None:
     if pos + 10 > len(head):
         return None
     stamp = int.from_bytes(head[pos : pos + 8], "big")
-    if not _MIN_STAMP_US <= stamp < _MAX_STAMP_US:
+    if not MIN_UTC_US <= stamp < MAX_UTC_US:
         return None
     marker, length = head[pos + 8], head[pos + 9]
     if marker == 0xFE:
@@ -79,11 +71,8 @@ def _has_ubx_frame(head: bytes) -> bool:
         length = int.from_bytes(head[start + 4 : start + 6], "little")
         end = start + 6 + length + 2
         if end <= len(head):
-            ck_a = ck_b = 0
-            for byte in head[start + 2 : end - 2]:
-                ck_a = (ck_a + byte) & 0xFF
-                ck_b = (ck_b + ck_a) & 0xFF
-            if head[end - 2] == ck_a and head[end - 1] == ck_b:
+            ck_a, ck_b = fletcher8(np.frombuffer(head[start + 2 : end - 2], dtype=np.uint8)[None, :])
+            if head[end - 2] == ck_a[0] and head[end - 1] == ck_b[0]:
                 return True
         start = head.find(b"\xb5\x62", start + 2)
     return False
@@ -115,7 +104,7 @@ def detect(path: str | Path) -> str:
     size = path.stat().st_size
     if head.startswith(b"ULog\x01\x12\x35"):
         return "ulog"
-    if head.startswith(b"\xa3\x95\x80"):
+    if head.startswith(HEADER + bytes([FMT_ID])):
         return "dataflash"
     if _is_tlog(head, size):
         return "tlog"
@@ -143,15 +132,45 @@ def read_any(path: str | Path, *, strict: bool = False, **options: Any) -> ReadR
     Args:
         path: any raw log file.
         strict: passed to the reader: raise on the first damage.
-        **options: reader options (e.g. ``north_offset_deg`` for Gill); those the chosen reader does
-            not accept are ignored, so one set of options can be passed for a whole campaign.
+        **options: options of the chosen reader (``north_offset_deg``, ``rate_hz`` or ``timezone`` for Gill,
+            ``timezone`` for a mapped CSV; :data:`~windscope.ingest.registry.READERS` lists them).
+
+    Returns:
+        The reader's :class:`ReadResult`.
+
+    Raises:
+        ReaderOptionError: an option the chosen reader does not take (named, with the reader).
+        UnknownFormatError: no reader recognises the content.
+    """
+    return call_reader(READERS[detect(path)], path, strict=strict, options=options)
+
+
+def read_campaign_file(
+    path: str | Path, *, strict: bool = False, north_offset_deg: float = 0.0, timezone: str = "UTC"
+) -> ReadResult:
+    """Read one raw file of a campaign, giving its reader the campaign facts its format needs.
+
+    A Gill log gets its station's ``north_offset_deg`` and the campaign's ``timezone`` (for stamps without a
+    UTC offset), a mapped CSV the ``timezone``; the binary formats carry their own time and frames. A station
+    offset that the file's reader cannot apply is not dropped silently: the report warns.
+
+    Args:
+        path: a raw log file of the campaign.
+        strict: passed to the reader.
+        north_offset_deg: the station's ``north_offset_deg`` when the file is a station's log.
+        timezone: the campaign's declared zone (``site.timezone`` in ``campaign.toml``).
 
     Returns:
         The reader's :class:`ReadResult`.
     """
-    module = importlib.import_module(f"windscope.ingest.{READER_MODULES[detect(path)]}")
-    reader = module.read
-    accepted = inspect.signature(reader).parameters
-    kwargs = {key: value for key, value in options.items() if key in accepted}
-    result: ReadResult = reader(path, strict=strict, **kwargs)
+    entry = READERS[detect(path)]
+    facts: dict[str, Any] = {"north_offset_deg": north_offset_deg, "timezone": timezone}
+    result = call_reader(
+        entry, path, strict=strict, options={key: value for key, value in facts.items() if key in entry.campaign_facts}
+    )
+    if north_offset_deg and "north_offset_deg" not in entry.campaign_facts:
+        result.report.warnings.append(
+            f"the station's north_offset_deg ({north_offset_deg:g}) is not applied to a {entry.format} file: "
+            "its wind is taken as given (east and north)"
+        )
     return result

@@ -1,7 +1,6 @@
 """Gill WindSonic (2-axis) and WindMaster (3-axis) ASCII reader: the ``wind_ref`` stream.
 
-A line is the logging computer's UTC stamp (optional; ISO 8601 with ``T`` or a space between date and time,
-any number of fractional digits, optional ``Z``; then a space, tab or comma) followed by the instrument's
+A line is the logging computer's stamp (optional; then a space, tab or comma) followed by the instrument's
 sentence ``<STX>body<ETX>HH`` (``HH`` = XOR of the body bytes, the ones strictly between STX and ETX) or
 the WindSonic NMEA form ``$IIMWV,DDD,R,SSS.SS,M,A*HH`` (XOR between ``$`` and ``*``). The body layout is
 detected per file from the field count and shapes:
@@ -27,7 +26,23 @@ Accounting: lines with a bad checksum are dropped as ``"checksum"``, lines whose
 ``"status NN"`` (one reason per code), lines that do not parse as ``"malformed"`` and a final line cut off
 without its newline as ``"truncated"``. Whitespace-only lines hold no record and are skipped.
 
-Time: ``device_ns`` is the logging computer's stamp and the clock model the identity (method
+Time stamps, in the forms people write them (:mod:`windscope.ingest.timestamps`):
+
+=============================================  ====================================  ===========================
+form                                           example                               read as
+=============================================  ====================================  ===========================
+ISO 8601, ``Z``                                ``2025-08-12T12:00:00.003Z``          UTC
+ISO 8601, UTC offset ``±HH:MM``                ``2025-08-12T12:00:00.003+00:00``     local time at that offset
+ISO 8601, UTC offset ``±HHMM`` or ``±HH``      ``2025-08-12 07:00:00-0500``          local time at that offset
+ISO 8601, no offset                            ``2025-08-12 14:00:00.5``             ``timezone`` (the campaign's)
+Unix seconds                                   ``1754999999.25``                     seconds since 1970, UTC
+=============================================  ====================================  ===========================
+
+``T`` or a space between date and time, any number of fractional digits (read to the nanosecond), seconds
+optional; an offset may move the date. A stamp in any other form is damage on that line (``"malformed"``);
+when no line's stamp is understood the read fails with the first such line quoted and the forms named.
+
+Time: ``device_ns`` is the logging computer's stamp in UTC and the clock model the identity (method
 ``"logger-stamp"``, 5 ms: the logger is NTP-disciplined). Unstamped logs need ``rate_hz``; then
 ``device_ns`` is the line index (whitespace-only lines excluded) times ``1e9 / rate_hz`` and there is no clock.
 """
@@ -41,22 +56,23 @@ import numpy.typing as npt
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
+from windscope.errors import CorruptFileError, FormatError, ReaderOptionError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
+from windscope.ingest.common import HEX_DIGITS, drop_by_reason, read_source, split_lines, string_buffers, xor_of
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
+from windscope.ingest.timestamps import ACCEPTED_FORMS, parse_stamps, quote, zone_problem
 
-__all__ = ["LAYOUTS", "read"]
+__all__ = ["ETX", "LAYOUTS", "STX", "read", "sentence_checksums"]
 
-_STAMP = r"\d{4}-\d{2}-\d{2}[T ]\d{2}:\d{2}:\d{2}(?:\.\d+)?Z?"
+STX, ETX = "\x02", "\x03"
+# Whatever stands before the sentence and its one separator (beginning and ending with neither a separator nor
+# the sentence) is the line's stamp, parsed on its own: a stamp in a form not understood is then told apart from a
+# line that is no sentence.
 _LINE = (
-    rf"^(?:(?P<stamp>{_STAMP})[ \t,])?"
+    r"^(?:(?P<stamp>[^\x02$ \t,](?:[^\x02$]*[^\x02$ \t,])?)[ \t,])?"
     r"(?:\x02(?P<body>[^\x02\x03]*)\x03(?P<cs>[0-9A-Fa-f]{2})|\$(?P<nbody>[^$*]*)\*(?P<ncs>[0-9A-Fa-f]{2}))"
     r"[ \t]*\r?$"
-)
-_STAMP_PARTS = (
-    r"^(?P<year>\d{4})-(?P<month>\d{2})-(?P<day>\d{2})[T ](?P<hour>\d{2}):(?P<minute>\d{2}):(?P<second>\d{2})"
-    r"(?:\.(?P<fraction>\d+))?Z?$"
 )
 _UNSIGNED = r"\d+(?:\.\d+)?"
 _SIGNED = r"[+-]\d+(?:\.\d+)?"
@@ -88,7 +104,12 @@ _Float = npt.NDArray[np.float64]
 
 
 def read(
-    path: str | Path, *, strict: bool = False, north_offset_deg: float = 0.0, rate_hz: float | None = None
+    path: str | Path,
+    *,
+    strict: bool = False,
+    north_offset_deg: float = 0.0,
+    rate_hz: float | None = None,
+    timezone: str = "UTC",
 ) -> ReadResult:
     """Read a Gill anemometer ASCII log into the ``wind_ref`` stream.
 
@@ -97,27 +118,26 @@ def read(
         strict: raise on the first truncated, malformed or checksum-failing line.
         north_offset_deg: true azimuth of the instrument's North mark (deg clockwise from true North).
         rate_hz: the instrument's output rate, required only for logs without time stamps.
+        timezone: the zone of stamps written without a UTC offset: an IANA name (the campaign's
+            ``site.timezone``), ``"UTC"`` or an offset like ``"+02:00"``.
 
     Returns:
         ``ReadResult`` with ``{"wind_ref": table}``, the report and the identity logger-stamp clock
         (``None`` for unstamped logs).
 
     Raises:
-        FormatError: unreadable file, an unstamped log without ``rate_hz``, or (strict) a malformed line.
+        FormatError: unreadable file, an unstamped log without ``rate_hz``, stamps of which none is in an
+            accepted form, or (strict) a malformed line or stamp.
         CorruptFileError: (strict) a line whose checksum does not match.
         TruncatedFileError: (strict) the last line is cut off.
+        ReaderOptionError: ``timezone`` is not a time zone.
     """
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as err:
-        raise FormatError(path, f"cannot read the file: {err.strerror}", hint="check the path") from err
+    problem = zone_problem(timezone)
+    if problem is not None:
+        raise ReaderOptionError(f"{path}: option timezone of the gill reader: {problem}")
+    path, data = read_source(path)
     report = IngestReport(path=str(path), format="gill", size_bytes=len(data))
-    # latin-1 maps every byte to one character, so damaged bytes never stop the decode; they fail the parse.
-    lines = data.decode("latin-1").split("\n")
-    ends_with_newline = lines[-1] == ""
-    if ends_with_newline:
-        lines.pop()
+    lines, ends_with_newline = split_lines(data)
     raw = pa.array(lines, type=pa.large_string())
     line_numbers = np.arange(1, len(lines) + 1)
     content = pc.not_equal(pc.utf8_trim_whitespace(raw), "").to_numpy(zero_copy_only=False)
@@ -130,7 +150,7 @@ def read(
     framed = pc.not_equal(parts.field("cs"), "").to_numpy(zero_copy_only=False)
     body = pc.if_else(pa.array(framed), parts.field("body"), parts.field("nbody"))
     stated = _hex_value(pc.if_else(pa.array(framed), parts.field("cs"), parts.field("ncs")))
-    checksum_ok = framed_ok & (_xor(body) == stated)
+    checksum_ok = framed_ok & (sentence_checksums(body) == stated)
 
     layout_name, layout = _detect_layout(body.filter(pa.array(checksum_ok)))
     fields = pc.extract_regex(body, layout)
@@ -138,9 +158,12 @@ def read(
 
     stamp = parts.field("stamp")
     has_stamp = pc.not_equal(stamp, "").to_numpy(zero_copy_only=False)
-    stamped_file = bool(np.any(has_stamp & framed_ok))
-    stamp_ns, stamp_ok = _parse_stamps(stamp, has_stamp)
+    stamp_ns, stamp_ok = parse_stamps(stamp, timezone=timezone)
+    stamp_ok &= has_stamp
+    stamped_file = bool(np.any(stamp_ok & framed_ok))
     time_ok = stamp_ok if stamped_file else ~has_stamp
+    # A sentence whose checksum holds behind a stamp that is not one: the stamp, not the sentence, is wrong.
+    bad_stamp = has_stamp & ~stamp_ok & checksum_ok
 
     reasons = np.full(line_numbers.size, "", dtype=object)
     reasons[~time_ok | ~layout_ok] = "malformed"
@@ -150,11 +173,13 @@ def read(
     status = fields.field("status").fill_null("").to_numpy(zero_copy_only=False)
     damaged = reasons != ""
     if strict and np.any(damaged):
-        _raise_first(path, reasons, line_numbers)
+        _raise_first(path, reasons, line_numbers, bad_stamp, lines)
+    if not stamped_file and rate_hz is None and np.any(bad_stamp):
+        first = int(np.flatnonzero(bad_stamp)[0])
+        raise _stamp_error(path, lines, int(line_numbers[first]))
     fault = ~damaged & ~np.isin(status, list(_OK_STATUS))
     reasons[fault] = np.char.add("status ", status[fault].astype(str)).astype(object)
-    for reason, count in zip(*np.unique(reasons[reasons != ""].astype(str), return_counts=True), strict=True):
-        report.drop(str(reason), int(count))
+    drop_by_reason(report, reasons)
     if "truncated" in report.dropped:
         report.truncated = True
 
@@ -198,7 +223,22 @@ def read(
     return ReadResult(streams={"wind_ref": table}, report=report, clock=clock)
 
 
-def _raise_first(path: Path, reasons: npt.NDArray[np.object_], line_numbers: npt.NDArray[np.int64]) -> None:
+def _stamp_error(path: Path, lines: list[str], line: int) -> FormatError:
+    return FormatError(
+        path,
+        f"the time stamp is not in a form windscope reads: {quote(lines[line - 1])}",
+        line=line,
+        hint=f"accepted: {ACCEPTED_FORMS}",
+    )
+
+
+def _raise_first(
+    path: Path,
+    reasons: npt.NDArray[np.object_],
+    line_numbers: npt.NDArray[np.int64],
+    bad_stamp: npt.NDArray[np.bool_],
+    lines: list[str],
+) -> None:
     first = int(np.flatnonzero(reasons != "")[0])
     line = int(line_numbers[first])
     if reasons[first] == "checksum":
@@ -207,42 +247,27 @@ def _raise_first(path: Path, reasons: npt.NDArray[np.object_], line_numbers: npt
         raise TruncatedFileError(
             path, "the last line is cut off", line=line, hint="read without strict=True to keep the complete lines"
         )
+    if bad_stamp[first]:
+        raise _stamp_error(path, lines, line)
     raise FormatError(path, "the line is not a Gill sentence of this file's layout", line=line, hint=_STRICT_HINT)
 
 
-def _buffers(strings: pa.Array) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64]]:
-    """The bytes and the (n + 1) offsets into them of a string array, without building Python strings."""
-    large = strings.cast(pa.large_string())
-    _, offsets_buffer, data_buffer = large.buffers()
-    offsets = np.frombuffer(offsets_buffer, dtype=np.int64)[large.offset : large.offset + len(large) + 1]
-    data = np.frombuffer(data_buffer, dtype=np.uint8) if data_buffer is not None else np.zeros(0, dtype=np.uint8)
-    return data[offsets[0] : offsets[-1]], offsets - offsets[0]
+def sentence_checksums(bodies: pa.Array) -> npt.NDArray[np.int64]:
+    """The checksum of each sentence body: the XOR of its bytes (-1 for an empty body, which none can match).
 
-
-def _xor(strings: pa.Array) -> npt.NDArray[np.int64]:
-    """XOR of the bytes of each string (-1 for empty strings, which no checksum can match)."""
-    data, offsets = _buffers(strings)
-    result = np.full(len(strings), -1, dtype=np.int64)
-    nonempty = offsets[1:] > offsets[:-1]
-    if np.any(nonempty):
-        # A trailing zero keeps every start a valid index (empty strings at the end start at len(data)) and
-        # leaves each XOR unchanged.
-        padded = np.concatenate([data, np.zeros(1, dtype=np.uint8)])
-        reduced = np.bitwise_xor.reduceat(padded, offsets[:-1])
-        result[nonempty] = reduced[nonempty]
-    return result
+    The body is what stands strictly between STX and ETX (or ``$`` and ``*`` in NMEA); the instrument writes
+    the checksum as two upper-case hex digits.
+    """
+    return xor_of(*string_buffers(bodies))
 
 
 def _hex_value(pairs: pa.Array) -> npt.NDArray[np.int64]:
     """Value of each two-hex-digit string (-2 where there is none)."""
-    table = np.full(256, -512, dtype=np.int64)
-    for value, char in enumerate("0123456789ABCDEF"):
-        table[ord(char)] = table[ord(char.lower())] = value
-    data, offsets = _buffers(pairs)
+    data, offsets = string_buffers(pairs)
     two = (offsets[1:] - offsets[:-1]) == 2
     result = np.full(len(pairs), -2, dtype=np.int64)
     start = offsets[:-1][two]
-    result[two] = table[data[start]] * 16 + table[data[start + 1]]
+    result[two] = HEX_DIGITS[data[start]] * 16 + HEX_DIGITS[data[start + 1]]
     return np.where(result < 0, -2, result)
 
 
@@ -251,27 +276,6 @@ def _detect_layout(bodies: pa.Array) -> tuple[str, str]:
     counts = {name: pc.sum(pc.match_substring_regex(bodies, regex)).as_py() or 0 for name, regex in LAYOUTS.items()}
     name = max(counts, key=lambda key: counts[key])
     return name, LAYOUTS[name]
-
-
-def _parse_stamps(
-    stamps: pa.Array, has_stamp: npt.NDArray[np.bool_]
-) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
-    parts = pc.extract_regex(stamps, _STAMP_PARTS)
-    ok = parts.is_valid().to_numpy(zero_copy_only=False) & has_stamp
-    parts = parts.fill_null(dict.fromkeys(("year", "month", "day", "hour", "minute", "second"), "0") | {"fraction": ""})
-
-    def number(name: str) -> npt.NDArray[np.int64]:
-        return np.asarray(pc.cast(parts.field(name), pa.int64()).to_numpy(zero_copy_only=False), dtype=np.int64)
-
-    year, month, day = number("year"), number("month"), number("day")
-    hour, minute, second = number("hour"), number("minute"), number("second")
-    nine = pc.utf8_slice_codeunits(pc.utf8_rpad(parts.field("fraction"), width=9, padding="0"), 0, 9)
-    fraction = np.asarray(pc.cast(nine, pa.int64()).to_numpy(zero_copy_only=False), dtype=np.int64)
-    ok &= (month >= 1) & (month <= 12) & (day >= 1) & (day <= 31) & (hour < 24) & (minute < 60) & (second <= 60)
-    months = np.where(ok, (year - 1970) * 12 + month - 1, 0)
-    days = months.astype("datetime64[M]").astype("datetime64[D]").astype(np.int64) + day - 1
-    seconds = days * 86_400 + hour * 3600 + minute * 60 + second
-    return seconds * 1_000_000_000 + fraction, ok
 
 
 def _wind_table(fields: pa.StructArray, device_ns: npt.NDArray[np.int64], layout: str, north_offset: float) -> pa.Table:

@@ -10,8 +10,8 @@ logging ``timestamp,u,v,ws,wd,temp``::
 
     [time]
     column = "timestamp"
-    format = "iso8601"             # iso8601 | unix_s | unix_ms | unix_us | unix_ns | "strftime:%d/%m/%Y %H:%M:%S.%f"
-    timezone = "UTC"               # for stamps without an offset: "UTC", "+02:00", or a zone like "Europe/Berlin"
+    format = "auto"                # auto | iso8601 | unix_s | unix_ms | unix_us | unix_ns | "strftime:%d/%m/%Y %H:%M"
+    timezone = "Europe/Berlin"     # optional, for stamps without an offset: the campaign's zone unless given
     uncertainty_s = 0.5            # optional, default 1.0: how well this clock is known to follow UTC
 
     [columns]                      # canonical field = { column, unit, scale = 1.0, offset = 0.0 }, or "column"
@@ -33,6 +33,14 @@ defaults to 0. For ``wind_ref``, ``speed`` is derived from ``wind_e``/``wind_n``
 For ``attitude`` with ``global = "NED"`` and ``body = "FRD"`` the angles are converted as for PX4 and
 ArduPilot: roll kept, pitch negated, yaw = pi/2 - yaw.
 
+Time stamps: ``auto`` (the default) reads the forms people write, row by row (the table is in
+:mod:`windscope.ingest.timestamps`): ISO 8601 with ``Z`` (``2025-08-12T12:00:00.003Z``), with any UTC offset
+(``+00:00``, ``+02:00``, ``-0500``, ``+02``) or with none (then ``time.timezone``, else the campaign's zone given
+to :func:`read`; an IANA name, ``"UTC"`` or an offset like ``"+02:00"``), a ``T`` or a space between date and
+time, any number of fractional digits; and Unix seconds (``1754999999.25``, 2000 to 2100). ``iso8601`` is the
+same without Unix seconds. ``unix_s``/``_ms``/``_us``/``_ns`` read numbers in that unit, ``strftime:`` a
+Python ``strptime`` pattern.
+
 ``read`` takes the mapping file, or the CSV itself when ``<csv name>.mapping.toml`` sits next to it.
 Rows whose time or a required number does not parse are dropped and counted as
 ``"bad value in <column>"``; in strict mode the first one raises with its line number.
@@ -41,7 +49,6 @@ Rows whose time or a required number does not parse are dropped and counted as
 from __future__ import annotations
 
 import math
-import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,16 +59,18 @@ import numpy.typing as npt
 import polars as pl
 import pyarrow as pa
 
-from windscope.errors import FormatError, ManifestError, TruncatedFileError
+from windscope.errors import FormatError, ManifestError, ReaderOptionError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
+from windscope.ingest.common import MAPPING_SUFFIX
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
+from windscope.ingest.timestamps import ACCEPTED_FORMS, parse_stamps, quote, utc_from_local, zone_problem
+from windscope.physics import enu_flu_euler_from_ned_frd
 from windscope.schemas.streams import STREAMS, reader_schema
 
 __all__ = ["MAPPING_SUFFIX", "UNITS", "read"]
 
 FORMAT = "mapped-csv"
-MAPPING_SUFFIX = ".mapping.toml"
 
 # unit -> (dimension, scale, offset): value in the dimension's base unit = value * scale + offset.
 UNITS: dict[str, tuple[str, float, float]] = {
@@ -98,7 +107,7 @@ UNITS: dict[str, tuple[str, float, float]] = {
 }
 
 _TIME_FORMATS = {"unix_s": 1_000_000_000, "unix_ms": 1_000_000, "unix_us": 1_000, "unix_ns": 1}
-_OFFSET = re.compile(r"^([+-])(\d{2}):?(\d{2})$")
+_STAMP_FORMATS = ("auto", "iso8601")
 _BODY_FLIPPED = ("acc_y", "acc_z", "gyr_y", "gyr_z")
 _VERTICALS = ("vel_u", "wind_u", "pos_u")
 
@@ -194,37 +203,9 @@ def _parse_columns(mapping: Path, config: dict[str, Any], stream: str, global_fr
     return columns
 
 
-def _utc_offset_ns(mapping: Path, timezone: str) -> int | None:
-    if timezone.upper() in {"UTC", "Z", "GMT"}:
-        return 0
-    match = _OFFSET.match(timezone)
-    if not match:
-        return None
-    sign = 1 if match.group(1) == "+" else -1
-    return sign * (int(match.group(2)) * 3600 + int(match.group(3)) * 60) * 1_000_000_000
-
-
-_ISO8601 = r"^\d{4}-\d{2}-\d{2}[T ]\d{2}:\d{2}(?::\d{2}(?:\.\d+)?)?(?:Z|[+-]\d{2}:?\d{2})?$"
-
-
-def _iso8601(text: pl.Series) -> pl.Series:
-    """ISO 8601 stamps parsed with the format polars infers from the first well-formed one; null elsewhere.
-
-    polars infers the format from the first non-null value and fails outright when that one is damaged, so
-    values that are not ISO 8601 at all are nulled first (they are rejected as bad rows either way).
-    """
-    well_formed = text.str.contains(_ISO8601).fill_null(False)
-    candidates = text.zip_with(well_formed, pl.Series(text.name, [None] * len(text), dtype=pl.String))
-    try:
-        return candidates.str.to_datetime(time_unit="ns", strict=False)
-    except pl.exceptions.PolarsError:
-        # No well-formed stamp polars can read: every row's time is bad.
-        return pl.Series(text.name, [None] * len(text), dtype=pl.Datetime("ns"))
-
-
-def _parse_time(mapping: Path, time: dict[str, Any], values: pl.Series) -> pl.Series:
+def _parse_time(time: dict[str, Any], zone: str, values: pl.Series) -> pl.Series:
     """Nanoseconds since the Unix epoch (UTC) for each row, null where the stamp does not parse."""
-    fmt = str(time.get("format", "iso8601"))
+    fmt = str(time.get("format", "auto"))
     text = values.str.strip_chars()
     if fmt in _TIME_FORMATS:
         factor = _TIME_FORMATS[fmt]
@@ -237,26 +218,59 @@ def _parse_time(mapping: Path, time: dict[str, Any], values: pl.Series) -> pl.Se
         exact = sign * (whole * factor + fraction * factor // 1_000_000_000)
         approximate = (text.cast(pl.Float64, strict=False) * factor).round().cast(pl.Int64, strict=False)
         return exact.fill_null(approximate)
-    if fmt == "iso8601":
-        parsed = _iso8601(text)
-    elif fmt.startswith("strftime:"):
-        # Python's ".%f" (a point and 1-6 digits) is chrono's "%.f" in polars; a bare "%f" is six digits.
-        chrono = fmt.removeprefix("strftime:").replace(".%f", "%.f").replace("%f", "%6f").replace("%.6f", "%.f")
-        parsed = text.str.to_datetime(format=chrono, time_unit="ns", strict=False)
-    else:
-        raise ManifestError(
-            mapping, "time.format", f"unknown time format '{fmt}' (iso8601, {', '.join(_TIME_FORMATS)}, strftime:...)"
-        )
-    if parsed.dtype == pl.Datetime("ns", "UTC") or getattr(parsed.dtype, "time_zone", None):
+    if fmt in _STAMP_FORMATS:
+        utc_ns, ok = parse_stamps(text.to_arrow(), timezone=zone, unix=fmt == "auto")
+        return pl.Series(values.name, utc_ns).zip_with(pl.Series(ok), pl.Series([None] * len(ok), dtype=pl.Int64))
+    # Python's ".%f" (a point and 1-6 digits) is chrono's "%.f" in polars; a bare "%f" is six digits.
+    chrono = fmt.removeprefix("strftime:").replace(".%f", "%.f").replace("%f", "%6f").replace("%.6f", "%.f")
+    parsed = text.str.to_datetime(format=chrono, time_unit="ns", strict=False)
+    if getattr(parsed.dtype, "time_zone", None):
         return parsed.dt.convert_time_zone("UTC").dt.replace_time_zone(None).dt.epoch("ns")
-    timezone = str(time.get("timezone", "UTC"))
-    offset = _utc_offset_ns(mapping, timezone)
-    if offset is not None:
-        return parsed.dt.epoch("ns") - offset
-    try:
-        return parsed.dt.replace_time_zone(timezone, ambiguous="earliest").dt.convert_time_zone("UTC").dt.epoch("ns")
-    except pl.exceptions.PolarsError as err:
-        raise ManifestError(mapping, "time.timezone", f"unknown time zone '{timezone}'") from err
+    local = parsed.dt.epoch("ns")
+    utc_ns, exists = utc_from_local(local.fill_null(0).to_numpy().astype(np.int64), zone)
+    valid = local.is_not_null().to_numpy() & exists
+    return pl.Series(values.name, utc_ns).zip_with(pl.Series(valid), pl.Series([None] * len(valid), dtype=pl.Int64))
+
+
+def _time_zone(mapping: Path, time: dict[str, Any], campaign_zone: str) -> str:
+    """The zone of stamps without an offset: the mapping's ``time.timezone``, else the campaign's."""
+    if "timezone" in time:
+        zone = str(time["timezone"])
+        problem = zone_problem(zone)
+        if problem is not None:
+            raise ManifestError(mapping, "time.timezone", problem)
+        return zone
+    problem = zone_problem(campaign_zone)
+    if problem is not None:
+        raise ReaderOptionError(f"{mapping}: option timezone of the mapped-csv reader: {problem}")
+    return campaign_zone
+
+
+def _check_time_format(mapping: Path, time: dict[str, Any]) -> None:
+    fmt = str(time.get("format", "auto"))
+    if fmt not in _TIME_FORMATS and fmt not in _STAMP_FORMATS and not fmt.startswith("strftime:"):
+        known = ", ".join([*_STAMP_FORMATS, *_TIME_FORMATS])
+        raise ManifestError(mapping, "time.format", f"unknown time format '{fmt}' ({known}, strftime:...)")
+
+
+def _time_error(csv: Path, mapping: Path, time: dict[str, Any], line: int) -> FormatError:
+    fmt = str(time.get("format", "auto"))
+    forms = ACCEPTED_FORMS if fmt in _STAMP_FORMATS else f"time.format = {fmt!r}"
+    return FormatError(
+        csv,
+        f"the time stamp in column '{time['column']}' is not in a form windscope reads: {quote(_csv_line(csv, line))}",
+        line=line,
+        hint=f"accepted: {forms}; fix the row, or set the [time] format in {mapping.name}",
+    )
+
+
+def _csv_line(csv: Path, line: int) -> str:
+    """Line ``line`` (1-based) of the CSV as text, for an error message."""
+    with open(csv, encoding="utf-8", errors="replace", newline="") as handle:
+        for number, text in enumerate(handle, start=1):
+            if number == line:
+                return text.rstrip("\n")
+    return ""
 
 
 def _read_csv(mapping: Path, csv: Path, delimiter: str, skip_rows: int) -> pl.DataFrame:
@@ -286,12 +300,14 @@ def _convert(column: _Column, values: npt.NDArray[np.float64], target_unit: str)
     return converted
 
 
-def read(path: str | Path, *, strict: bool = False) -> ReadResult:
+def read(path: str | Path, *, strict: bool = False, timezone: str = "UTC") -> ReadResult:
     """Read a CSV through its TOML mapping into one canonical stream.
 
     Args:
         path: the mapping file, or the CSV with ``<csv name>.mapping.toml`` next to it.
         strict: raise on the first row whose time or a required value does not parse.
+        timezone: the campaign's zone (its ``site.timezone``), for stamps without an offset when the
+            mapping gives no ``time.timezone``.
 
     Returns:
         ``{stream: table}``, the report (``records["csv row"]``, drops per column) and an identity
@@ -300,7 +316,9 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
     Raises:
         ManifestError: the mapping names an unknown stream, field, unit or column, mixes dimensions,
             or points outside its folder.
-        FormatError: strict mode and a row does not parse, or the CSV cannot be read at all.
+        FormatError: strict mode and a row does not parse, no row's time stamp parses, or the CSV cannot be
+            read at all.
+        ReaderOptionError: ``timezone`` is not a time zone.
     """
     mapping = _find_mapping(Path(path))
     config = _load(mapping)
@@ -321,6 +339,8 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
     time = config.get("time")
     if not isinstance(time, dict) or not isinstance(time.get("column"), str):
         raise ManifestError(mapping, "time.column", "a [time] table with the time stamp column is needed")
+    _check_time_format(mapping, time)
+    zone = _time_zone(mapping, time, timezone)
     columns = _parse_columns(mapping, config, stream, global_frame)
 
     skip_rows = int(config.get("skip_rows", 0))
@@ -365,8 +385,12 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
         report.drop("truncated")
         keep[-1] = False
 
-    device_series = _parse_time(mapping, time, frame_data[time["column"]])
-    reject(device_series.is_null().to_numpy(), time["column"])
+    device_series = _parse_time(time, zone, frame_data[time["column"]])
+    bad_time = device_series.is_null().to_numpy()
+    if keep.any() and bad_time[keep].all():
+        # Not one complete row has a time this mapping can read: the stamps' form, not a row, is wrong.
+        raise _time_error(csv, mapping, time, int(np.flatnonzero(keep)[0]) + skip_rows + 2)
+    reject(bad_time, time["column"])
     device_ns = device_series.fill_null(0).to_numpy().astype(np.int64)
 
     values: dict[str, Any] = {}
@@ -408,10 +432,9 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
             if name in values:
                 values[name] = -values[name]
         if stream == "attitude":
-            if "pitch" in values:
-                values["pitch"] = -values["pitch"]
-            if "yaw" in values:
-                values["yaw"] = np.pi - np.mod(np.pi - (np.pi / 2 - values["yaw"]), 2 * np.pi)
+            angles = ("roll", "pitch", "yaw")
+            enu_angles = enu_flu_euler_from_ned_frd(*(values.get(name, np.full(n, np.nan)) for name in angles))
+            values.update({name: angle for name, angle in zip(angles, enu_angles, strict=True) if name in values})
     if stream == "wind_ref":
         if "speed" not in values and "wind_e" in values and "wind_n" in values:
             values["speed"] = np.hypot(values["wind_e"], values["wind_n"])
@@ -429,6 +452,8 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
 
     if strict and first_bad is not None:
         row, bad_column = first_bad
+        if bad_column == time["column"]:
+            raise _time_error(csv, mapping, time, skip_rows + row + 2)
         raise FormatError(
             csv,
             f"bad value in column '{bad_column}'",

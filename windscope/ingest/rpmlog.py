@@ -41,6 +41,7 @@ import pyarrow.compute as pc
 
 from windscope.errors import FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
+from windscope.ingest.common import drop_by_reason, read_source, split_lines
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
 from windscope.schemas.streams import MAX_ROTORS
@@ -68,16 +69,9 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
         FormatError: unreadable file, no or a wrong header, a bad ``rtc_start``, or (strict) a bad line.
         TruncatedFileError: (strict) the last line is cut off.
     """
-    path = Path(path)
-    try:
-        text = path.read_bytes().decode("latin-1")
-    except OSError as err:
-        raise FormatError(path, f"cannot read the file: {err.strerror}", hint="check the path") from err
-    report = IngestReport(path=str(path), format="rpmlog", size_bytes=len(text))
-    lines = text.split("\n")
-    ends_with_newline = lines[-1] == ""
-    if ends_with_newline:
-        lines.pop()
+    path, data = read_source(path)
+    report = IngestReport(path=str(path), format="rpmlog", size_bytes=len(data))
+    lines, ends_with_newline = split_lines(data)
 
     meta: dict[str, tuple[str, int]] = {}
     header_index = -1
@@ -128,8 +122,7 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
     if strict and np.any(problems != ""):
         first = int(np.flatnonzero(problems != "")[0])
         _raise(path, str(problems[first]), int(line_numbers[first]), int(found_columns[first]), columns)
-    for reason, count in zip(*np.unique(problems[problems != ""].astype(str), return_counts=True), strict=True):
-        report.drop(str(reason), int(count))
+    drop_by_reason(report, problems)
     report.truncated = "truncated" in report.dropped
     keep = problems == ""
     report.count("row", int(np.count_nonzero(keep)))

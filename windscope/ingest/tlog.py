@@ -37,40 +37,20 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
+from windscope.ingest.common import FIX_TYPE_TO_CANONICAL, MAX_UTC_US, MIN_UTC_US, read_source
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
+from windscope.physics import GRAVITY, enu_flu_euler_from_ned_frd
 from windscope.schemas.streams import MAX_ROTORS, empty_table
 
-__all__ = ["enu_flu_from_ned_frd_euler", "read"]
+__all__ = ["read"]
 
 FORMAT = "tlog"
 
-# Ground-station stamps outside 2000-01-01 .. 2100-01-01 are not times: the bytes are not a record start.
-_MIN_STAMP_US = 946_684_800_000_000
-_MAX_STAMP_US = 4_102_444_800_000_000
 _V1, _V2 = 0xFE, 0xFD
-_G = 9.80665
-_FIX_TYPE_TO_CANONICAL = np.array([0, 0, 2, 3, 4, 5, 6, 3, 4], dtype=np.uint8)
 _IMU_INSTANCE = {"SCALED_IMU": 0, "SCALED_IMU2": 1, "SCALED_IMU3": 2}
 _GPS_INSTANCE = {"GPS_RAW_INT": 0, "GPS2_RAW": 1}
 _UINT16_UNKNOWN = 65535
-
-
-def enu_flu_from_ned_frd_euler(
-    roll: npt.NDArray[np.float64], pitch: npt.NDArray[np.float64], yaw: npt.NDArray[np.float64]
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """Z-Y-X Euler angles of an FRD body in NED turned into the ENU/FLU convention of the schemas.
-
-    Args:
-        roll: FRD roll (rad).
-        pitch: FRD pitch (rad, positive nose up).
-        yaw: heading (rad, clockwise from North).
-
-    Returns:
-        roll (unchanged), pitch (negated) and yaw = pi/2 - heading wrapped to (-pi, pi].
-    """
-    enu_yaw: npt.NDArray[np.float64] = np.pi - np.mod(np.pi - (np.pi / 2 - np.asarray(yaw)), 2 * np.pi)
-    return np.asarray(roll, dtype=np.float64), -np.asarray(pitch, dtype=np.float64), enu_yaw
 
 
 def _packet_length(data: bytes, start: int) -> int | None:
@@ -100,14 +80,15 @@ class _Scanner:
         stamps = np.empty(0, dtype=np.int64)
         if starts.size:
             stamps = raw[starts[:, None] + np.arange(8)].copy().view(">u8").ravel().astype(np.int64)
-        # Candidate record starts for resynchronising: a plausible stamp right before a packet marker.
-        self.candidates = starts[(stamps >= _MIN_STAMP_US) & (stamps < _MAX_STAMP_US)]
+        # Candidate record starts for resynchronising: a plausible stamp right before a packet marker (stamps
+        # outside the bounds are not times, so the bytes are not a record start).
+        self.candidates = starts[(stamps >= MIN_UTC_US) & (stamps < MAX_UTC_US)]
 
     def _stamp(self, pos: int) -> int | None:
         if pos + 9 > len(self.data):
             return None
         stamp = int.from_bytes(self.data[pos : pos + 8], "big")
-        return stamp if _MIN_STAMP_US <= stamp < _MAX_STAMP_US else None
+        return stamp if MIN_UTC_US <= stamp < MAX_UTC_US else None
 
     def _decode(self, pos: int) -> tuple[str, Any, int]:
         """("ok" | "unknown" | "crc" | "bad" | "truncated", message, end) for the record at ``pos``."""
@@ -196,7 +177,7 @@ def _attitude(messages: dict[str, list[tuple[int, Any]]], clock: ClockModel) -> 
     if not rows:
         return empty_table("attitude")
     device, v = _arrays(rows, ["roll", "pitch", "yaw"])
-    roll, pitch, yaw = enu_flu_from_ned_frd_euler(v["roll"], v["pitch"], v["yaw"])
+    roll, pitch, yaw = enu_flu_euler_from_ned_frd(v["roll"], v["pitch"], v["yaw"])
     return stream_table("attitude", device, clock, {"roll": roll, "pitch": pitch, "yaw": yaw})
 
 
@@ -208,7 +189,7 @@ def _imu(messages: dict[str, list[tuple[int, Any]]], clock: ClockModel) -> pa.Ta
         if not rows:
             continue
         device, v = _arrays(rows, axes)
-        acc = [v[a] * (_G / 1000.0) for a in axes[:3]]
+        acc = [v[a] * (GRAVITY / 1000.0) for a in axes[:3]]
         gyr = [v[a] / 1000.0 for a in axes[3:6]]
         # SCALED_IMU reports 0 cdegC when the sensor has no thermometer (a real 0 degC is sent as 1).
         temperature = np.where(v["temperature"] == 0, np.nan, v["temperature"] / 100.0)
@@ -248,7 +229,7 @@ def _gnss(messages: dict[str, list[tuple[int, Any]]], clock: ClockModel) -> pa.T
         known = (v["vel"] != _UINT16_UNKNOWN) & (v["cog"] != _UINT16_UNKNOWN)
         speed = np.where(known, v["vel"] / 100.0, np.nan)
         course = np.radians(v["cog"] / 100.0)
-        fix = np.clip(np.nan_to_num(v["fix_type"]).astype(np.int64), 0, len(_FIX_TYPE_TO_CANONICAL) - 1)
+        fix = np.clip(np.nan_to_num(v["fix_type"]).astype(np.int64), 0, len(FIX_TYPE_TO_CANONICAL) - 1)
 
         def accuracy(values: npt.NDArray[np.float64], scale: float) -> npt.NDArray[np.float64]:
             # Zero means "not reported" in these extension fields.
@@ -267,7 +248,7 @@ def _gnss(messages: dict[str, list[tuple[int, Any]]], clock: ClockModel) -> pa.T
                 "h_acc": accuracy(v["h_acc"], 1e-3),
                 "v_acc": accuracy(v["v_acc"], 1e-3),
                 "s_acc": accuracy(v["vel_acc"], 1e-3),
-                "fix_type": _FIX_TYPE_TO_CANONICAL[fix],
+                "fix_type": FIX_TYPE_TO_CANONICAL[fix],
                 "num_sv": np.where(v["satellites_visible"] == 255, np.nan, v["satellites_visible"]),
             }
         )
@@ -357,11 +338,7 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
         CorruptFileError: strict mode, a bad CRC or bytes that are not a record.
         TruncatedFileError: strict mode, the file ends inside a packet.
     """
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as err:
-        raise FormatError(path, f"cannot read the file: {err.strerror}", hint="check the path") from err
+    path, data = read_source(path)
     report = IngestReport(path=str(path), format=FORMAT, size_bytes=len(data))
     scanner = _Scanner(path, data, report, strict)
     scanner.run()

@@ -27,8 +27,9 @@ import numpy.typing as npt
 import pyarrow as pa
 from pyubx2 import UBX_MSGIDS
 
-from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
+from windscope.errors import CorruptFileError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
+from windscope.ingest.common import HEX_DIGITS, read_source
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
 
@@ -108,11 +109,7 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
         CorruptFileError: (strict) a frame fails its checksum or bytes are neither UBX nor NMEA.
         TruncatedFileError: (strict) the file ends inside a frame or sentence.
     """
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as err:
-        raise FormatError(path, f"cannot read the file: {err.strerror}", hint="check the path") from err
+    path, data = read_source(path)
     buf = np.frombuffer(data, dtype=np.uint8)
     report = IngestReport(path=str(path), format="ubx", size_bytes=len(data))
 
@@ -231,8 +228,7 @@ def _scan_nmea(buf: npt.NDArray[np.uint8], frame_starts: _Int, frame_ends: _Int)
     next_dollar = np.concatenate([dollars[1:], [size]])
     shaped &= next_dollar > line_end
     dollars, star, line_end = dollars[shaped], star[shaped], line_end[shaped]
-    hex_value = _hex_table()
-    stated = hex_value[buf[star + 1]] * 16 + hex_value[buf[star + 2]]
+    stated = HEX_DIGITS[buf[star + 1]] * 16 + HEX_DIGITS[buf[star + 2]]
     # XOR of the bytes strictly between '$' and '*' (reduceat over [start, end) pairs, every other result).
     bounds = np.stack([dollars + 1, star], axis=1).reshape(-1)
     computed = np.bitwise_xor.reduceat(buf, bounds)[::2].astype(np.int64) if bounds.size else empty
@@ -241,14 +237,6 @@ def _scan_nmea(buf: npt.NDArray[np.uint8], frame_starts: _Int, frame_ends: _Int)
     id_bytes = buf[good_starts[:, None] + 1 + np.arange(5)]
     ids = np.ascontiguousarray(id_bytes).view("S5").reshape(-1).astype("<U5")
     return _Nmea(good_starts, line_end[ok] + 1, ids, dollars[~ok])
-
-
-def _hex_table() -> _Int:
-    table = np.full(256, -256, dtype=np.int64)
-    for value, char in enumerate("0123456789ABCDEF"):
-        table[ord(char)] = value
-        table[ord(char.lower())] = value
-    return table
 
 
 def _account_damage(

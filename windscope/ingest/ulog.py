@@ -38,11 +38,13 @@ from pyulog.exceptions import ULogException
 
 from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
+from windscope.ingest.common import FIX_TYPE_TO_CANONICAL, MAX_DEVICE_US, unreadable
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
+from windscope.physics import enu_flu_euler_from_ned_frd_quaternion
 from windscope.schemas.streams import MAX_ROTORS, empty_table
 
-__all__ = ["enu_flu_euler_from_ned_frd_quaternion", "read"]
+__all__ = ["read"]
 
 FORMAT = "ulog"
 
@@ -68,10 +70,6 @@ _NAV_STATES = {
     21: "ORBIT",
 }
 _ARMING_STATES = {0: "INIT", 1: "STANDBY", 2: "ARMED", 3: "STANDBY_ERROR", 4: "SHUTDOWN", 5: "IN_AIR_RESTORE"}
-
-# PX4 fix_type follows MAVLink GPS_FIX_TYPE: 0 no GPS, 1 no fix, 2 2D, 3 3D, 4 DGPS, 5 RTK float,
-# 6 RTK fixed, 7 static (a 3-D fix held fixed), 8 PPP (a corrected solution, closest to DGNSS).
-_FIX_TYPE_TO_CANONICAL = np.array([0, 0, 2, 3, 4, 5, 6, 3, 4], dtype=np.uint8)
 
 _GPS_TOPICS = ("vehicle_gps_position", "sensor_gps")
 _SIMPLE_GPS_FIELDS = {"eph": "h_acc", "epv": "v_acc", "s_variance_m_s": "s_acc"}
@@ -142,7 +140,7 @@ def _parse(path: Path, report: IngestReport) -> _TrackedULog:
         ) from err
     except OSError as err:
         if err.errno != errno.EINVAL:
-            raise FormatError(path, f"cannot read the file: {err}", hint="check the path") from err
+            raise unreadable(path, err) from err
         # pyulog seeks back over a message it rejected; a damaged length can put that before the file's start.
         raise CorruptFileError(
             path,
@@ -166,45 +164,6 @@ def _parse(path: Path, report: IngestReport) -> _TrackedULog:
         report.drop("truncated message")
         report.warnings.append(f"file ends inside a message starting at byte {ulog._tracker.header_start}")
     return ulog
-
-
-def _wrap_angle(angle: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-    wrapped: npt.NDArray[np.float64] = np.pi - np.mod(np.pi - angle, 2 * np.pi)
-    return wrapped
-
-
-def enu_flu_euler_from_ned_frd_quaternion(
-    q: npt.NDArray[np.float64],
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """Roll, pitch and yaw (rad, ENU/FLU convention) from PX4 quaternions rotating FRD body vectors to NED.
-
-    ``R_enu_flu = A R_ned_frd B`` with ``A`` swapping x/y and negating z and ``B = diag(1, -1, -1)``,
-    then the Z-Y-X Euler angles of ``R_enu_flu``. For a pure heading ``h`` (clockwise from North) the
-    yaw is ``pi/2 - h``; roll equals the FRD roll and pitch is the FRD pitch negated.
-
-    Args:
-        q: array of shape (n, 4) holding w, x, y, z.
-
-    Returns:
-        roll, pitch, yaw arrays, yaw wrapped to (-pi, pi].
-    """
-    q = np.asarray(q, dtype=np.float64)
-    norm = np.linalg.norm(q, axis=1, keepdims=True)
-    w, x, y, z = (q / np.where(norm > 0, norm, 1.0)).T
-    r00 = 1 - 2 * (y * y + z * z)
-    r10 = 2 * (x * y + w * z)
-    r20 = 2 * (x * z - w * y)
-    r21 = 2 * (y * z + w * x)
-    r22 = 1 - 2 * (x * x + y * y)
-    # Entries of A R B: row 0 = (r10, -r11, -r12), row 1 = (r00, -r01, -r02), row 2 = (-r20, r21, r22).
-    yaw = np.arctan2(r00, r10)
-    pitch = np.arcsin(np.clip(r20, -1.0, 1.0))
-    roll = np.arctan2(r21, r22)
-    return roll, pitch, _wrap_angle(yaw)
-
-
-# Microsecond stamps beyond this do not fit int64 nanoseconds: only damaged bytes produce them.
-_MAX_STAMP_US = np.iinfo(np.int64).max // 1000
 
 
 def _device_ns(data: dict[str, npt.NDArray[Any]]) -> npt.NDArray[np.int64]:
@@ -244,7 +203,7 @@ class _Topic:
     """One topic instance with the rows whose timestamp cannot be a nanosecond stamp removed."""
 
     def __init__(self, name: str, multi_id: int, data: dict[str, npt.NDArray[Any]], report: IngestReport) -> None:
-        valid = data["timestamp"] <= _MAX_STAMP_US
+        valid = data["timestamp"] <= MAX_DEVICE_US
         bad = int(np.count_nonzero(~valid))
         if bad:
             report.drop(f"timestamp out of range in {name}", bad)
@@ -277,7 +236,7 @@ def _gnss_columns(data: dict[str, npt.NDArray[Any]], instance: int) -> dict[str,
         lon = data["lon"].astype(np.float64) * 1e-7
         alt = data["alt"].astype(np.float64) * 1e-3
     fix = data["fix_type"].astype(np.int64)
-    fix_type = _FIX_TYPE_TO_CANONICAL[np.clip(fix, 0, len(_FIX_TYPE_TO_CANONICAL) - 1)]
+    fix_type = FIX_TYPE_TO_CANONICAL[np.clip(fix, 0, len(FIX_TYPE_TO_CANONICAL) - 1)]
     columns: dict[str, Any] = {
         "instance": np.full(n, instance, dtype=np.uint8),
         "lat": lat,
@@ -356,7 +315,7 @@ def _events(ulog: _TrackedULog, clock: ClockModel | None, report: IngestReport) 
     codes: list[int | None] = []
     tagged = [m for messages in ulog.logged_messages_tagged.values() for m in messages]
     for message in [*ulog.logged_messages, *tagged]:
-        if message.timestamp > _MAX_STAMP_US:
+        if message.timestamp > MAX_DEVICE_US:
             report.drop("timestamp out of range in logged message")
             continue
         level = int(message.log_level)
@@ -385,7 +344,7 @@ def _events(ulog: _TrackedULog, clock: ClockModel | None, report: IngestReport) 
 def _start_ns(ulog: _TrackedULog, report: IngestReport) -> int:
     """The header's start time in ns; 0, with a warning, when the header's stamp is damaged beyond int64 ns."""
     start_us = int(ulog.start_timestamp)
-    if 0 <= start_us <= _MAX_STAMP_US:
+    if 0 <= start_us <= MAX_DEVICE_US:
         return start_us * 1000
     warning = f"the header's start time {start_us} us is out of range (damaged header); parameters are stamped 0"
     if warning not in report.warnings:
@@ -406,7 +365,7 @@ def _params(ulog: _TrackedULog, clock: ClockModel | None, report: IngestReport) 
         values.append(float(value))
     stamps = [start_ns] * len(names)
     for timestamp, name, value in ulog.changed_parameters:
-        if timestamp > _MAX_STAMP_US:
+        if timestamp > MAX_DEVICE_US:
             report.drop("timestamp out of range in parameter change")
             continue
         if not isinstance(value, int | float):

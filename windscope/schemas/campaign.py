@@ -113,7 +113,7 @@ class CampaignFacts:
             name=top.string("name"),
             licence=top.string("licence"),
             description=top.string("description"),
-            site=None if site is None else Site(lat=site.number("lat"), lon=site.number("lon"), alt=site.number("alt")),
+            site=None if site is None else _site(site),
             vehicle=Vehicle(
                 name=vehicle.string("name"),
                 mass_kg=vehicle.number("mass_kg"),
@@ -134,6 +134,12 @@ class CampaignFacts:
             test_flights=tuple(top.strings("test_flights")),
             source=top.string("source"),
         )
+
+
+def _site(reader: _Reader) -> Site:
+    # Documents written before campaigns declared a time zone hold none: their stamps were read as UTC.
+    timezone = reader.string("timezone") if "timezone" in reader.names() else "UTC"
+    return Site(lat=reader.number("lat"), lon=reader.number("lon"), alt=reader.number("alt"), timezone=timezone)
 
 
 def _flight(reader: _Reader) -> FlightFacts:

@@ -12,6 +12,7 @@ Example::
     lat = 49.2606
     lon = -123.2460
     alt = 80.0                              # m above mean sea level
+    timezone = "America/Vancouver"          # optional, default "UTC": the zone of time stamps written without one
 
     [vehicle]
     name = "quad"
@@ -41,6 +42,7 @@ from __future__ import annotations
 import math
 import re
 import tomllib
+import zoneinfo
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,11 +68,16 @@ _ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 @dataclass(frozen=True)
 class Site:
-    """Origin of the campaign's local East-North-Up frame."""
+    """Origin of the campaign's local East-North-Up frame, and the zone its local clocks show.
+
+    ``timezone`` (an IANA name such as ``"Europe/Berlin"``, default ``"UTC"``) is how the readers place a time
+    stamp written without a UTC offset (a Gill logger's or a mapped CSV's).
+    """
 
     lat: float
     lon: float
     alt: float
+    timezone: str = "UTC"
 
 
 @dataclass(frozen=True)
@@ -297,6 +304,7 @@ def load_campaign(path: str | Path) -> Campaign:
             lat=site.number("lat", low=-90.0, high=90.0),
             lon=site.number("lon", low=-180.0, high=180.0),
             alt=site.number("alt", low=-500.0, high=9000.0),
+            timezone=_timezone(manifest, site.string("timezone", "UTC")),
         ),
         vehicle=Vehicle(
             name=vehicle.string("name", "multirotor"),
@@ -310,6 +318,18 @@ def load_campaign(path: str | Path) -> Campaign:
         test_flights=tuple(test_raw),
         root=root,
     )
+
+
+# tzdata's names that are no place's zone: the machine's own zone, and the placeholder for "not set".
+_NOT_A_SITE_ZONE = frozenset({"localtime", "Factory"})
+
+
+def _timezone(manifest: Path, name: str) -> str:
+    if name not in zoneinfo.available_timezones() or name in _NOT_A_SITE_ZONE:
+        raise ManifestError(
+            manifest, "site.timezone", f"{name!r} is not an IANA time zone name (like 'Europe/Berlin' or 'UTC')"
+        )
+    return name
 
 
 def _toml_value(value: Any) -> str:

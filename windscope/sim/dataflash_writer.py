@@ -20,36 +20,9 @@ import numpy.typing as npt
 
 from windscope.atomic import atomic_write_bytes
 from windscope.errors import SimulationError
+from windscope.ingest.dataflash import FMT_FORMAT, FMT_ID, FMT_LABELS, FORMAT_CHARS, HEADER
 
-__all__ = ["COPTER_FORMATS", "FORMAT_CHARS", "MULTIPLIERS", "UNITS", "DataFlashWriter", "MessageFormat"]
-
-HEADER = b"\xa3\x95"
-FMT_TYPE_ID = 128
-
-# Format character -> (numpy dtype, the divisor pymavlink applies or None, element count).
-FORMAT_CHARS: dict[str, tuple[str, float | None, int]] = {
-    "a": ("<i2", None, 32),
-    "b": ("i1", None, 1),
-    "B": ("u1", None, 1),
-    "g": ("<f2", None, 1),
-    "h": ("<i2", None, 1),
-    "H": ("<u2", None, 1),
-    "i": ("<i4", None, 1),
-    "I": ("<u4", None, 1),
-    "f": ("<f4", None, 1),
-    "d": ("<f8", None, 1),
-    "n": ("S4", None, 1),
-    "N": ("S16", None, 1),
-    "Z": ("S64", None, 1),
-    "c": ("<i2", 100.0, 1),
-    "C": ("<u2", 100.0, 1),
-    "e": ("<i4", 100.0, 1),
-    "E": ("<u4", 100.0, 1),
-    "L": ("<i4", 1.0e7, 1),
-    "M": ("i1", None, 1),
-    "q": ("<i8", None, 1),
-    "Q": ("<u8", None, 1),
-}
+__all__ = ["COPTER_FORMATS", "MULTIPLIERS", "UNITS", "DataFlashWriter", "MessageFormat"]
 
 # ArduPilot's unit and multiplier letters (AP_Logger/LogStructure.h), as written to UNIT and MULT.
 UNITS: dict[str, str] = {
@@ -120,7 +93,7 @@ class MessageFormat:
     @property
     def length(self) -> int:
         """The whole record length, header included, as FMT's Length field states it."""
-        return 3 + sum(np.dtype(FORMAT_CHARS[c][0]).itemsize * FORMAT_CHARS[c][2] for c in self.format)
+        return 3 + sum(FORMAT_CHARS[c].dtype.itemsize for c in self.format)
 
 
 def _fmt(type_id: int, name: str, format: str, labels: str, units_mults: tuple[str, str]) -> MessageFormat:
@@ -133,7 +106,7 @@ _RCOU_LABELS = ",".join(["TimeUS", *(f"C{i}" for i in range(1, 15))])
 COPTER_FORMATS: dict[str, MessageFormat] = {
     f.name: f
     for f in (
-        _fmt(FMT_TYPE_ID, "FMT", "BBnNZ", "Type,Length,Name,Format,Columns", ("-b---", "-----")),
+        _fmt(FMT_ID, "FMT", FMT_FORMAT, ",".join(FMT_LABELS), ("-b---", "-----")),
         _fmt(177, "UNIT", "QbZ", "TimeUS,Id,Label", ("s--", "F--")),
         _fmt(178, "MULT", "Qbd", "TimeUS,Id,Mult", ("s--", "F--")),
         _fmt(179, "FMTU", "QBNN", "TimeUS,FmtType,UnitIds,MultIds", ("s---", "F---")),
@@ -196,8 +169,7 @@ def _records(fmt: MessageFormat, columns: Columns, count: int) -> np.ndarray[Any
     """Whole records (header and payload) of one type, packed at once; absent labels stay zero."""
     fields: list[tuple[Any, ...]] = [("_h1", "u1"), ("_h2", "u1"), ("_id", "u1")]
     for label, char in zip(fmt.labels, fmt.format, strict=True):
-        dtype, _, elements = FORMAT_CHARS[char]
-        fields.append((label, dtype, (elements,)) if elements > 1 else (label, dtype))
+        fields.append((label, FORMAT_CHARS[char].dtype))
     records = np.zeros(count, dtype=np.dtype(fields))
     records["_h1"], records["_h2"], records["_id"] = HEADER[0], HEADER[1], fmt.type_id
     for label, char in zip(fmt.labels, fmt.format, strict=True):
@@ -362,8 +334,8 @@ class DataFlashWriter:
 def _encode_column(
     message: str, label: str, char: str, values: npt.ArrayLike | Sequence[str], count: int
 ) -> npt.NDArray[Any]:
-    dtype, divisor, elements = FORMAT_CHARS[char]
-    target = np.dtype(dtype)
+    spec = FORMAT_CHARS[char]
+    target, divisor, elements = np.dtype(spec.element), spec.divisor, spec.count
     if target.kind == "S":
         encoded = []
         for text in values:  # type: ignore[union-attr]

@@ -9,6 +9,8 @@ then the instrument's sentence ``<STX>body<ETX>HH`` and CR LF, where ``HH`` is t
 - WindMaster UVW ``Q,+UUU.UU,+VVV.VV,+WWW.WW,M,+CCC.CC,+TTT.TT,SS,``,
 - WindMaster polar ``Q,DDD,MMM.MM,+WWW.WW,M,+CCC.CC,+TTT.TT,SS,``.
 
+The framing and the checksum rule are the reader's (:mod:`windscope.ingest.gill`), imported from it.
+
 Sign convention (fixed by this project, the same in :mod:`windscope.ingest.gill`): U is the air velocity
 toward the instrument's North mark, V toward its West; a polar direction D is where the wind comes from, so
 in the instrument frame ``east = -S sin D = -V`` and ``north = -S cos D = U``.
@@ -23,13 +25,14 @@ from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
+import pyarrow as pa
 
 from windscope.atomic import atomic_write_bytes
 from windscope.errors import SimulationError
+from windscope.ingest.gill import ETX, STX, sentence_checksums
 
 __all__ = ["checksum_hex", "write_windmaster", "write_windsonic"]
 
-_STX, _ETX = "\x02", "\x03"
 _HEX = np.array([f"{value:02X}" for value in range(256)])
 
 
@@ -145,12 +148,9 @@ def checksum_hex(bodies: npt.NDArray[np.str_]) -> npt.NDArray[np.str_]:
 
 
 def _xor(bodies: npt.NDArray[np.str_]) -> npt.NDArray[np.intp]:
-    lengths = np.strings.str_len(bodies).astype(np.int64)
-    if np.any(lengths == 0):
+    if np.any(np.strings.str_len(bodies) == 0):
         raise SimulationError("gill writer: empty sentence body")
-    data = np.frombuffer("".join(bodies.tolist()).encode("ascii"), dtype=np.uint8)
-    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-    return np.bitwise_xor.reduceat(data, starts).astype(np.intp) if data.size else np.zeros(0, dtype=np.intp)
+    return sentence_checksums(pa.array(bodies, type=pa.large_string())).astype(np.intp)
 
 
 def _column(name: str, values: npt.ArrayLike, n: int) -> npt.NDArray[np.float64]:
@@ -216,11 +216,10 @@ def _write_lines(
             raise SimulationError(f"gill writer: 'bad_checksum' has shape {wrong.shape}, expected ({n},)")
         # Any other value is a transmission error; inverting the low bit keeps it a valid hex pair.
         checksum = np.where(wrong, checksum ^ 0x01, checksum)
-    line = np.strings.add(np.strings.add(np.strings.add(_STX, body), _ETX), _HEX[checksum])
+    line = np.strings.add(np.strings.add(np.strings.add(STX, body), ETX), _HEX[checksum])
     if stamp_prefix:
         millis = (stamps + 500_000) // 1_000_000
         iso = np.datetime_as_string(millis.astype("datetime64[ms]"), unit="ms")
         line = np.strings.add(np.strings.add(iso, "Z "), line)
     text = "\r\n".join(line.tolist()) + ("\r\n" if n else "")
     atomic_write_bytes(path, text.encode("ascii"))
-

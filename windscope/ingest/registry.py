@@ -1,0 +1,154 @@
+"""The readers, one entry per raw format, each typed by the Protocol of its signature and imported when first used.
+
+Every reader is ``read(path, *, strict=False, **its own options) -> ReadResult``. Five take no option at all
+(:class:`Reader`); the Gill reader takes the station's ``north_offset_deg``, an unstamped log's ``rate_hz`` and the
+campaign's ``timezone`` (:class:`GillReader`); the mapped CSV reader takes the ``timezone`` (:class:`MappedReader`).
+Each entry names its options, so :func:`windscope.ingest.detect.read_any` can refuse one the reader does not
+take, and the campaign facts its format needs, so :func:`windscope.ingest.detect.read_campaign_file` passes each
+reader just those. A reader module is imported only when a file of its format is read (pymavlink, pyulog and polars
+are slow to load).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from windscope.errors import ReaderOptionError
+from windscope.ingest.report import ReadResult
+
+__all__ = [
+    "READERS",
+    "GillReader",
+    "MappedReader",
+    "Reader",
+    "ReaderEntry",
+    "call_reader",
+]
+
+
+class Reader(Protocol):
+    """The DataFlash, ULog, tlog, UBX and rotor-speed readers: the file's own bytes say everything."""
+
+    def __call__(self, path: str | Path, *, strict: bool = False) -> ReadResult: ...
+
+
+class GillReader(Protocol):
+    """The Gill anemometer reader (:func:`windscope.ingest.gill.read`)."""
+
+    def __call__(
+        self,
+        path: str | Path,
+        *,
+        strict: bool = False,
+        north_offset_deg: float = 0.0,
+        rate_hz: float | None = None,
+        timezone: str = "UTC",
+    ) -> ReadResult: ...
+
+
+class MappedReader(Protocol):
+    """The mapped CSV reader (:func:`windscope.ingest.mapped.read`)."""
+
+    def __call__(self, path: str | Path, *, strict: bool = False, timezone: str = "UTC") -> ReadResult: ...
+
+
+AnyReader = Reader | GillReader | MappedReader
+
+
+@dataclass(frozen=True)
+class ReaderEntry:
+    """One format's reader.
+
+    Attributes:
+        format: the name :func:`~windscope.ingest.detect.detect` returns.
+        load: imports the reader module and returns its ``read``.
+        options: the keyword options ``read`` takes besides ``strict``.
+        campaign_facts: the options that are facts of the campaign (``north_offset_deg`` of a station,
+            the campaign's ``timezone``), which :func:`read_campaign_file` passes when reading a campaign.
+    """
+
+    format: str
+    load: Callable[[], AnyReader]
+    options: frozenset[str] = frozenset()
+    campaign_facts: frozenset[str] = frozenset()
+
+
+def _dataflash() -> Reader:
+    from windscope.ingest import dataflash
+
+    return dataflash.read
+
+
+def _ulog() -> Reader:
+    from windscope.ingest import ulog
+
+    return ulog.read
+
+
+def _tlog() -> Reader:
+    from windscope.ingest import tlog
+
+    return tlog.read
+
+
+def _ubx() -> Reader:
+    from windscope.ingest import ubx
+
+    return ubx.read
+
+
+def _gill() -> GillReader:
+    from windscope.ingest import gill
+
+    return gill.read
+
+
+def _rpm() -> Reader:
+    from windscope.ingest import rpmlog
+
+    return rpmlog.read
+
+
+def _mapped() -> MappedReader:
+    from windscope.ingest import mapped
+
+    return mapped.read
+
+
+#: format -> reader, in the order :func:`~windscope.ingest.detect.detect` lists them.
+READERS: dict[str, ReaderEntry] = {
+    entry.format: entry
+    for entry in (
+        ReaderEntry("dataflash", _dataflash),
+        ReaderEntry("ulog", _ulog),
+        ReaderEntry("tlog", _tlog),
+        ReaderEntry("ubx", _ubx),
+        ReaderEntry(
+            "gill",
+            _gill,
+            options=frozenset({"north_offset_deg", "rate_hz", "timezone"}),
+            campaign_facts=frozenset({"north_offset_deg", "timezone"}),
+        ),
+        ReaderEntry("rpm", _rpm),
+        ReaderEntry("mapped-csv", _mapped, options=frozenset({"timezone"}), campaign_facts=frozenset({"timezone"})),
+    )
+}
+
+
+def call_reader(entry: ReaderEntry, path: str | Path, *, strict: bool, options: dict[str, Any]) -> ReadResult:
+    """Read ``path`` with ``entry``'s reader and ``options``, refusing an option that reader does not take.
+
+    Raises:
+        ReaderOptionError: an option the reader does not take, named with the reader and its options.
+    """
+    unknown = sorted(set(options) - entry.options)
+    if unknown:
+        takes = ", ".join(sorted(entry.options)) or "no option besides strict"
+        raise ReaderOptionError(
+            f"{path}: the {entry.format} reader takes no option {', '.join(repr(name) for name in unknown)} "
+            f"(it takes {takes})"
+        )
+    return entry.load()(path, strict=strict, **options)
