@@ -23,6 +23,7 @@ import numpy.typing as npt
 import polars as pl
 
 from windscope.models.config import NETWORK_KINDS, SCOPES, ModelConfig
+from windscope.models.data import LearningSet, learning_sets
 from windscope.models.metrics import wind_errors
 from windscope.models.registry import TrainedModel, models_dir
 from windscope.models.training import train_model
@@ -111,10 +112,15 @@ def run_matrix(
     started = time.perf_counter()
     chosen = configs if configs is not None else matrix_configs(epochs)
     cache: dict[tuple[str, ...], dict[str, tuple[Array, pl.DataFrame]]] = {}
+    learning: dict[tuple[Any, ...], tuple[LearningSet, LearningSet, dict[str, Any]]] = {}
     rows = []
     for i, config in enumerate(chosen, 1):
         say(f"[{i}/{len(chosen)}] {config.id}")
-        model = train_model(warehouse, config)
+        # Configs that differ only in the model read the same examples: read them once.
+        key = (config.columns, config.window, config.rotations, config.cells, config.target, config.reference)
+        if key not in learning:
+            learning[key] = learning_sets(os.fspath(warehouse), config)
+        model = train_model(warehouse, config, sets=learning[key])
         if config.columns not in cache:
             cache[config.columns] = {
                 split: load_windows(os.fspath(warehouse), list(config.columns), split=split, window=config.window)

@@ -85,6 +85,7 @@ def train_model(
     out: str | os.PathLike[str] | None = None,
     on_epoch: Callable[[Any], None] | None = None,
     on_stage: Callable[[str], None] | None = None,
+    sets: tuple[LearningSet, LearningSet, dict[str, Any]] | None = None,
 ) -> TrainedModel:
     """Train ``config`` on a warehouse's views and write the model folder.
 
@@ -94,6 +95,8 @@ def train_model(
         out: the model folder (None: ``WAREHOUSE/models/<id>``).
         on_epoch: called with each :class:`~windscope.models.networks.EpochRecord` (networks only).
         on_stage: called with a short text when a stage starts (loading, training, saving).
+        sets: the config's learning sets when the caller already has them (:func:`learning_sets` of the same
+            warehouse and config), to skip reading them again.
 
     Returns:
         The trained model, saved (its ``directory`` set). Ctrl-C during training keeps the best epoch so far and
@@ -105,7 +108,7 @@ def train_model(
     say = on_stage or (lambda _text: None)
     started = time.perf_counter()
     say("loading examples")
-    train, validation, data = learning_sets(os.fspath(warehouse), config)
+    train, validation, data = sets if sets is not None else learning_sets(os.fspath(warehouse), config)
     loaded = time.perf_counter()
     say(f"training {config.id} on {train.size:,} examples")
     estimator, history, interrupted = fit(config, train, validation, on_epoch)
