@@ -61,6 +61,7 @@ import pyarrow.compute as pc
 
 from windscope.errors import ClockSyncError
 from windscope.ingest.clock import ClockModel
+from windscope.ingest.common import Progress
 from windscope.physics import GRAVITY, RPM_TO_RAD_S, rotation_matrix
 from windscope.schemas.manifest import Campaign, ClockOverride, Vehicle
 
@@ -848,9 +849,6 @@ def _between_flights(drifts: Array, sigmas: Array) -> float:
     q = float((w * (drifts - mean) ** 2).sum())
     denominator = float(w.sum() - (w * w).sum() / w.sum())
     return max(0.0, (q - (len(drifts) - 1)) / denominator) if denominator > 0 else 0.0
-
-
-Progress = Callable[[str], None]
 
 
 def sync_campaign(campaign: Campaign, progress: Progress | None = None) -> dict[str, dict[str, ClockEstimate]]:

@@ -30,7 +30,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -40,6 +40,7 @@ import numpy.typing as npt
 import polars as pl
 
 from windscope.errors import CampaignError, WarehouseError
+from windscope.ingest.common import Progress
 from windscope.models.metrics import moving_average, weibull_fit, wind_errors
 from windscope.models.targets import target_series
 from windscope.physics import rotate_z
@@ -76,7 +77,6 @@ TRUTH_COLUMNS = ("utc_ns", "flight", "wind_e", "wind_n")
 GROUND_ESTIMATES = ("convection", "stations-weighted")
 
 Array = npt.NDArray[np.float64]
-Progress = Callable[[str], None]
 
 
 class Estimator(Protocol):

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import datetime as dt
 import json
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,6 +29,7 @@ import pyarrow.parquet as pq
 from windscope.atomic import atomic_write_text
 from windscope.errors import SimulationError
 from windscope.ingest.clock import ClockModel
+from windscope.ingest.common import Progress
 from windscope.physics import RPM_TO_RAD_S, euler_from_matrix, thrust_from_rpm
 from windscope.schemas.manifest import MANIFEST_NAME, dumps_toml
 from windscope.sim.config import FlightSpec, SimConfig, StationSpec
@@ -53,7 +53,6 @@ __all__ = ["CampaignSummary", "simulate_campaign"]
 
 TRUTH_STEP = 5  # simulation steps per truth row (20 Hz at dt = 10 ms)
 POST_DISARM_S = 8.0
-Progress = Callable[[str], None]
 
 _COPTER_MODES = {"STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "LAND": 9}
 _PARAMS = {

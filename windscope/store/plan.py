@@ -10,7 +10,7 @@ grouped by time).
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from windscope.errors import UnknownFormatError, WarehouseError
+from windscope.ingest.common import Progress
 from windscope.ingest.detect import read_any
 from windscope.ingest.report import ReadResult
 from windscope.schemas.campaign import LOOSE_SOURCE, CampaignFacts
@@ -36,7 +37,6 @@ __all__ = [
     "manifest_plans",
 ]
 
-Progress = Callable[[str], None]
 LOOSE_CAMPAIGN = "loose"
 _LOOSE_VEHICLE = Vehicle(
     name="unknown (no campaign.toml)", mass_kg=1.0, thrust_constant=1e-5, rotor_count=4, spin=(1, 1, -1, -1)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,6 +35,7 @@ import pyarrow.dataset as pads
 from deltalake import CommitProperties, write_deltalake
 
 from windscope.errors import CampaignError, WarehouseError
+from windscope.ingest.common import Progress
 from windscope.schemas.views import SPLITS, examples_schema, features_schema, state_schema
 from windscope.store.catalog import campaign_facts, committed_flights, open_warehouse
 from windscope.store.layout import CATALOG, PARTITION_COLUMNS, Warehouse
@@ -47,7 +48,6 @@ from windscope.views.state import STATE_STREAMS, flight_state, read_truth
 
 __all__ = ["ViewsSummary", "materialise_views"]
 
-Progress = Callable[[str], None]
 
 # deltalake's partitioned writer keeps every open partition in memory until the commit (several MB each).
 _FLIGHTS_PER_COMMIT = 12
