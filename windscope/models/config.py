@@ -53,6 +53,10 @@ _ROTORS = ("rpm_1", "rpm_2", "rpm_3", "rpm_4")
 TRIANGLE = ("vel_e", "vel_n")
 
 
+# Keys of config.json computed from the fields (written for readers, ignored when read back).
+_DERIVED = ("id", "columns", "inputs")
+
+
 class ModelConfigError(WindscopeError):
     """A model configuration asks for something that does not exist (unknown kind, scope, target or value)."""
 
@@ -191,17 +195,20 @@ class ModelConfig:
         return replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-able (``config.json``), with the id."""
+        """JSON-able (``config.json``), with the id and, for readers without windscope, the window columns and the
+        model inputs (both derived from scope and rpm)."""
         document = asdict(self)
         document["hidden"] = list(self.hidden)
         document["id"] = self.id
+        document["columns"] = list(self.columns)
+        document["inputs"] = list(self.inputs)
         return document
 
     @classmethod
     def from_dict(cls, document: dict[str, Any], where: str = "config.json") -> ModelConfig:
         """A config from :meth:`to_dict`'s output; unknown keys are an error naming the file."""
         known = {f.name for f in fields(cls)}
-        values = {k: v for k, v in document.items() if k != "id"}
+        values = {k: v for k, v in document.items() if k not in _DERIVED}
         unknown = sorted(set(values) - known)
         if unknown:
             raise ModelConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; written by a newer windscope?")

@@ -278,11 +278,24 @@ def model_card(model: TrainedModel) -> str:
     """``MODEL_CARD.md``: what the model is, what it learned from, how well, and how to use it without the CLI."""
     c = model.config
     data = model.data
+    references = ", ".join(f"{k}: {v}" for k, v in (data.get("references") or {}).items()) or str(c.reference)
+    examples = data.get("examples") or {}
+    layers = f"({c.hidden[0]} then {c.hidden[1]} units) -> Linear({c.hidden[1]}, 2) on the last step"
+    architecture = {
+        "gru": f"two nn.GRU layers {layers} (state_dict keys first.*, second.*, head.*)",
+        "lstm": f"two nn.LSTM layers {layers} (state_dict keys first.*, second.*, head.*)",
+        "ann": f"flattened window -> Linear({c.hidden[0]}) -> tanh -> Linear({c.hidden[1]}) -> tanh -> Linear(2) "
+        "(state_dict keys layers.*)",
+        "gpr": "rational-quadratic GP on the T-1 row; weights.pt holds the active set, K^-1 (y - m) and the "
+        "log hyper-parameters",
+        "constant_drag": "|V_a| = sqrt(2 |D| / (rho S C_D)) along the drag (parameters.json: drag_area)",
+        "polynomial": "third-order polynomials D_e -> V_ae, D_n -> V_an (parameters.json: poly_e, poly_n)",
+    }[c.kind]
     lines = [
         f"# {c.id}",
         "",
         f"Wind observer **{c.kind}**, scope **{c.scope}**, {'with' if c.rpm else 'without'} rotor speeds; "
-        f"target: **{c.target}** (reference station: {data.get('references') or c.reference}).",
+        f"target: **{c.target}** (reference station per campaign: {references}). Seed {c.seed}.",
         "",
         "## Inputs",
         f"Windows of {c.window} consecutive rows of the `state`/`features` views (4 Hz), columns in this order: "
@@ -292,15 +305,15 @@ def model_card(model: TrainedModel) -> str:
         "## Data",
         f"- warehouse: `{data.get('warehouse')}`",
         f"- view versions: {json.dumps(data.get('table_versions'))}; views built with {json.dumps(data.get('views'))}",
-        f"- training set: {data.get('training_set')} ({(data.get('examples') or {}).get('train')} examples); "
-        f"validation: {(data.get('examples') or {}).get('validation')} examples",
+        f"- training set: {data.get('training_set')} ({examples.get('train')} examples); "
+        f"validation: {examples.get('validation')} examples",
         f"- test flights (never trained on): {', '.join(data.get('test_flights') or []) or 'none'}",
         "",
         "## Metrics",
     ]
     validation = model.extra.get("validation_rmse")
     lines.append(
-        f"- best validation RMSE against the reference: {validation:.3f} m/s"
+        f"- validation RMSE against the training target ({c.target}): {validation:.3f} m/s"
         if validation is not None
         else "- none yet"
     )
@@ -314,10 +327,11 @@ def model_card(model: TrainedModel) -> str:
         "wind = model.predict(state, features)     # polars frames of one flight -> utc_ns, wind_e, wind_n",
         "wind_en = model.predict_windows(windows)  # array (n, window, columns) -> (n, 2)",
         "```",
-        "Without windscope at all: `config.json` lists the columns; networks are plain torch `state_dict`s in "
-        "`weights.pt` (`torch.load(path, weights_only=True)`), inputs are the columns with yaw replaced by its cosine "
-        "and sine, scaled by `normaliser.json`; outputs are scaled back by its output mean and std "
-        "(drag->airspeed models give the airspeed; wind = ground velocity - airspeed).",
+        f"Without windscope at all: the model is {architecture}. `config.json` lists the window `columns` and the "
+        "model `inputs`; weights are plain tensors (`torch.load('weights.pt', weights_only=True)`). Inputs are the "
+        "`inputs` columns with yaw replaced by its cosine and sine, scaled by `normaliser.json`; outputs are scaled "
+        "back by its output mean and std (drag->airspeed models give the airspeed; wind = ground velocity - "
+        "airspeed). Networks also export to TorchScript (`windscope.models.streaming.export_torchscript`).",
         "",
     ]
     return "\n".join(lines)
