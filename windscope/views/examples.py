@@ -43,7 +43,7 @@ __all__ = [
     "WINDOW_SOURCES",
     "Examples",
     "FlightWindows",
-    "TestFlights",
+    "HeldOutFlights",
     "build_examples",
     "choose_test_flights",
     "flight_windows",
@@ -308,7 +308,7 @@ def choose_test_flights(flights: Mapping[str, tuple[float, float]]) -> tuple[str
 
 
 @dataclass(frozen=True)
-class TestFlights:
+class HeldOutFlights:
     """A campaign's test flights, how they were found, and what to know about them."""
 
     flights: tuple[str, ...]
@@ -316,7 +316,7 @@ class TestFlights:
     warnings: tuple[str, ...]
 
 
-def split_test_flights(campaign: str, named: Sequence[str], windows: Sequence[FlightWindows]) -> TestFlights:
+def split_test_flights(campaign: str, named: Sequence[str], windows: Sequence[FlightWindows]) -> HeldOutFlights:
     """The test flights of one campaign: those campaign.toml names, else :func:`choose_test_flights`.
 
     Args:
@@ -330,11 +330,11 @@ def split_test_flights(campaign: str, named: Sequence[str], windows: Sequence[Fl
     if missing:
         warnings.append(f"{campaign}: test flight(s) {', '.join(missing)} of campaign.toml have no views rows")
     if named:
-        return TestFlights(tuple(f for f in named if f in mine), "campaign.toml", tuple(warnings))
+        return HeldOutFlights(tuple(f for f in named if f in mine), "campaign.toml", tuple(warnings))
     chosen = choose_test_flights({f: (w.ground_speed, w.wind_speed) for f, w in mine.items()})
     if not chosen:
         warnings.append(f"{campaign}: fewer than {_MIN_FLIGHTS_FOR_TEST} usable flights, no test flights")
-    return TestFlights(chosen, "chosen: hover/low wind, hover/high wind, fast/high wind", tuple(warnings))
+    return HeldOutFlights(chosen, "chosen: hover/low wind, hover/high wind, fast/high wind", tuple(warnings))
 
 
 def reduce_grid(
