@@ -12,8 +12,6 @@ receivers configured to output both protocols do.
 
 from __future__ import annotations
 
-import functools
-import operator
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +20,7 @@ import numpy.typing as npt
 
 from windscope.atomic import atomic_write_bytes
 from windscope.errors import SimulationError
+from windscope.ingest.common import xor_of
 from windscope.ingest.gpstime import SECONDS_PER_WEEK, utc_to_gps_ns
 from windscope.ingest.ubx import NAV_PVT_PAYLOAD_DTYPE, fletcher8
 
@@ -252,7 +251,7 @@ def _gga_sentences(times: npt.NDArray[np.int64], v: dict[str, npt.NDArray[np.flo
         [0, 4, 5, 2, 6],
         default=1,
     )
-    out = []
+    bodies = []
     for k in range(times.shape[0]):
         c = int(centis[k])
         hhmmss = f"{c // 360_000:02d}{c // 6000 % 60:02d}{c // 100 % 60:02d}.{c % 100:02d}"
@@ -260,13 +259,14 @@ def _gga_sentences(times: npt.NDArray[np.int64], v: dict[str, npt.NDArray[np.flo
         lat_txt = f"{_nmea_angle(lat, 2)},{'N' if lat >= 0 else 'S'}"
         lon_txt = f"{_nmea_angle(lon, 3)},{'E' if lon >= 0 else 'W'}"
         separation = float(v["height_m"][k] - v["hmsl_m"][k])
-        body = (
+        bodies.append(
             f"GNGGA,{hhmmss},{lat_txt},{lon_txt},{int(quality[k])},{int(v['num_sv'][k]):02d},"
             f"{float(v['p_dop'][k]):.2f},{float(v['hmsl_m'][k]):.1f},M,{separation:.1f},M,,"
         )
-        checksum = functools.reduce(operator.xor, body.encode("ascii"), 0)
-        out.append(f"${body}*{checksum:02X}\r\n".encode("ascii"))
-    return out
+    # The NMEA checksum: the XOR of the bytes between '$' and '*', the rule the readers check.
+    offsets = np.cumsum([0, *(len(body) for body in bodies)])
+    checksums = xor_of(np.frombuffer("".join(bodies).encode("ascii"), dtype=np.uint8), offsets)
+    return [f"${body}*{checksum:02X}\r\n".encode("ascii") for body, checksum in zip(bodies, checksums, strict=True)]
 
 
 def _nmea_angle(degrees: float, degree_digits: int) -> str:
@@ -274,4 +274,3 @@ def _nmea_angle(degrees: float, degree_digits: int) -> str:
     minutes_e5 = round(abs(degrees) * 60 * 100_000)
     whole, rest = divmod(minutes_e5, 60 * 100_000)
     return f"{whole:0{degree_digits}d}{rest // 100_000:02d}.{rest % 100_000:05d}"
-
