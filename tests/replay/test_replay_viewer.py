@@ -20,6 +20,8 @@ from windscope.replay.log import STATION_COLOURS, TRAJECTORY_COLOUR, TRUTH_COLOU
 
 XVFB_RUN = shutil.which("xvfb-run")
 WINDOW = "1280x720"
+# A screen larger than the window puts the pointer (at the screen's centre) outside it: no hover tooltip over a view.
+SCREEN = "-screen 0 2600x1500x24"
 
 # Where the blueprint puts the views, as fractions of the window (x0, y0, x1, y1): the 3D scene top left, the wind
 # plots top right.
@@ -31,7 +33,7 @@ def screenshot(rrd: Path, png: Path) -> npt.NDArray[np.uint8]:
     """The viewer's screenshot of ``rrd`` as an RGB array."""
     assert XVFB_RUN is not None
     done = subprocess.run(
-        [XVFB_RUN, "-a", RERUN, str(rrd), "--screenshot-to", str(png), "--window-size", WINDOW],
+        [XVFB_RUN, "-a", "-s", SCREEN, RERUN, str(rrd), "--screenshot-to", str(png), "--window-size", WINDOW],
         capture_output=True,
         text=True,
         timeout=300,

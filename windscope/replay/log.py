@@ -182,7 +182,7 @@ def _log_wind_arrows(log: _Logger) -> None:
             )
     for source, wind in log.data.winds_at_drone.items():
         log.rec.log(
-            log.paths.drone_wind(source), rr.Arrows3D.from_fields(colors=colours[source], labels=source), static=True
+            log.paths.drone_wind(source), rr.Arrows3D.from_fields(colors=colours[source]), static=True
         )
         log.send(
             log.paths.drone_wind(source),

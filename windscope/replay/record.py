@@ -175,9 +175,9 @@ def models_with_predictions(warehouse: str, campaign: str, flight: str) -> list[
 
 
 def replay_held_out_flight(warehouse: str, campaign: str, folder: str | Path) -> ReplaySummary:
-    """Replay the campaign's first held-out test flight (else its first flight) with every model predicted for it.
+    """Replay the held-out test flight with the most models predicted for it (else the campaign's first flight).
 
-    The demo's replay step: ``FOLDER/<flight>.rrd``.
+    The demo's replay step: ``FOLDER/<flight>.rrd``, with every model that has predictions for that flight.
 
     Raises:
         WarehouseError: the campaign has no flights here.
@@ -185,14 +185,13 @@ def replay_held_out_flight(warehouse: str, campaign: str, folder: str | Path) ->
     from windscope.store.catalog import campaign_facts
 
     wh = open_warehouse(warehouse)
-    facts = campaign_facts(wh, campaign)
     stored = sorted(f for c, f in committed_flights(wh) if c == campaign)
-    held_out = [f for f in facts.test_flights if f in stored]
     if not stored:
         raise WarehouseError(f"{wh.uri}: no flights of campaign {campaign!r} to replay")
-    flight = (held_out or stored)[0]
-    models = models_with_predictions(warehouse, campaign, flight)
-    return replay(warehouse, [flight], campaign=campaign, models=models, save=Path(folder) / f"{flight}.rrd")
+    candidates = [f for f in campaign_facts(wh, campaign).test_flights if f in stored] or stored[:1]
+    predicted = {f: models_with_predictions(warehouse, campaign, f) for f in candidates}
+    flight = max(candidates, key=lambda f: len(predicted[f]))  # the first of the best, in campaign order
+    return replay(warehouse, [flight], campaign=campaign, models=predicted[flight], save=Path(folder) / f"{flight}.rrd")
 
 
 @dataclass(frozen=True)
