@@ -668,6 +668,7 @@ def demo(
 ) -> None:
     """The main path on the embedded default: simulate, ingest and sync, feature views, train and evaluate the
     hybrid GRU and the physics baselines (reports), verify, export a dataset."""
+    from windscope.replay import replay_held_out_flight
     from windscope.schemas.manifest import load_campaign
     from windscope.sim.campaign import simulate_campaign
     from windscope.sim.config import load_config
@@ -698,6 +699,10 @@ def demo(
         floor = _campaign_floor(warehouse, load_campaign(campaign_dir), views_summary.to_dict()["reference"])
         models, report, model_timings = _demo_models(warehouse, out_dir / "reports", status.update)
         timings |= model_timings
+        status.update("replay")
+        started = time.perf_counter()
+        replayed = replay_held_out_flight(warehouse, load_campaign(campaign_dir).name, out_dir / "replay")
+        timings["replay_s"] = time.perf_counter() - started
         status.update("verifying")
         verdict = run_check(warehouse)
         status.update("exporting")
@@ -713,7 +718,7 @@ def demo(
         "floor": floor,
         "models": models,
         "report": report,
-        "replay": None,
+        "replay": replayed.saved,
         "check_ok": verdict.ok,
         "seconds": {k: round(v, 1) for k, v in timings.items()},
     }
@@ -728,6 +733,12 @@ def demo(
         _print_scores(models, floor)
         out.print(f"report: {report}", highlight=False)
         out.print(f"next: windscope models --warehouse {warehouse}   (or: windscope catalog --warehouse {warehouse})")
+        out.print(
+            f"replay of {replayed.flights[0]}: rerun {replayed.saved}   (or: windscope replay --warehouse {warehouse} "
+            f"--flight {replayed.flights[0].split('/', 1)[1]} --spawn)",
+            highlight=False,
+            soft_wrap=True,
+        )
     if not verdict.ok:
         raise typer.Exit(1)
 
