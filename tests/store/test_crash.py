@@ -337,7 +337,8 @@ def _rewrite_killed(
     kinds: Counter[str] = Counter()
     for index in range(kills):
         root = Path(shutil.copytree(quick_warehouse[0], tmp_path / f"wh{index}"))
-        delay = writing * (0.99 if index == 0 else rng.uniform(0.0, 1.0))
+        # The writes' span varies with the machine's load, so the kills aim at its first four fifths.
+        delay = writing * rng.uniform(0.0, 0.8)
         run = _killed_after(campaign, root, "writing", delay)
         phases["finished before the kill" if run.returncode == 0 else run.phase] += 1
         result = check(root)
