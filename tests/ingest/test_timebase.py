@@ -288,3 +288,19 @@ def test_a_start_time_far_from_the_truth_is_never_matched_to_a_distant_peak(quic
         else:  # 40 s off is beyond any RTC error: nothing is matched and nothing is claimed
             assert estimate.model.verdict in ("weak", "ambiguous") and estimate.warnings
             assert abs(error) > 1.0 and estimate.model.uncertainty_s > 1.0
+
+
+def test_without_a_receiver_the_controller_keeps_its_prior(quick_campaign: Path) -> None:
+    campaign = load_campaign(quick_campaign)
+    truth = json.loads((quick_campaign / "truth" / "clocks.json").read_text())
+    devices = _flight_devices(quick_campaign)
+    devices.pop("rover")
+    estimates = sync_flight(devices, campaign.vehicle)
+    pixhawk = estimates["pixhawk"]
+    assert pixhawk.model.verdict == "prior" and pixhawk.model.method == "gps-week-ms"
+    assert pixhawk.model.uncertainty_s == pytest.approx(0.35 / np.sqrt(12))
+    assert any("no GNSS receiver" in w for w in pixhawk.warnings)
+    error = pixhawk.model.offset_s - truth[campaign.flights[0].id]["pixhawk"]["offset_s"]
+    assert abs(error) <= 2 * pixhawk.model.uncertainty_s
+    # The RPM logger is placed against that controller: its sigma carries the controller's.
+    assert estimates["rpm"].model.uncertainty_s >= pixhawk.model.uncertainty_s
