@@ -7,8 +7,8 @@
 - Time stamp bounds: :data:`MIN_UTC_US` and :data:`MAX_UTC_US` bracket the stamps a logging computer can
   write (2000-01-01 to 2100-01-01), :data:`MAX_DEVICE_US` is the largest microsecond stamp that still fits int64
   nanoseconds; beyond them only damaged bytes produce a "time".
-- Text logs: :func:`split_lines`, :func:`drop_by_reason`, :func:`string_buffers`; checksums: :data:`HEX_DIGITS`,
-  :func:`xor_of`.
+- Text logs: :func:`split_lines`, :func:`drop_by_reason`, :func:`last_line_cut`, :func:`string_buffers`;
+  checksums: :data:`HEX_DIGITS`, :func:`xor_of`.
 - :data:`MAPPING_SUFFIX`: how a CSV's mapping file is named (``<csv name>.mapping.toml``), which both the mapped
   CSV reader and format detection look for.
 - :data:`Progress`, the callback long operations report progress through.
@@ -23,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 import pyarrow as pa
 
-from windscope.errors import FormatError
+from windscope.errors import FormatError, TruncatedFileError
 from windscope.ingest.report import IngestReport
 
 __all__ = [
@@ -35,6 +35,7 @@ __all__ = [
     "MIN_UTC_US",
     "Progress",
     "drop_by_reason",
+    "last_line_cut",
     "read_source",
     "split_lines",
     "string_buffers",
@@ -91,6 +92,13 @@ def split_lines(data: bytes) -> tuple[list[str], bool]:
     if ends_with_newline:
         lines.pop()
     return lines, ends_with_newline
+
+
+def last_line_cut(path: Path, line: int) -> TruncatedFileError:
+    """The strict readers' error for a text log whose last line has no newline (it may have lost characters)."""
+    return TruncatedFileError(
+        path, "the last line is cut off", line=line, hint="read without strict=True to keep the complete lines"
+    )
 
 
 def drop_by_reason(report: IngestReport, reasons: npt.NDArray[np.object_]) -> None:

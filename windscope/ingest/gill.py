@@ -56,9 +56,17 @@ import numpy.typing as npt
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from windscope.errors import CorruptFileError, FormatError, ReaderOptionError, TruncatedFileError
+from windscope.errors import CorruptFileError, FormatError, ReaderOptionError
 from windscope.ingest.clock import ClockModel
-from windscope.ingest.common import HEX_DIGITS, drop_by_reason, read_source, split_lines, string_buffers, xor_of
+from windscope.ingest.common import (
+    HEX_DIGITS,
+    drop_by_reason,
+    last_line_cut,
+    read_source,
+    split_lines,
+    string_buffers,
+    xor_of,
+)
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
 from windscope.ingest.timestamps import ACCEPTED_FORMS, parse_stamps, quote, zone_problem
@@ -244,9 +252,7 @@ def _raise_first(
     if reasons[first] == "checksum":
         raise CorruptFileError(path, "the sentence checksum does not match its contents", line=line, hint=_STRICT_HINT)
     if reasons[first] == "truncated":
-        raise TruncatedFileError(
-            path, "the last line is cut off", line=line, hint="read without strict=True to keep the complete lines"
-        )
+        raise last_line_cut(path, line)
     if bad_stamp[first]:
         raise _stamp_error(path, lines, line)
     raise FormatError(path, "the line is not a Gill sentence of this file's layout", line=line, hint=_STRICT_HINT)

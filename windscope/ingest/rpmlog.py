@@ -39,9 +39,9 @@ import numpy.typing as npt
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from windscope.errors import FormatError, TruncatedFileError
+from windscope.errors import FormatError
 from windscope.ingest.clock import ClockModel
-from windscope.ingest.common import drop_by_reason, read_source, split_lines
+from windscope.ingest.common import drop_by_reason, last_line_cut, read_source, split_lines
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
 from windscope.schemas.streams import MAX_ROTORS
@@ -159,9 +159,7 @@ def _rotor_numbers(path: Path, header: str, line: int) -> list[int]:
 
 def _raise(path: Path, problem: str, line: int, found: int, columns: int) -> None:
     if problem == "truncated":
-        raise TruncatedFileError(
-            path, "the last line is cut off", line=line, hint="read without strict=True to keep the complete lines"
-        )
+        raise last_line_cut(path, line)
     messages = {
         "wrong column count": f"expected {columns} columns, found {found}",
         "non-numeric": "a value is not a number",

@@ -20,7 +20,7 @@ from windscope.ingest.clock import ClockModel
 from windscope.ingest.report import IngestReport
 from windscope.schemas.streams import MAX_ROTORS, reader_schema
 
-__all__ = ["VALUE_LIMITS", "drop_out_of_range", "stream_table"]
+__all__ = ["VALUE_LIMITS", "EventRows", "drop_out_of_range", "stream_table"]
 
 # Closed intervals of physically possible values; a null (not reported) value is always acceptable.
 # Finite means "not NaN, not infinite"; the bounds are those of the quantity, not of any one sensor.
@@ -100,6 +100,28 @@ def stream_table(
         else:
             arrays.append(pa.array([value[i] for i in order], type=field.type))
     return pa.Table.from_arrays(arrays, schema=schema)
+
+
+class EventRows:
+    """The ``events`` stream gathered one event at a time: events are few (mode and arming changes, messages)."""
+
+    def __init__(self) -> None:
+        self._device_ns: list[int] = []
+        self._kinds: list[str] = []
+        self._texts: list[str] = []
+        self._codes: list[int | None] = []
+
+    def add(self, device_ns: int, kind: str, text: str, code: int | None) -> None:
+        """One event: ``kind`` is ``"mode"``, ``"arm"``, ``"message"``...; ``code`` its number, if any."""
+        self._device_ns.append(device_ns)
+        self._kinds.append(kind)
+        self._texts.append(text)
+        self._codes.append(code)
+
+    def table(self, clock: ClockModel | None) -> pa.Table:
+        """The events as a reader table (see :func:`stream_table`)."""
+        columns = {"kind": self._kinds, "text": self._texts, "code": self._codes}
+        return stream_table("events", np.array(self._device_ns, dtype=np.int64), clock, columns)
 
 
 def drop_out_of_range(streams: Mapping[str, pa.Table], report: IngestReport) -> dict[str, pa.Table]:

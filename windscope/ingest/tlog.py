@@ -39,7 +39,7 @@ from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.common import FIX_TYPE_TO_CANONICAL, MAX_UTC_US, MIN_UTC_US, read_source
 from windscope.ingest.report import IngestReport, ReadResult
-from windscope.ingest.tables import drop_out_of_range, stream_table
+from windscope.ingest.tables import EventRows, drop_out_of_range, stream_table
 from windscope.physics import GRAVITY, enu_flu_euler_from_ned_frd
 from windscope.schemas.streams import MAX_ROTORS, empty_table
 
@@ -271,10 +271,7 @@ def _rotors(messages: dict[str, list[tuple[int, Any]]], clock: ClockModel, repor
 
 
 def _events(messages: dict[str, list[tuple[int, Any]]], clock: ClockModel) -> pa.Table:
-    stamps: list[int] = []
-    kinds: list[str] = []
-    texts: list[str] = []
-    codes: list[int | None] = []
+    events = EventRows()
     last: dict[int, tuple[int, bool]] = {}
     for stamp, m in messages.get("HEARTBEAT", []):
         # Ground stations and companions send heartbeats too; only autopilots have flight modes.
@@ -284,24 +281,13 @@ def _events(messages: dict[str, list[tuple[int, Any]]], clock: ClockModel) -> pa
         armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         previous = last.get(system)
         if previous is None or previous[0] != m.custom_mode:
-            stamps.append(stamp)
-            kinds.append("mode")
-            texts.append(str(mavutil.mode_string_v10(m)))
-            codes.append(int(m.custom_mode))
+            events.add(stamp, "mode", str(mavutil.mode_string_v10(m)), int(m.custom_mode))
         if previous is None or previous[1] != armed:
-            stamps.append(stamp)
-            kinds.append("arm")
-            texts.append("ARMED" if armed else "DISARMED")
-            codes.append(int(armed))
+            events.add(stamp, "arm", "ARMED" if armed else "DISARMED", int(armed))
         last[system] = (int(m.custom_mode), armed)
     for stamp, m in messages.get("STATUSTEXT", []):
-        stamps.append(stamp)
-        kinds.append("message")
-        texts.append(str(m.text))
-        codes.append(int(m.severity))
-    return stream_table(
-        "events", np.array(stamps, dtype=np.int64), clock, {"kind": kinds, "text": texts, "code": codes}
-    )
+        events.add(stamp, "message", str(m.text), int(m.severity))
+    return events.table(clock)
 
 
 def _params(messages: dict[str, list[tuple[int, Any]]], clock: ClockModel) -> pa.Table:

@@ -20,6 +20,7 @@ without gnssFixOk as no fix.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -141,14 +142,14 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
     return ReadResult(streams=drop_out_of_range({"gnss": table}, report), report=report, clock=clock)
 
 
+@dataclass(frozen=True)
 class _Scan:
     """Every complete ``B5 62`` candidate: where it starts and ends and whether its checksum holds."""
 
-    def __init__(self, starts: _Int, ends: _Int, good: npt.NDArray[np.bool_], overhanging: _Int) -> None:
-        self.starts = starts
-        self.ends = ends
-        self.good = good
-        self.overhanging = overhanging
+    starts: _Int
+    ends: _Int
+    good: npt.NDArray[np.bool_]
+    overhanging: _Int
 
 
 def _scan_frames(buf: npt.NDArray[np.uint8]) -> _Scan:
@@ -192,14 +193,14 @@ def _accept_non_overlapping(starts: _Int, ends: _Int) -> tuple[_Int, _Int]:
     return starts[keep], ends[keep]
 
 
+@dataclass(frozen=True)
 class _Nmea:
     """NMEA-shaped sentences between frames: spans of the valid ones, their ids, starts of the bad ones."""
 
-    def __init__(self, starts: _Int, ends: _Int, ids: npt.NDArray[np.str_], bad_starts: _Int) -> None:
-        self.starts = starts
-        self.ends = ends
-        self.ids = ids
-        self.bad_starts = bad_starts
+    starts: _Int
+    ends: _Int
+    ids: npt.NDArray[np.str_]
+    bad_starts: _Int
 
 
 def _scan_nmea(buf: npt.NDArray[np.uint8], frame_starts: _Int, frame_ends: _Int) -> _Nmea:

@@ -40,7 +40,7 @@ from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.common import FIX_TYPE_TO_CANONICAL, MAX_DEVICE_US, unreadable
 from windscope.ingest.report import IngestReport, ReadResult
-from windscope.ingest.tables import drop_out_of_range, stream_table
+from windscope.ingest.tables import EventRows, drop_out_of_range, stream_table
 from windscope.physics import enu_flu_euler_from_ned_frd_quaternion
 from windscope.schemas.streams import MAX_ROTORS, empty_table
 
@@ -309,21 +309,16 @@ def _fit_gps_clock(ulog: _TrackedULog, report: IngestReport) -> ClockModel | Non
 
 
 def _events(ulog: _TrackedULog, clock: ClockModel | None, report: IngestReport) -> pa.Table:
-    stamps: list[int] = []
-    kinds: list[str] = []
-    texts: list[str] = []
-    codes: list[int | None] = []
+    events = EventRows()
     tagged = [m for messages in ulog.logged_messages_tagged.values() for m in messages]
     for message in [*ulog.logged_messages, *tagged]:
         if message.timestamp > MAX_DEVICE_US:
             report.drop("timestamp out of range in logged message")
             continue
         level = int(message.log_level)
-        stamps.append(int(message.timestamp) * 1000)
-        kinds.append("message")
-        texts.append(str(message.message))
         # ULog levels are the ASCII digits '0' (emergency) to '7' (debug), as in syslog.
-        codes.append(level - 48 if 48 <= level <= 55 else level)
+        code = level - 48 if 48 <= level <= 55 else level
+        events.add(int(message.timestamp) * 1000, "message", str(message.message), code)
     for status in _topics(ulog, "vehicle_status")[:1]:
         device_ns = _device_ns(status.data)
         for field, kind, names in (("nav_state", "mode", _NAV_STATES), ("arming_state", "arm", _ARMING_STATES)):
@@ -332,13 +327,9 @@ def _events(ulog: _TrackedULog, clock: ClockModel | None, report: IngestReport) 
             values = status.data[field].astype(np.int64)
             changed = np.flatnonzero(np.concatenate([[True], values[1:] != values[:-1]]))
             for i in changed:
-                stamps.append(int(device_ns[i]))
-                kinds.append(kind)
-                texts.append(names.get(int(values[i]), f"{field} {int(values[i])}"))
-                codes.append(int(values[i]))
-    return stream_table(
-        "events", np.array(stamps, dtype=np.int64), clock, {"kind": kinds, "text": texts, "code": codes}
-    )
+                value = int(values[i])
+                events.add(int(device_ns[i]), kind, names.get(value, f"{field} {value}"), value)
+    return events.table(clock)
 
 
 def _start_ns(ulog: _TrackedULog, report: IngestReport) -> int:
