@@ -5,9 +5,11 @@ from __future__ import annotations
 import socket
 from pathlib import Path
 
+import pytest
 from rerun.catalog import CatalogClient
 from rrd import verify
 
+from windscope.errors import WarehouseError
 from windscope.replay import serve_campaign, write_campaign
 
 CAMPAIGN = "quick-sim"
@@ -38,3 +40,12 @@ def test_every_flight_of_the_campaign_is_one_segment_of_one_dataset(
         process.terminate()
         process.wait(timeout=20)
     assert process.returncode is not None
+
+
+def test_a_taken_port_is_an_error_not_a_false_start(tmp_path: Path) -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        with pytest.raises(WarehouseError, match=rf"127.0.0.1:{port}: the port is taken .*choose another with --port"):
+            serve_campaign(tmp_path, CAMPAIGN, port=port)

@@ -181,9 +181,7 @@ def _log_wind_arrows(log: _Logger) -> None:
                 rr.Arrows3D.columns(vectors=_arrows(station.wind), radii=np.full(len(station.wind), _ARROW_RADIUS_M)),
             )
     for source, wind in log.data.winds_at_drone.items():
-        log.rec.log(
-            log.paths.drone_wind(source), rr.Arrows3D.from_fields(colors=colours[source]), static=True
-        )
+        log.rec.log(log.paths.drone_wind(source), rr.Arrows3D.from_fields(colors=colours[source]), static=True)
         log.send(
             log.paths.drone_wind(source),
             wind,

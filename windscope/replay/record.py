@@ -241,25 +241,40 @@ def serve_campaign(
         The server process (the caller stops it) and the catalog URL to open (``rerun URL``).
 
     Raises:
-        WarehouseError: the server exited or did not answer within 30 s (the message carries its output).
+        WarehouseError: the port is taken, or the server exited or did not answer within 30 s (the message carries
+            its output).
     """
     import socket
+    import tempfile
 
-    command = [*_rerun_command(), "server", "--host", host, "--port", str(port), "-d", f"{campaign}={folder}"]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-    deadline = time.monotonic() + _SERVER_START_S
-    while time.monotonic() < deadline:
-        if process.poll() is not None:
-            output = process.stdout.read().decode("utf-8", "replace") if process.stdout else ""
-            raise WarehouseError(
-                f"{folder}: `{' '.join(command)}` exited with code {process.returncode}: {output.strip()[-400:]}; "
-                "is the port in use? choose another with --port"
-            )
+    # Another program on the port would answer the readiness probe below while the server itself failed to bind.
+    with socket.socket() as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as servers bind: past connections do not count
         try:
-            with socket.create_connection((host, port), timeout=0.5):
-                return process, f"rerun+http://{host}:{port}"
-        except OSError:
-            time.sleep(0.1)
-    process.terminate()
-    process.wait(timeout=10)
+            probe.bind((host, port))
+        except OSError as err:
+            raise WarehouseError(
+                f"{host}:{port}: the port is taken ({err.strerror}); choose another with --port"
+            ) from None
+    command = [*_rerun_command(), "server", "--host", host, "--port", str(port), "-d", f"{campaign}={folder}"]
+    # The server logs every request: its output goes to an unnamed file (a pipe nobody reads would fill and stall
+    # it). Leaving the block closes this process's handle only; the server keeps its own.
+    with tempfile.TemporaryFile() as log:
+        process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        deadline = time.monotonic() + _SERVER_START_S
+        while time.monotonic() < deadline:
+            if process.poll() is not None:
+                log.seek(0)
+                output = log.read().decode("utf-8", "replace")
+                raise WarehouseError(
+                    f"{folder}: `{' '.join(command)}` exited with code {process.returncode}: {output.strip()[-400:]}; "
+                    "is the port in use? choose another with --port"
+                )
+            try:
+                with socket.create_connection((host, port), timeout=0.5):
+                    return process, f"rerun+http://{host}:{port}"
+            except OSError:
+                time.sleep(0.1)
+        process.terminate()
+        process.wait(timeout=10)
     raise WarehouseError(f"{folder}: the rerun server did not answer on {host}:{port} within {_SERVER_START_S:.0f} s")
