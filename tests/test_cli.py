@@ -59,6 +59,7 @@ def test_quick_demo_runs_end_to_end(tmp_path: Path) -> None:
         assert 0.05 < metrics["splits"]["test"]["truth"]["rmse"] < 3.0, name
     report = Path(result["report"])
     assert report.is_file() and "gru_hybrid_rpm" in report.read_text(encoding="utf-8")
+    assert Path(result["replay"]).is_file() and result["replay"].endswith(".rrd")  # the held-out flight's replay
     # Run again, for people: nothing is ingested twice, and the comparison table is printed.
     again = _run("demo", "--quick", "--out", str(tmp_path / "demo"))
     assert again.returncode == 0 and "(3 already stored)" in again.stdout, again.stderr
