@@ -63,9 +63,10 @@ from common import peak_rss_bytes, reset_peak_rss, rss_bytes
 from windscope.store.ingest import ingest
 reset_peak_rss()
 base = rss_bytes()
-started = time.perf_counter()
+started, cpu = time.perf_counter(), time.process_time()
 summary = ingest([sys.argv[1]], sys.argv[2])
-print(json.dumps({"s": time.perf_counter() - started, "growth": peak_rss_bytes() - base,
+print(json.dumps({"s": time.perf_counter() - started, "cpu": time.process_time() - cpu,
+                  "growth": peak_rss_bytes() - base,
                   "ingested": list(summary.flights_ingested), "skipped": len(summary.flights_skipped),
                   "rewritten": sum("utc_ns rewritten" in w for w in summary.warnings)}))
 """
@@ -178,6 +179,8 @@ class Incremental:
 
     into_full_s: float
     into_empty_s: float
+    into_full_cpu_s: float
+    into_empty_cpu_s: float
     into_full_mb: float
     into_empty_mb: float
     committed: int
@@ -187,6 +190,10 @@ class Incremental:
     @property
     def time_ratio(self) -> float:
         return self.into_full_s / self.into_empty_s
+
+    @property
+    def cpu_ratio(self) -> float:
+        return self.into_full_cpu_s / self.into_empty_cpu_s
 
     @property
     def memory_ratio(self) -> float:
@@ -205,13 +212,15 @@ def incremental(campaign: Path, plus: Path, solo: Path, scratch: Path, code: Pat
         into_empty.append(_child_ingest(solo, scratch / f"empty-{repeat}", code))
         shutil.rmtree(copy)
         print(
-            f"  run {repeat + 1}: into the full warehouse {into_full[-1]['s']:.2f} s, into an empty one "
-            f"{into_empty[-1]['s']:.2f} s"
+            f"  run {repeat + 1}: into the full warehouse {into_full[-1]['s']:.2f} s ({into_full[-1]['cpu']:.2f} s "
+            f"CPU), into an empty one {into_empty[-1]['s']:.2f} s ({into_empty[-1]['cpu']:.2f} s CPU)"
         )
     assert all([f.split("/")[1] for f in r["ingested"]] == [NEW_FLIGHT_ID] for r in into_full + into_empty), into_full
     return Incremental(
         into_full_s=statistics.median(r["s"] for r in into_full),
         into_empty_s=statistics.median(r["s"] for r in into_empty),
+        into_full_cpu_s=statistics.median(r["cpu"] for r in into_full),
+        into_empty_cpu_s=statistics.median(r["cpu"] for r in into_empty),
         into_full_mb=statistics.median(r["growth"] for r in into_full) / 1e6,
         into_empty_mb=statistics.median(r["growth"] for r in into_empty) / 1e6,
         committed=len(built["ingested"]),
@@ -227,6 +236,9 @@ def incremental_figures(label: str, result: Incremental, quick: bool) -> list[Fi
         judged(f"{label}: one new flight into the {result.committed}-flight warehouse", result.into_full_s, "s"),
         judged(f"{label}: the same flight into an empty warehouse", result.into_empty_s, "s"),
         judged(f"{label}: wall time, full / empty", result.time_ratio, "x", op="<=", target=target, quick=quick),
+        judged(f"{label}: process CPU into the full warehouse", result.into_full_cpu_s, "s"),
+        judged(f"{label}: process CPU into an empty warehouse", result.into_empty_cpu_s, "s"),
+        judged(f"{label}: process CPU, full / empty", result.cpu_ratio, "x", op="<=", target=target, quick=quick),
         judged(f"{label}: peak RSS growth into the full warehouse", result.into_full_mb, "MB"),
         judged(f"{label}: peak RSS growth into an empty warehouse", result.into_empty_mb, "MB"),
         judged(
@@ -314,12 +326,14 @@ def main() -> None:
             figures += incremental_figures(f"incremental ingest, {label}", measured[-1][1], args.quick)
     details += [
         f"- Incremental ingest: the first flight of the seed-2 simulation added as `{NEW_FLIGHT_ID}`; medians of "
-        f"{args.repeats} runs, each in a child process (wall time of the ingest call; peak RSS growth = VmHWM minus "
-        "VmRSS after imports). Into the full warehouse: through the campaign's manifest with the new flight added "
+        f"{args.repeats} runs, each in a child process (wall time and process CPU time of the ingest call; peak RSS "
+        "growth = VmHWM minus VmRSS after imports; on a loaded machine the CPU time is the steadier figure). "
+        "Into the full warehouse: through the campaign's manifest with the new flight added "
         "(the 18 committed flights' raw files are hashed and skipped); into an empty one: a manifest with only it.",
         *(
             f"- {label}: {m.committed} flights committed first; {m.rewritten} committed flights rewritten by the "
-            f"new flight's pooling; time ratio {m.time_ratio:.2f}x, memory ratio {m.memory_ratio:.2f}x."
+            f"new flight's pooling; wall-time ratio {m.time_ratio:.2f}x, CPU ratio {m.cpu_ratio:.2f}x, memory ratio "
+            f"{m.memory_ratio:.2f}x."
             for label, m in measured
         ),
         f"- Command: `.venv/bin/python benchmarks/bench_ingest.py{' --quick' if args.quick else ''}"
