@@ -853,7 +853,7 @@ def _between_flights(drifts: Array, sigmas: Array) -> float:
 
 def sync_campaign(campaign: Campaign, progress: Progress | None = None) -> dict[str, dict[str, ClockEstimate]]:
     """Read every raw file of a campaign folder and estimate all its clock models (nothing is written)."""
-    from windscope.ingest.detect import read_any
+    from windscope.ingest.detect import read_campaign_file
 
     say = progress or (lambda _m: None)
     stations = {s.id: s for s in campaign.stations}
@@ -862,10 +862,9 @@ def sync_campaign(campaign: Campaign, progress: Progress | None = None) -> dict[
         say(f"reading {flight.id}")
         devices: dict[str, DeviceData] = {}
         for device, path in flight.files.items():
-            if device in stations:
-                result = read_any(Path(path), north_offset_deg=stations[device].north_offset_deg)
-            else:
-                result = read_any(Path(path))
+            station = stations.get(device)
+            offset = station.north_offset_deg if station is not None else 0.0
+            result = read_campaign_file(Path(path), north_offset_deg=offset, timezone=campaign.site.timezone)
             devices[device] = DeviceData(result.streams, result.clock)
         say(f"aligning {flight.id}")
         try:

@@ -36,7 +36,7 @@ import pyarrow.fs as pafs
 from windscope import __version__
 from windscope.errors import ClockSyncError
 from windscope.ingest.clock import ClockModel
-from windscope.ingest.detect import read_any
+from windscope.ingest.detect import read_campaign_file
 from windscope.ingest.report import IngestReport
 from windscope.ingest.timebase import ClockEstimate, DeviceData, pool_drifts, sync_flight
 from windscope.physics import geodetic_to_enu
@@ -153,10 +153,13 @@ def read_flight(plan: FlightPlan, say: Progress, warnings: list[str]) -> FlightD
         content = plan.raw.get(device) or load_raw(path)
         if device in plan.decoded:
             result = plan.decoded[device]
-        elif device in plan.stations:
-            result = read_any(path, north_offset_deg=plan.stations[device])
         else:
-            result = read_any(path)
+            site = plan.facts.site
+            result = read_campaign_file(
+                path,
+                north_offset_deg=plan.stations.get(device, 0.0),
+                timezone=site.timezone if site is not None else "UTC",
+            )
         devices[device], reports[device], initial[device] = dict(result.streams), result.report, result.clock
         raw[device] = RawFile(plan.names[device], device, result.report.format, content.sha256, content.data)
         warnings.extend(f"{plan.names[device]}: {w}" for w in result.report.warnings)
