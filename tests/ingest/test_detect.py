@@ -67,14 +67,20 @@ def test_text_formats_with_wrong_extensions(tmp_path: Path, content: bytes, expe
     assert detect(path) == expected
 
 
-def test_mapping_file_and_csv_with_a_sibling_mapping(tmp_path: Path) -> None:
-    csv = tmp_path / "east.dat"
-    csv.write_text("time,ws\n1717000000,3.5\n")
-    mapping = tmp_path / "east.dat.mapping.toml"
-    mapping.write_text(
-        'file = "east.dat"\nstream = "wind_ref"\n[time]\ncolumn = "time"\nformat = "unix_s"\n'
+def _station_csv(folder: Path, name: str, stamp: str) -> Path:
+    """A one-row wind CSV with its sibling mapping (time stamps read in the default "auto" form)."""
+    csv = folder / name
+    csv.write_text(f"time,ws\n{stamp},3.5\n")
+    folder.joinpath(name + ".mapping.toml").write_text(
+        f'file = "{name}"\nstream = "wind_ref"\n[time]\ncolumn = "time"\n'
         '[columns]\nspeed = "ws"\ndirection = { value = 90.0 }\nstatus = { value = 0 }\n'
     )
+    return csv
+
+
+def test_mapping_file_and_csv_with_a_sibling_mapping(tmp_path: Path) -> None:
+    csv = _station_csv(tmp_path, "east.dat", "1717000000")
+    mapping = tmp_path / "east.dat.mapping.toml"
     assert detect(mapping) == "mapped-csv"
     assert detect(csv) == "mapped-csv"
     result = read_any(csv)
@@ -82,12 +88,7 @@ def test_mapping_file_and_csv_with_a_sibling_mapping(tmp_path: Path) -> None:
 
 
 def test_read_any_refuses_an_option_the_reader_does_not_take(tmp_path: Path) -> None:
-    csv = tmp_path / "east.dat"
-    csv.write_text("time,ws\n1717000000,3.5\n")
-    (tmp_path / "east.dat.mapping.toml").write_text(
-        'file = "east.dat"\nstream = "wind_ref"\n[time]\ncolumn = "time"\n'
-        '[columns]\nspeed = "ws"\ndirection = { value = 90.0 }\nstatus = { value = 0 }\n'
-    )
+    csv = _station_csv(tmp_path, "east.dat", "1717000000")
     with pytest.raises(
         ReaderOptionError,
         match=r"east\.dat: the mapped-csv reader takes no option 'north_offset_deg' \(it takes timezone\)",
@@ -116,12 +117,7 @@ def test_a_campaign_file_gets_the_campaign_facts_its_format_needs(tmp_path: Path
     got = read_campaign_file(sonic, north_offset_deg=90.0, timezone="Europe/Berlin").streams["wind_ref"].to_pylist()
     assert got[0]["device_ns"] == 1_714_564_800_000_000_000  # 14:00 at +02:00
     assert got[0]["direction"] == pytest.approx(90.0)  # the north offset turned the instrument's 0 deg
-    csv = tmp_path / "mast.csv"
-    csv.write_text("time,ws\n2024-05-01 14:00:00,3.5\n")
-    (tmp_path / "mast.csv.mapping.toml").write_text(
-        'file = "mast.csv"\nstream = "wind_ref"\n[time]\ncolumn = "time"\n'
-        '[columns]\nspeed = "ws"\ndirection = { value = 90.0 }\nstatus = { value = 0 }\n'
-    )
+    csv = _station_csv(tmp_path, "mast.csv", "2024-05-01 14:00:00")
     result = read_campaign_file(csv, north_offset_deg=10.0, timezone="Europe/Berlin")
     assert result.streams["wind_ref"]["device_ns"].to_pylist() == [1_714_564_800_000_000_000]
     assert result.report.warnings == [
