@@ -14,7 +14,7 @@ from pymavlink import mavutil
 from windscope.errors import CorruptFileError, TruncatedFileError
 from windscope.ingest.dataflash import read, read_messages, read_messages_with_report
 from windscope.schemas.streams import reader_schema
-from windscope.sim.dataflash_writer import DataFlashWriter
+from windscope.sim.dataflash_writer import COPTER_FORMATS, DataFlashWriter, MessageFormat
 
 REAL = Path(__file__).resolve().parents[1] / "data" / "real"
 COPTER = REAL / "arducopter-3.3-log171.bin"
@@ -67,6 +67,28 @@ def test_simulated_log_matches_pymavlink(tmp_path: Path) -> None:
     path = tmp_path / "sim.bin"
     write_small_log(path)
     assert_parity(path)
+
+
+def test_file_messages_of_copter_4_logs_match_pymavlink(tmp_path: Path) -> None:
+    # ArduCopter 4.x logs embed files (@SYS/uarts.txt, crash dumps) as FILE records, LogStructure.h's "NIBZ".
+    path = tmp_path / "files.bin"
+    formats = {**COPTER_FORMATS, "FILE": MessageFormat(93, "FILE", "NIBZ", ("FileName", "Offset", "Length", "Data"))}
+    chunks = ["UARTV1\nSERIAL0 ", "ab\x00c", "x" * 64]
+    with DataFlashWriter(path, formats) as log:
+        log.add_messages("MSG", {"TimeUS": np.array([60]), "Message": ["ArduCopter V4.5.1 (windscope-sim)"]})
+        log.add_messages(
+            "FILE",
+            {
+                "FileName": ["@SYS/uarts.txt", "crash_dump.bin", "crash_dump.bin"],
+                "Offset": np.array([0, 0, 4]),
+                "Length": np.array([len(c) for c in chunks]),
+                "Data": chunks,
+            },
+        )
+    assert_parity(path)
+    data = read_messages(path)["FILE"].column("Data").to_pylist()
+    # The whole 64-byte field, as pymavlink gives it: a file's own trailing zero bytes are not lost.
+    assert data == [c.encode().ljust(64, b"\x00") for c in chunks]
 
 
 def test_report_of_clean_and_truncated_real_logs() -> None:

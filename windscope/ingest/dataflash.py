@@ -19,7 +19,7 @@ How records are found, without decoding message by message:
 
 from __future__ import annotations
 
-import bisect
+import array
 import itertools
 import re
 import struct
@@ -59,7 +59,8 @@ FMT_ID = 128
 FMT_LENGTH = 89
 FMT_FORMAT = "BBnNZ"
 FMT_LABELS = ("Type", "Length", "Name", "Format", "Columns")
-_SCAN_BLOCK = 1 << 24
+_SCAN_BLOCK = 1 << 20  # bytes per block of the header scan: bounds its temporaries on hostile files
+_CHAIN_BLOCK = 1 << 17  # candidates per block of the record-chain arrays, for the same reason
 
 
 @dataclass(frozen=True)
@@ -169,28 +170,43 @@ def _struct_size(format: str) -> int | None:
     return sum(FORMAT_CHARS[c].dtype.itemsize for c in format)
 
 
+_Offsets = npt.NDArray[np.signedinteger[Any]]
+
+
 @dataclass
 class _Scan:
     """Record offsets and ids in file order, plus what was skipped."""
 
-    offsets: npt.NDArray[np.int64]
+    offsets: _Offsets
     ids: npt.NDArray[np.uint8]
     formats: dict[int, _Format]
 
 
-def _header_candidates(buf: npt.NDArray[np.uint8]) -> npt.NDArray[np.int64]:
-    """Offsets of every A3 95 pair with a third byte after it, scanned in blocks to bound temporaries."""
+def _header_candidates(buf: npt.NDArray[np.uint8], dtype: type[np.signedinteger[Any]]) -> _Offsets:
+    """Offsets of every A3 95 pair with a third byte after it, scanned in blocks to bound temporaries.
+
+    Two passes (count, then fill) give the result its exact size at once: a hostile file can make every second
+    byte a candidate, and gathering blocks then concatenating them would hold the offsets twice.
+    """
     n = len(buf)
-    found: list[npt.NDArray[np.int64]] = []
-    for lo in range(0, max(n - 2, 0), _SCAN_BLOCK):
-        hi = min(lo + _SCAN_BLOCK, n - 2)
-        first = np.flatnonzero(buf[lo:hi] == HEADER[0]) + lo
-        found.append(first[buf[first + 1] == HEADER[1]])
-    return np.concatenate(found) if found else np.zeros(0, dtype=np.int64)
+    starts = range(0, max(n - 2, 0), _SCAN_BLOCK)
+
+    def block(lo: int) -> npt.NDArray[np.intp]:
+        first = np.flatnonzero(buf[lo : min(lo + _SCAN_BLOCK, n - 2)] == HEADER[0]) + lo
+        pairs: npt.NDArray[np.intp] = first[buf[first + 1] == HEADER[1]]
+        return pairs
+
+    found = np.empty(sum(len(block(lo)) for lo in starts), dtype=dtype)
+    at = 0
+    for lo in starts:
+        offsets = block(lo)
+        found[at : at + len(offsets)] = offsets
+        at += len(offsets)
+    return found
 
 
 def _formats_from_candidates(
-    path: Path, data: bytes, candidates: npt.NDArray[np.int64], ids: npt.NDArray[np.uint8], report: IngestReport
+    path: Path, data: bytes, candidates: _Offsets, ids: npt.NDArray[np.uint8], report: IngestReport
 ) -> dict[int, _Format]:
     formats = {FMT_ID: _FMT_FORMAT}
     seen: dict[int, _Format] = {}
@@ -222,63 +238,102 @@ def _formats_from_candidates(
     return formats
 
 
+def _keep_known(
+    candidates: _Offsets, ids: npt.NDArray[np.uint8], known_id: npt.NDArray[np.bool_]
+) -> tuple[_Offsets, npt.NDArray[np.uint8]]:
+    """The candidates of known ids, compacted block by block to the front of the same arrays (views of them), so
+    that the offsets are never held twice."""
+    kept = 0
+    for lo in range(0, len(candidates), _CHAIN_BLOCK):
+        hi = min(lo + _CHAIN_BLOCK, len(candidates))
+        keep = known_id[ids[lo:hi]]
+        block_offsets, block_ids = candidates[lo:hi][keep], ids[lo:hi][keep]
+        candidates[kept : kept + len(block_offsets)] = block_offsets  # kept <= lo: nothing unread is overwritten
+        ids[kept : kept + len(block_ids)] = block_ids
+        kept += len(block_offsets)
+    return candidates[:kept], ids[:kept]
+
+
+def _search(sorted_offsets: _Offsets, value: int) -> int:
+    """Where ``value`` goes in ``sorted_offsets``; the value is given the array's own type, since a Python int
+    would make numpy convert the whole 32-bit array on every call."""
+    return int(sorted_offsets.searchsorted(sorted_offsets.dtype.type(value)))
+
+
 def _scan(path: Path, data: bytes, strict: bool, report: IngestReport) -> _Scan:
     buf = np.frombuffer(data, dtype=np.uint8)
     n = len(buf)
-    candidates = _header_candidates(buf)
-    cand_ids = buf[candidates + 2]
+    # Offsets fit in 32 bits below 2 GiB: half the memory of the arrays below, which a hostile file can make hold
+    # one entry for every second byte.
+    dtype: type[np.signedinteger[Any]] = np.int32 if n < 2**31 - 512 else np.int64
+    candidates = _header_candidates(buf, dtype)
+    candidates += 2
+    cand_ids = buf[candidates]
+    candidates -= 2
     formats = _formats_from_candidates(path, data, candidates, cand_ids, report)
-    lengths = np.zeros(256, dtype=np.int64)
+    lengths = np.zeros(256, dtype=dtype)
     for type_id, fmt in formats.items():
         lengths[type_id] = fmt.length
-    known = lengths[cand_ids] > 0
-    starts = candidates[known]
-    ids = cand_ids[known]
-    ends = starts + lengths[ids]
-    successor = np.searchsorted(starts, ends)
-    inside = successor < len(starts)
-    linked = np.zeros(len(starts), dtype=bool)
-    linked[inside] = starts[successor[inside]] == ends[inside]
-    # Chain breaks: candidates whose successor is not simply the next candidate.
-    breaks = np.flatnonzero(~linked | (successor != np.arange(1, len(starts) + 1))).tolist()
+    starts, ids = _keep_known(candidates, cand_ids, lengths > 0)
+    # Free what is no longer needed as soon as possible, work in blocks, and keep the chain breaks and segments as
+    # numpy or compact arrays, never as lists of Python ints.
+    del candidates, cand_ids
+    count = len(starts)
+    broken = np.ones(count, dtype=bool)
+    for lo in range(0, count, _CHAIN_BLOCK):
+        hi = min(lo + _CHAIN_BLOCK, count)
+        ends = starts[lo:hi] + lengths[ids[lo:hi]]
+        successor = np.searchsorted(starts, ends)
+        linked = (successor < count) & (starts[np.minimum(successor, count - 1)] == ends)
+        # Chain breaks: candidates whose successor is not simply the next candidate.
+        broken[lo:hi] = ~linked | (successor != np.arange(lo + 1, hi + 1))
+    breaks = np.empty(int(np.count_nonzero(broken)), dtype=dtype)
+    at = 0
+    for lo in range(0, count, _CHAIN_BLOCK):
+        found = np.flatnonzero(broken[lo : lo + _CHAIN_BLOCK]) + lo
+        breaks[at : at + len(found)] = found
+        at += len(found)
+    del broken
 
-    segments: list[tuple[int, int]] = []
+    typecode = "i" if dtype is np.int32 else "q"  # C int is 32 bits on every platform numpy supports
+    segment_first, segment_last = array.array(typecode), array.array(typecode)
     position = 0
-    k = int(np.searchsorted(starts, 0))
+    k = 0
     while True:
-        if k >= len(starts):
+        if k >= count:
             _tail(path, data, position, strict, report)
             break
         if int(starts[k]) > position:
             _corrupt(path, position, int(starts[k]), strict, report)
-        last = breaks[bisect.bisect_left(breaks, k)]
-        if int(ends[last]) > n:
+        last = int(breaks[_search(breaks, k)])
+        end = int(starts[last]) + int(lengths[ids[last]])
+        if end > n:
             if last > k:
-                segments.append((k, last - 1))
+                segment_first.append(k)
+                segment_last.append(last - 1)
             report.truncated = True
             report.drop("truncated record")
             if strict:
                 raise TruncatedFileError(
                     path,
-                    f"the file ends inside a {formats[int(ids[last])].name} record "
-                    f"({int(ends[last]) - n} bytes missing)",
+                    f"the file ends inside a {formats[int(ids[last])].name} record ({end - n} bytes missing)",
                     offset=int(starts[last]),
                     hint="read leniently to keep every complete record",
                 )
             break
-        segments.append((k, last))
-        if linked[last]:
-            k = int(successor[last])
-            position = int(starts[k])
-            continue
-        position = int(ends[last])
-        k = int(np.searchsorted(starts, position))
-    on_chain = np.zeros(len(starts) + 1, dtype=np.int32)
-    if segments:
-        bounds = np.array(segments, dtype=np.int64)
-        np.add.at(on_chain, bounds[:, 0], 1)
-        np.add.at(on_chain, bounds[:, 1] + 1, -1)
-    mask = np.cumsum(on_chain[:-1]) > 0
+        segment_first.append(k)
+        segment_last.append(last)
+        # Linked or not, reading resumes at the first known header at or after the record's end.
+        position = end
+        k = _search(starts, position)
+    del breaks
+    # Segments are disjoint and in order, so the running sum of +1 at each first and -1 after each last is 0 or 1.
+    on_chain = np.zeros(count + 1, dtype=np.int8)
+    if segment_first:
+        np.add.at(on_chain, np.frombuffer(segment_first, dtype=np.dtype(typecode)), 1)
+        np.add.at(on_chain, np.frombuffer(segment_last, dtype=np.dtype(typecode)) + 1, -1)
+    del segment_first, segment_last
+    mask = np.cumsum(on_chain[:-1], dtype=np.int8) > 0
     return _Scan(starts[mask], ids[mask], formats)
 
 
@@ -290,7 +345,7 @@ def _corrupt(path: Path, start: int, end: int, strict: bool, report: IngestRepor
             offset=start,
             hint="read leniently to skip them and keep every intact record",
         )
-    report.corrupt_ranges.append((start, end))
+    report.add_corrupt_range(start, end)
     report.drop("corrupt range")
 
 
@@ -317,7 +372,12 @@ def _column(fmt: _Format, index: int, raw: npt.NDArray[Any]) -> pa.Array:
     divisor = FORMAT_CHARS[char].divisor
     if char in "nNZ":
         if fmt.name == "FILE" and char == "Z":
-            return pa.array(raw.tolist(), type=pa.binary())
+            # pymavlink gives FILE's data as the raw bytes of the whole field, trailing NULs included (a file's bytes
+            # may end in zeros; Length says how many count). numpy's S64 would strip them, so take the buffer.
+            whole = np.ascontiguousarray(raw).tobytes()
+            size = raw.dtype.itemsize
+            fixed = pa.FixedSizeBinaryArray.from_buffers(pa.binary(size), len(raw), [None, pa.py_buffer(whole)])
+            return fixed.cast(pa.binary())
         unique, inverse = np.unique(raw, return_inverse=True)
         texts = pa.array([_text(b) for b in unique.tolist()], type=pa.string())
         return texts.take(pa.array(inverse.reshape(-1).astype(np.int64)))
@@ -350,9 +410,7 @@ def _instance_fields(fmtu_tables: list[pa.Table], formats: dict[int, _Format]) -
 _GATHER_BLOCK = 1 << 17
 
 
-def _field_arrays(
-    buf: npt.NDArray[np.uint8], fmt: _Format, offsets: npt.NDArray[np.int64], indices: list[int]
-) -> list[Any]:
+def _field_arrays(buf: npt.NDArray[np.uint8], fmt: _Format, offsets: _Offsets, indices: list[int]) -> list[Any]:
     """The given fields of the records at ``offsets``, gathered in blocks so only a block of records is copied."""
     record = fmt.record_dtype
     field_dtypes = [record.fields[f"f{i}"][0] for i in indices]  # type: ignore[index]
@@ -365,7 +423,7 @@ def _field_arrays(
     return outputs
 
 
-def _type_table(buf: npt.NDArray[np.uint8], fmt: _Format, offsets: npt.NDArray[np.int64]) -> pa.Table:
+def _type_table(buf: npt.NDArray[np.uint8], fmt: _Format, offsets: _Offsets) -> pa.Table:
     # pymavlink's to_dict: each label once, in first-seen order, valued from the label's last field.
     last_index = {label: i for i, label in enumerate(fmt.columns[: len(fmt.format)])}
     indices = list(last_index.values())
@@ -375,7 +433,7 @@ def _type_table(buf: npt.NDArray[np.uint8], fmt: _Format, offsets: npt.NDArray[n
 
 
 def _keyed_tables(
-    buf: npt.NDArray[np.uint8], fmt: _Format, offsets: npt.NDArray[np.int64], instance_index: int | None
+    buf: npt.NDArray[np.uint8], fmt: _Format, offsets: _Offsets, instance_index: int | None
 ) -> list[tuple[str, pa.Table]]:
     """``NAME`` -> table, or ``NAME[i]`` -> table per instance value (split before decoding, so no copies)."""
     if instance_index is None:

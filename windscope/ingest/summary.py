@@ -49,7 +49,9 @@ def summarize(path: str | Path, *, strict: bool = False) -> dict[str, Any]:
         "streams": streams,
         "records": report["records"],
         "clock": clock,
-        "report": {k: report[k] for k in ("dropped", "corrupt_ranges", "truncated", "warnings")},
+        "report": {
+            k: report[k] for k in ("dropped", "corrupt_ranges", "corrupt_ranges_omitted", "truncated", "warnings")
+        },
     }
     if first and result.clock is not None:
         summary["utc_start"] = _iso(min(first))

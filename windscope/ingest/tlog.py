@@ -161,7 +161,7 @@ class _Scanner:
                     hint="read without strict to skip to the next intact record",
                 )
             resume = self._resync(pos)
-            self.report.corrupt_ranges.append((pos, resume))
+            self.report.add_corrupt_range(pos, resume)
             self.report.drop("unframed bytes")
             pos = resume
 

@@ -298,7 +298,8 @@ def _account_damage(
         report.truncated = True
         report.drop("truncated")
 
-    report.corrupt_ranges.extend(zip(corrupt_starts.tolist(), corrupt_ends.tolist(), strict=True))
+    for start, end in zip(corrupt_starts.tolist(), corrupt_ends.tolist(), strict=True):
+        report.add_corrupt_range(start, end)
     if failing:
         report.drop("checksum", failing)
     if overhanging:

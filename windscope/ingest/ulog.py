@@ -464,7 +464,8 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
             offset=ulog._tracker.header_start,
             hint="the log was cut off; read without strict to keep every complete message",
         )
-    report.corrupt_ranges.extend(damage)
+    for start, end in damage:
+        report.add_corrupt_range(start, end)
     if damage:
         report.drop("damaged message", len(ulog.damage))
     usable = _usable_topics(ulog.data_list, report)

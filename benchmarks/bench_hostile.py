@@ -1,0 +1,211 @@
+"""Reader memory on hostile input: generated files built to make each reader do the most work per byte.
+
+Target (issue 12, item 6): the peak RSS growth of reading any file stays at most 4x its size, or 64 MB beyond its
+size, whichever is larger; and the report's corrupt ranges are coalesced and capped. Each hostile file is read in a
+fresh interpreter, after a warm-up read of a small copy of the same kind (pyarrow's and the reader's one-time set-up
+is excluded), by windscope's own reader in lenient mode, as ingest reads it.
+
+Usage: ``.venv/bin/python benchmarks/bench_hostile.py [--quick] [--size-mb N]`` (``--quick``: 1 MB files, targets
+not judged). Appends a dated section to ``benchmarks/RESULTS.md`` (``--json FILE``: hands it to ``run.py`` instead).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import struct
+import subprocess
+import sys
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from common import Figure, judged, load_average, parse_arguments, publish
+
+RATIO_TARGET = 4.0
+ALLOWANCE_MB = 64.0
+FULL_SIZE_MB = 8.0
+QUICK_SIZE_MB = 1.0
+WARM_UP_BYTES = 64 * 1024
+
+_FMT_LAYOUT = "<3sBB4s16s64s"
+
+
+def _fmt(type_id: int, name: str, format: str, labels: str, length: int) -> bytes:
+    return struct.pack(_FMT_LAYOUT, b"\xa3\x95\x80", type_id, length, name.encode(), format.encode(), labels.encode())
+
+
+def _repeat(unit: bytes, size: int, head: bytes = b"") -> bytes:
+    return head + unit * max((size - len(head)) // len(unit), 1)
+
+
+def dataflash_fmt_then_headers(size: int) -> bytes:
+    """The issue's file: one FMT (id 0x81, 19 bytes) then ``A3 95 81`` repeated, a corrupt range every 21 bytes."""
+    return _repeat(b"\xa3\x95\x81", size, _fmt(0x81, "HOST", "QII", "TimeUS,A,B", 19))
+
+
+def dataflash_dense_headers(size: int) -> bytes:
+    """A header candidate at every second byte, all of a known 5-byte id: a one-byte corrupt range every 6 bytes."""
+    return _repeat(b"\xa3\x95", size, _fmt(0xA3, "DENS", "BB", "A,B", 5))
+
+
+def ubx_dense_sync(size: int) -> bytes:
+    """NAV-PVT frame headers (class, id, length 92) every 8 bytes: each candidate fails its checksum."""
+    return _repeat(b"\xb5\x62\x01\x07\x5c\x00\xb5\x62", size)
+
+
+def ubx_nmea_starts(size: int) -> bytes:
+    """``$`` sentence starts without an end, between sync pairs: the NMEA scan and the damage accounting."""
+    return _repeat(b"$GPGGA,\xb5\x62", size)
+
+
+def tlog_dense_magic(size: int) -> bytes:
+    """MAVLink 2 start bytes with a plausible time stamp before each, none a valid packet."""
+    stamp = struct.pack(">Q", 1_717_000_000_000_000)
+    return _repeat(stamp + b"\xfd\x09\x00\x00\x00\x01\x01\x00\x00\x00", size)
+
+
+def ulog_garbage_data(size: int) -> bytes:
+    """A valid ULog header and definitions (the small test log's), then repeated bogus message headers."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "robustness"))
+    from logs import ulog_log  # the robustness suite's ULog builder (our own writer)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        head = ulog_log(Path(tmp)).read_bytes()
+    return _repeat(b"\x05\x00D\x01\x00", size, head)
+
+
+def gill_malformed_lines(size: int) -> bytes:
+    """Short lines that are no sentence: one drop per line."""
+    return _repeat(b"1754999999.25 x\n", size)
+
+
+def rpm_malformed_lines(size: int) -> bytes:
+    """The logger's header, then short lines of the wrong field count."""
+    return _repeat(b"1,2\n", size, b"# rtc_start: 1717000000\nms,count_1,count_2,count_3,count_4\n")
+
+
+@dataclass(frozen=True)
+class Hostile:
+    """One hostile input: its reader (``windscope.ingest.<module>.read``) and how to build it at a size."""
+
+    name: str
+    module: str
+    suffix: str
+    build: Callable[[int], bytes]
+
+
+HOSTILE = (
+    Hostile("DataFlash: one FMT, then A3 95 81 repeated", "dataflash", ".bin", dataflash_fmt_then_headers),
+    Hostile("DataFlash: a known header at every 2nd byte", "dataflash", ".bin", dataflash_dense_headers),
+    Hostile("UBX: NAV-PVT headers every 8 bytes", "ubx", ".ubx", ubx_dense_sync),
+    Hostile("UBX: unterminated NMEA starts", "ubx", ".ubx", ubx_nmea_starts),
+    Hostile("tlog: stamp + MAVLink 2 start every 18 bytes", "tlog", ".tlog", tlog_dense_magic),
+    Hostile("ULog: bogus message headers after valid definitions", "ulog", ".ulg", ulog_garbage_data),
+    Hostile("Gill: malformed lines", "gill", ".txt", gill_malformed_lines),
+    Hostile("RPM logger: malformed lines", "rpmlog", ".csv", rpm_malformed_lines),
+)
+
+_PROBE = """
+import importlib, json, sys
+from pathlib import Path
+read = importlib.import_module("windscope.ingest." + sys.argv[1]).read
+def status_kb(key):
+    return int(next(l for l in open("/proc/self/status") if l.startswith(key)).split()[1])
+def outcome(path):
+    try:
+        report = read(Path(path)).report
+    except Exception as err:  # a WindscopeError is an answer too; anything else is reported as such
+        return {"error": type(err).__name__ + ": " + str(err)[:200]}
+    return {"corrupt_ranges": len(report.corrupt_ranges), "more": getattr(report, "corrupt_ranges_omitted", 0),
+            "dropped": sum(report.dropped.values())}
+outcome(sys.argv[2])  # warm-up on a small file of the same kind
+with open("/proc/self/clear_refs", "w") as refs:
+    refs.write("5")
+before = status_kb("VmRSS")
+result = outcome(sys.argv[3])
+result["peak_growth_bytes"] = (status_kb("VmHWM") - before) * 1024
+print(json.dumps(result))
+"""
+
+
+@dataclass(frozen=True)
+class Measured:
+    hostile: Hostile
+    size_bytes: int
+    peak_growth_bytes: int
+    outcome: dict[str, object]
+
+    @property
+    def limit_bytes(self) -> float:
+        return max(RATIO_TARGET * self.size_bytes, self.size_bytes + ALLOWANCE_MB * 1e6)
+
+
+def measure(hostile: Hostile, size: int, folder: Path) -> Measured:
+    """Peak RSS growth of one read of the hostile file, in a fresh interpreter."""
+    small, big = folder / f"warm{hostile.suffix}", folder / f"hostile{hostile.suffix}"
+    small.write_bytes(hostile.build(WARM_UP_BYTES))
+    data = hostile.build(size)
+    big.write_bytes(data)
+    done = subprocess.run(
+        [sys.executable, "-c", _PROBE, hostile.module, str(small), str(big)],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=1800,
+    )
+    outcome = json.loads(done.stdout.strip().splitlines()[-1])
+    return Measured(hostile, len(data), int(outcome.pop("peak_growth_bytes")), outcome)
+
+
+def render(measured: list[Measured]) -> str:
+    rows = [
+        "| hostile file | MB | peak RSS growth MB | growth / size | limit MB | corrupt ranges kept + counted "
+        "| dropped |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for m in measured:
+        outcome = m.outcome
+        ranges = f"{outcome.get('corrupt_ranges')} + {outcome.get('more')}" if "error" not in outcome else "-"
+        dropped = outcome.get("dropped", outcome.get("error"))
+        rows.append(
+            f"| {m.hostile.name} | {m.size_bytes / 1e6:.1f} | {m.peak_growth_bytes / 1e6:.1f} | "
+            f"{m.peak_growth_bytes / m.size_bytes:.2f}x | {m.limit_bytes / 1e6:.0f} | {ranges} | {dropped} |"
+        )
+    return "\n".join(rows)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size-mb", type=float, help=f"size of each hostile file (default {FULL_SIZE_MB:g} MB)")
+    args = parse_arguments(parser, repeats=1, quick_repeats=1)
+    load_at_start = load_average()
+    size_mb = args.size_mb or (QUICK_SIZE_MB if args.quick else FULL_SIZE_MB)
+    with tempfile.TemporaryDirectory() as tmp:
+        measured = [measure(h, int(size_mb * 1e6), Path(tmp)) for h in HOSTILE]
+    figures: list[Figure] = []
+    for m in measured:
+        excess_mb = (m.peak_growth_bytes - m.limit_bytes) / 1e6
+        figures.append(
+            judged(f"{m.hostile.name}: growth beyond the limit", excess_mb, "MB", op="<=", target=0.0, quick=args.quick)
+        )
+    details = "\n".join(
+        [
+            render(measured),
+            "",
+            f"- Limit per file: the larger of {RATIO_TARGET:g}x its size and its size + {ALLOWANCE_MB:g} MB; a figure "
+            "is the peak RSS growth minus that limit (met when <= 0).",
+            "- Peak RSS growth: VmHWM after the read minus VmRSS before it (VmHWM reset through /proc/self/clear_refs),"
+            f" in a fresh interpreter after a warm-up read of a {WARM_UP_BYTES // 1024} KiB file of the same kind.",
+            "- Corrupt ranges: those kept in the report (coalesced, the first ones) + those only counted.",
+            f"- Command: `.venv/bin/python benchmarks/bench_hostile.py{' --quick' if args.quick else ''}`.",
+        ]
+    )
+    publish(args, "Reader memory on hostile input (bench_hostile.py)", figures, details, load_at_start)
+
+
+if __name__ == "__main__":
+    np.seterr(all="ignore")
+    main()
