@@ -770,8 +770,10 @@ def replay(
     as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
 ) -> None:
     """Replay flights in rerun: 3D pose and wind arrows, wind, drag, rotor, attitude and speed plots, map, histogram."""
+    import signal
+
     from windscope.errors import WarehouseError
-    from windscope.replay import load_flight, model_id, serve_campaign, write_campaign, write_mcap
+    from windscope.replay import load_flight, model_id, serve_campaign, stop_server, write_campaign, write_mcap
     from windscope.replay import replay as run_replay
 
     models = [model_id(folder) for folder in model or []]
@@ -789,13 +791,14 @@ def replay(
         else:
             out.print(f"{len(written.files)} flights of {campaign} in {folder}; serving them as dataset {campaign}")
             out.print(f"open: rerun {url}   (Ctrl-C stops the server)", highlight=False, soft_wrap=True)
+        # SIGTERM (a service manager, `kill`) stops the server as Ctrl-C does.
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
         try:
             process.wait()
         except KeyboardInterrupt:
             pass
         finally:
-            process.terminate()
-            process.wait(timeout=10)
+            stop_server(process)
         return
     if not flights:
         raise WarehouseError(
