@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import socket
 from pathlib import Path
 
@@ -10,7 +11,7 @@ from rerun.catalog import CatalogClient
 from rrd import verify
 
 from windscope.errors import WarehouseError
-from windscope.replay import serve_campaign, write_campaign
+from windscope.replay import serve_campaign, stop_server, write_campaign
 
 CAMPAIGN = "quick-sim"
 
@@ -37,9 +38,10 @@ def test_every_flight_of_the_campaign_is_one_segment_of_one_dataset(
         timelines = {t.name: t.num_segments for t in dataset.info().timelines}
         assert timelines["utc"] == timelines["flight_time"] == len(quick_flights)
     finally:
-        process.terminate()
-        process.wait(timeout=20)
+        stop_server(process)
     assert process.returncode is not None
+    with pytest.raises(ProcessLookupError):  # the wrapper and the server binary it ran are both gone
+        os.killpg(process.pid, 0)
 
 
 def test_a_taken_port_is_an_error_not_a_false_start(tmp_path: Path) -> None:

@@ -20,6 +20,7 @@ from windscope.replay.record import (
     replay,
     replay_held_out_flight,
     serve_campaign,
+    stop_server,
     write_campaign,
 )
 
@@ -46,6 +47,7 @@ __all__ = [
     "replay_blueprint",
     "replay_held_out_flight",
     "serve_campaign",
+    "stop_server",
     "wind_direction_from",
     "write_campaign",
     "write_mcap",

@@ -7,6 +7,7 @@ browser (one .rrd per flight in a folder, served by rerun's own catalog server).
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 import subprocess
 import sys
@@ -39,12 +40,14 @@ __all__ = [
     "replay",
     "replay_held_out_flight",
     "serve_campaign",
+    "stop_server",
     "write_campaign",
 ]
 
 APPLICATION_ID = "windscope"
 SERVER_PORT = 51234
 _SERVER_START_S = 30.0
+_SERVER_STOP_S = 10.0
 _METRES_PER_DEGREE = 111_320.0
 _EQUATOR_M_PER_PX_AT_ZOOM0 = 156_543.03  # web-Mercator tiles of 256 px
 _MAP_SPAN_PX = 150
@@ -238,7 +241,7 @@ def serve_campaign(
     """Start ``rerun server -d CAMPAIGN=FOLDER`` and wait until it accepts connections.
 
     Returns:
-        The server process (the caller stops it) and the catalog URL to open (``rerun URL``).
+        The server process (stop it with :func:`stop_server`) and the catalog URL to open (``rerun URL``).
 
     Raises:
         WarehouseError: the port is taken, or the server exited or did not answer within 30 s (the message carries
@@ -260,10 +263,15 @@ def serve_campaign(
     # The server logs every request: its output goes to an unnamed file (a pipe nobody reads would fill and stall
     # it). Leaving the block closes this process's handle only; the server keeps its own.
     with tempfile.TemporaryFile() as log:
-        process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        # A session of its own: `rerun` is a wrapper that runs the server binary as its child, and stop_server ends
+        # both through the group (ending the wrapper alone would leave the binary serving).
+        process = subprocess.Popen(
+            command, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True
+        )
         deadline = time.monotonic() + _SERVER_START_S
         while time.monotonic() < deadline:
             if process.poll() is not None:
+                stop_server(process)
                 log.seek(0)
                 output = log.read().decode("utf-8", "replace")
                 raise WarehouseError(
@@ -275,6 +283,33 @@ def serve_campaign(
                     return process, f"rerun+http://{host}:{port}"
             except OSError:
                 time.sleep(0.1)
-        process.terminate()
-        process.wait(timeout=10)
+        stop_server(process)
     raise WarehouseError(f"{folder}: the rerun server did not answer on {host}:{port} within {_SERVER_START_S:.0f} s")
+
+
+def stop_server(process: subprocess.Popen[bytes], timeout_s: float = _SERVER_STOP_S) -> None:
+    """Stop a server started by :func:`serve_campaign`: SIGTERM to its process group, SIGKILL after ``timeout_s``."""
+    import os
+    import signal
+
+    def group_alive() -> bool:
+        process.poll()  # reaps the wrapper once it exits: a zombie would still count as a member of the group
+        try:
+            os.killpg(process.pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+
+    def signal_group(sig: signal.Signals) -> None:
+        with contextlib.suppress(ProcessLookupError):  # it may end between the check and the signal
+            os.killpg(process.pid, sig)
+
+    deadline = time.monotonic() + timeout_s
+    if group_alive():
+        signal_group(signal.SIGTERM)
+    while group_alive():
+        if time.monotonic() > deadline:
+            signal_group(signal.SIGKILL)
+            deadline = float("inf")
+        time.sleep(0.1)
+    process.wait()
