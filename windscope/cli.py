@@ -840,8 +840,8 @@ def replay(
                 highlight=False,
                 soft_wrap=True,
             )
-    if serve_web:
-        out.print("serving the web viewer; Ctrl-C stops it")
+    if serve_web and summary is not None:
+        console.print(f"web viewer: {summary.web_viewer}   (Ctrl-C stops it)", highlight=False, soft_wrap=True)
         try:
             while True:
                 time.sleep(1)
