@@ -46,6 +46,7 @@ __all__ = [
 
 APPLICATION_ID = "windscope"
 SERVER_PORT = 51234
+WEB_PORT = 9090  # rerun's own default for its web viewer
 _SERVER_START_S = 30.0
 _SERVER_STOP_S = 10.0
 _METRES_PER_DEGREE = 111_320.0
@@ -63,6 +64,7 @@ class ReplaySummary:
     missing: dict[str, tuple[str, ...]]
     saved: str | None
     seconds: float
+    web_viewer: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able summary (``windscope replay --json``)."""
@@ -71,6 +73,7 @@ class ReplaySummary:
             "rows": self.rows,
             "missing": {k: list(v) for k, v in self.missing.items()},
             "saved": self.saved,
+            "web_viewer": self.web_viewer,
             "seconds": round(self.seconds, 3),
         }
 
@@ -154,8 +157,7 @@ def replay(
     elif spawn:
         rec.spawn(default_blueprint=blueprint)
     else:
-        url = rec.serve_grpc(default_blueprint=blueprint)
-        rr.serve_web_viewer(connect_to=url)
+        rr.serve_web_viewer(web_port=WEB_PORT, connect_to=rec.serve_grpc(default_blueprint=blueprint))
     rows = record_flights(rec, data)
     rec.flush()
     if save is not None and partial is not None:
@@ -167,6 +169,7 @@ def replay(
         missing={d.flight: d.missing for d in data},
         saved=None if save is None else str(save),
         seconds=time.perf_counter() - started,
+        web_viewer=f"http://localhost:{WEB_PORT}" if serve_web else None,
     )
 
 
