@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import collections
 from collections.abc import Callable
 from pathlib import Path
 
@@ -103,9 +104,10 @@ def last_line_cut(path: Path, line: int) -> TruncatedFileError:
 
 def drop_by_reason(report: IngestReport, reasons: npt.NDArray[np.object_]) -> None:
     """Count the lines dropped for each reason (``""`` keeps a line) in ``report.dropped``."""
-    named = reasons[reasons != ""].astype(str)
-    for reason, count in zip(*np.unique(named, return_counts=True), strict=True):
-        report.drop(str(reason), int(count))
+    # Counted from the object array itself: a fixed-width unicode copy would take 4 bytes per character of the
+    # longest reason for every dropped line, and a hostile file can drop every line.
+    for reason, count in sorted(collections.Counter(reasons[reasons != ""].tolist()).items()):
+        report.drop(str(reason), count)
 
 
 def string_buffers(strings: pa.Array) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64]]:
