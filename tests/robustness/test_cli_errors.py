@@ -108,7 +108,10 @@ def test_missing_and_unwritable_paths_are_one_line(
     cases = [
         (["info", str(tmp_path / "none.bin")], [str(tmp_path / "none.bin")]),
         (["ingest", str(tmp_path / "none"), "--warehouse", str(tmp_path / "wh")], [str(tmp_path / "none")]),
-        (["export", "--warehouse", str(warehouse), "--out", "/proc/windscope-export"], ["/proc/windscope-export: cannot write an export here", "choose a writable --out"]),
+        (
+            ["export", "--warehouse", str(warehouse), "--out", "/proc/windscope-export"],
+            ["/proc/windscope-export: cannot write an export here", "choose a writable --out"],
+        ),
     ]
     for args, expected in cases:
         code, err = _run(args, capsys, monkeypatch)
