@@ -56,7 +56,7 @@ def _name(text: str) -> str:
     return f'<td class="name">{html.escape(text)}</td>'
 
 
-def _errors_table(rows: Sequence[tuple[str, str, Mapping[str, Any], list[str]]]) -> str:
+def _errors_table(rows: Sequence[tuple[str, str, Mapping[str, Any], list[str]]], first: str = "split") -> str:
     """A thesis-style table: one row per (what, against), the error columns of :func:`wind_errors`."""
     head = "".join(f"<th>{html.escape(label)}</th>" for _, label, _, _ in _ERROR_COLUMNS)
     body = []
@@ -65,7 +65,7 @@ def _errors_table(rows: Sequence[tuple[str, str, Mapping[str, Any], list[str]]])
             _cell(errors.get(field), [*keys, field], scale, digits) for field, _, scale, digits in _ERROR_COLUMNS
         )
         body.append(f"<tr>{_name(what)}{_name(against)}{cells}</tr>")
-    return f"<table><tr><th>split</th><th>against</th>{head}</tr>{''.join(body)}</table>"
+    return f"<table><tr><th>{html.escape(first)}</th><th>against</th>{head}</tr>{''.join(body)}</table>"
 
 
 def _splits_rows(metrics: Mapping[str, Any]) -> list[tuple[str, str, Mapping[str, Any], list[str]]]:
@@ -233,7 +233,7 @@ def write_report(evaluation: Evaluation, folder: str | Path, *, history: Any = N
         "<p class='note'>On the same test samples: each station, and the convection model (eq 5.10: the reference "
         "station shifted by the drone's along-wind distance), taken as the wind at the drone; and two stations "
         "against each other where both report.</p>",
-        _errors_table(_floor_rows(metrics)),
+        _errors_table(_floor_rows(metrics), first="samples: wind at the drone taken from"),
         "<h2>Averaging</h2>",
         _averaging_table(metrics),
         "<h2>Wind-speed distribution</h2>",
