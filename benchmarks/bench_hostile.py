@@ -24,6 +24,10 @@ from pathlib import Path
 import numpy as np
 from common import Figure, judged, load_average, parse_arguments, publish
 
+# The robustness suite's small valid logs (built with our own writers) are the heads of the hostile files.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "robustness"))
+import logs
+
 RATIO_TARGET = 4.0
 ALLOWANCE_MB = 64.0
 FULL_SIZE_MB = 8.0
@@ -61,30 +65,36 @@ def ubx_nmea_starts(size: int) -> bytes:
     return _repeat(b"$GPGGA,\xb5\x62", size)
 
 
+def _small_log(builder: str) -> bytes:
+    """A small valid log of the robustness suite (built with our own writers), as the head of a hostile file."""
+    with tempfile.TemporaryDirectory() as tmp:
+        return bytes(getattr(logs, builder)(Path(tmp)).read_bytes())
+
+
 def tlog_dense_magic(size: int) -> bytes:
-    """MAVLink 2 start bytes with a plausible time stamp before each, none a valid packet."""
+    """A valid telemetry log, then MAVLink 2 start bytes with a plausible time stamp before each, none a packet."""
     stamp = struct.pack(">Q", 1_717_000_000_000_000)
-    return _repeat(stamp + b"\xfd\x09\x00\x00\x00\x01\x01\x00\x00\x00", size)
+    return _repeat(stamp + b"\xfd\x09\x00\x00\x00\x01\x01\x00\x00\x00", size, _small_log("tlog_log"))
 
 
 def ulog_garbage_data(size: int) -> bytes:
     """A valid ULog header and definitions (the small test log's), then repeated bogus message headers."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "robustness"))
-    from logs import ulog_log  # the robustness suite's ULog builder (our own writer)
-
-    with tempfile.TemporaryDirectory() as tmp:
-        head = ulog_log(Path(tmp)).read_bytes()
-    return _repeat(b"\x05\x00D\x01\x00", size, head)
+    return _repeat(b"\x05\x00D\x01\x00", size, _small_log("ulog_log"))
 
 
 def gill_malformed_lines(size: int) -> bytes:
-    """Short lines that are no sentence: one drop per line."""
-    return _repeat(b"1754999999.25 x\n", size)
+    """A valid stamped WindSonic log, then short stamped lines that are no sentence: one drop per line."""
+    return _repeat(b"2024-05-29T16:26:40.000Z x\n", size, _small_log("gill_log"))
 
 
 def rpm_malformed_lines(size: int) -> bytes:
-    """The logger's header, then short lines of the wrong field count."""
-    return _repeat(b"1,2\n", size, b"# rtc_start: 1717000000\nms,count_1,count_2,count_3,count_4\n")
+    """The logger's valid CSV, then short lines of the wrong field count."""
+    return _repeat(b"1,2\n", size, _small_log("rpm_log"))
+
+
+def mapped_malformed_rows(size: int) -> bytes:
+    """A foreign station CSV (read through its TOML mapping), then short rows whose time does not parse."""
+    return _repeat(b"x,1\n", size, _small_log("mapped_log"))
 
 
 @dataclass(frozen=True)
@@ -95,6 +105,7 @@ class Hostile:
     module: str
     suffix: str
     build: Callable[[int], bytes]
+    mapping: bool = False  # read through a mapping file beside it (mapped CSV)
 
 
 HOSTILE = (
@@ -106,6 +117,7 @@ HOSTILE = (
     Hostile("ULog: bogus message headers after valid definitions", "ulog", ".ulg", ulog_garbage_data),
     Hostile("Gill: malformed lines", "gill", ".txt", gill_malformed_lines),
     Hostile("RPM logger: malformed lines", "rpmlog", ".csv", rpm_malformed_lines),
+    Hostile("mapped CSV: rows whose time does not parse", "mapped", ".csv", mapped_malformed_rows, mapping=True),
 )
 
 _PROBE = """
@@ -115,8 +127,11 @@ read = importlib.import_module("windscope.ingest." + sys.argv[1]).read
 def status_kb(key):
     return int(next(l for l in open("/proc/self/status") if l.startswith(key)).split()[1])
 def outcome(path):
+    path = Path(path)
+    if sys.argv[1] == "mapped":
+        path = path.with_suffix(".toml")
     try:
-        report = read(Path(path)).report
+        report = read(path).report
     except Exception as err:  # a WindscopeError is an answer too; anything else is reported as such
         return {"error": type(err).__name__ + ": " + str(err)[:200]}
     return {"corrupt_ranges": len(report.corrupt_ranges), "more": getattr(report, "corrupt_ranges_omitted", 0),
@@ -149,6 +164,9 @@ def measure(hostile: Hostile, size: int, folder: Path) -> Measured:
     small.write_bytes(hostile.build(WARM_UP_BYTES))
     data = hostile.build(size)
     big.write_bytes(data)
+    if hostile.mapping:
+        for csv in (small, big):
+            csv.with_suffix(".toml").write_text(logs.MAPPING.replace('"station.csv"', f'"{csv.name}"'))
     done = subprocess.run(
         [sys.executable, "-c", _PROBE, hostile.module, str(small), str(big)],
         check=True,
