@@ -32,6 +32,7 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.fs as pafs
+from deltalake import DeltaTable
 
 from windscope import __version__
 from windscope.errors import ClockSyncError
@@ -325,12 +326,14 @@ def _write_json(warehouse: Warehouse, key: str, document: Mapping[str, Any]) -> 
     warehouse.fs.move(f"{path}{PARTIAL_SUFFIX}", path)
 
 
-def _latest_versions(warehouse: Warehouse) -> dict[str, int]:
-    versions = {}
+def _latest_versions(warehouse: Warehouse, known: Mapping[str, int]) -> dict[str, int]:
+    """The latest version of every pinned table; ``known`` holds those just read from tables this commit wrote."""
+    versions = dict(known)
     for name in PINNED_TABLES:
-        dt = open_table(warehouse, name)
-        if dt is not None:
-            versions[name] = int(dt.version())
+        if name not in versions:
+            dt = open_table(warehouse, name)
+            if dt is not None:
+                versions[name] = int(dt.version())
     return versions
 
 
@@ -383,9 +386,11 @@ def commit_flight(
             delete_flights(warehouse, stream, [(c, f)])
     clock_rows = [clock_row(c, f, data.estimates[d], data.own[d]) for d in sorted(data.estimates)]
     write_partition(warehouse, CLOCKS, pa.Table.from_pylist(clock_rows, schema=BOOK_SCHEMAS[CLOCKS]), c, f)
+    written: dict[str, int] = {}
     for name in (*rows, CLOCKS):
         dt = open_table(warehouse, name)
         assert dt is not None  # just written
+        written[name] = int(dt.version())
         for entry in partition_files(dt, c, f).to_pylist():
             sha, size = file_sha256(warehouse, f"{warehouse.table_path(name)}/{entry['path']}")
             files_rows.append(
@@ -441,7 +446,7 @@ def commit_flight(
             }
         )
     catalog_table = pa.Table.from_pylist(catalog_rows, schema=BOOK_SCHEMAS[CATALOG])
-    write_partition(warehouse, CATALOG, catalog_table, c, f, vouches_for=_latest_versions(warehouse))
+    write_partition(warehouse, CATALOG, catalog_table, c, f, vouches_for=_latest_versions(warehouse, written))
     if committed:
         warehouse.fs.move(warehouse.path(written_key), warehouse.path(key))
         warehouse.fs.delete_file(warehouse.path(warehouse.rewrite_key(c, f)))
@@ -537,13 +542,21 @@ def files_under(fs: pafs.FileSystem, root: str) -> set[str]:
     return {info.path[len(root) + 1 :] for info in infos if info.type == pafs.FileType.File}
 
 
-def uncommitted_flights(wh: Warehouse, committed: set[tuple[str, str]]) -> set[tuple[str, str]]:
-    """Flights with rows (live partitions) in some stream or bookkeeping table but no catalog rows."""
+def _open_latest(wh: Warehouse) -> dict[str, DeltaTable]:
+    tables = {name: open_table(wh, name) for name in PINNED_TABLES}
+    return {name: dt for name, dt in tables.items() if dt is not None}
+
+
+def uncommitted_flights(
+    wh: Warehouse, committed: set[tuple[str, str]], latest: Mapping[str, DeltaTable] | None = None
+) -> set[tuple[str, str]]:
+    """Flights with rows (live partitions) in some stream or bookkeeping table but no catalog rows.
+
+    ``latest``: the tables already open at their latest versions (None: open them).
+    """
     leftovers: set[tuple[str, str]] = set()
-    for name in PINNED_TABLES:
-        dt = open_table(wh, name)
-        if dt is not None:
-            leftovers |= {(p["campaign"], p["flight"]) for p in dt.partitions()} - committed
+    for dt in (_open_latest(wh) if latest is None else latest).values():
+        leftovers |= {(p["campaign"], p["flight"]) for p in dt.partitions()} - committed
     return leftovers
 
 
@@ -581,23 +594,27 @@ def leftover_archives(wh: Warehouse, uncommitted: set[tuple[str, str]]) -> list[
     return [key for key in keys if wh.fs.get_file_info(wh.path(key)).type == pafs.FileType.File]
 
 
-def _committed_files(dt: Any, committed: set[tuple[str, str]]) -> set[tuple[str, str, str]]:
+def _committed_files(dt: DeltaTable, committed: set[tuple[str, str]]) -> set[tuple[str, str, str]]:
     files = partition_files(dt).to_pylist()
     return {(r["campaign"], r["flight"], r["path"]) for r in files if (r["campaign"], r["flight"]) in committed}
 
 
-def interrupted_rewrites(wh: Warehouse, committed: set[tuple[str, str]]) -> dict[str, int]:
+def interrupted_rewrites(
+    wh: Warehouse, committed: set[tuple[str, str]], latest_tables: Mapping[str, DeltaTable] | None = None
+) -> dict[str, int]:
     """Tables whose committed flights' files changed after the last catalog commit, with the version it names.
 
     Only a rewrite of a committed flight killed before its catalog commit leaves such a table: readers still
-    read the version the catalog names, and :func:`repair` restores the table to it.
+    read the version the catalog names, and :func:`repair` restores the table to it. ``latest_tables``: the
+    tables already open at their latest versions (None: open them).
     """
     pins = committed_versions(wh)
     if not pins:
         return {}
+    opened = _open_latest(wh) if latest_tables is None else latest_tables
     out = {}
     for name, version in pins.items():
-        latest = open_table(wh, name)
+        latest = opened.get(name)
         if latest is None or int(latest.version()) == version:
             continue
         pinned = open_table(wh, name, version=version)
@@ -624,10 +641,10 @@ def repair(warehouse: Warehouse, committed: set[tuple[str, str]], locked: bool) 
     references are only deleted under the writer lock: without it they may belong to another writer's commit in
     progress.
     """
-    for name, version in interrupted_rewrites(warehouse, committed).items():
-        dt = open_table(warehouse, name)
-        assert dt is not None
-        dt.restore(version)
+    latest = _open_latest(warehouse)
+    rolled_back = interrupted_rewrites(warehouse, committed, latest)
+    for name, version in rolled_back.items():
+        latest[name].restore(version)
     if locked:
         pending = pending_archives(warehouse)
         recorded = _archive_sha(warehouse, committed) if pending else {}
@@ -638,7 +655,7 @@ def repair(warehouse: Warehouse, committed: set[tuple[str, str]], locked: bool) 
                 warehouse.fs.move(warehouse.path(key), warehouse.path(final))
             else:
                 warehouse.fs.delete_file(warehouse.path(key))
-    leftovers = uncommitted_flights(warehouse, committed)
+    leftovers = uncommitted_flights(warehouse, committed, None if rolled_back else latest)
     if locked:
         for key in (*leftover_archives(warehouse, leftovers), *partial_files(warehouse)):
             warehouse.fs.delete_file(warehouse.path(key))

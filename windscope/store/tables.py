@@ -127,6 +127,8 @@ def open_committed(warehouse: Warehouse, name: str, versions: dict[str, int] | N
         name: a table name.
         versions: :func:`committed_versions`, when the caller already has them (None: read them).
     """
+    if name == CATALOG:  # the commit point itself: always its latest version
+        return open_table(warehouse, name)
     vouched = committed_versions(warehouse) if versions is None else versions
     if vouched and name in vouched:
         return open_table(warehouse, name, version=vouched[name])
@@ -165,9 +167,11 @@ def write_partition(
 
 def delete_flights(warehouse: Warehouse, name: str, flights: Iterable[tuple[str, str]]) -> int:
     """Delete the partitions of ``flights`` from a table (one commit); returns how many had rows."""
-    dt = open_table(warehouse, name)
     wanted = sorted(set(flights))
-    if dt is None or not wanted:
+    if not wanted:
+        return 0
+    dt = open_table(warehouse, name)
+    if dt is None:
         return 0
     present = {(f["campaign"], f["flight"]) for f in dt.partitions()}
     doomed = [pair for pair in wanted if pair in present]
