@@ -155,8 +155,10 @@ def parse_stamps(stamps: pa.Array | pa.ChunkedArray, *, timezone: str = "UTC", u
     # form is known every field stands at a known position, read straight from the bytes.
     is_iso = np.asarray(pc.match_substring_regex(text, _ISO_ONLY).fill_null(False).to_numpy(zero_copy_only=False))
     is_unix = np.zeros(len(text), dtype=bool)
-    if unix:
-        is_unix = np.asarray(pc.match_substring_regex(text, _UNIX_ONLY).fill_null(False).to_numpy(zero_copy_only=False))
+    others = np.flatnonzero(~is_iso)
+    if unix and others.size:
+        unix_shaped = pc.match_substring_regex(text.take(pa.array(others)), _UNIX_ONLY).fill_null(False)
+        is_unix[others] = np.asarray(unix_shaped.to_numpy(zero_copy_only=False))
     utc_ns = np.zeros(len(text), dtype=np.int64)
     ok = np.zeros(len(text), dtype=bool)
     data, offsets = string_buffers(text)
