@@ -384,7 +384,7 @@ def export(
             raise WarehouseError(
                 f"{wh.uri}: flight(s) {', '.join(missing)} not in the catalog; `windscope catalog` lists them"
             )
-    target = Path(out).expanduser().absolute()
+    target = Path(out).expanduser().resolve()  # a symlinked --out: the folder it points to is what is replaced
     _refuse_precious_output(target, wh)
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
