@@ -107,6 +107,7 @@ def test_missing_and_unwritable_paths_are_one_line(
 ) -> None:
     cases = [
         (["info", str(tmp_path / "none.bin")], [str(tmp_path / "none.bin")]),
+        (["simulate", "/proc/windscope-campaign", "--quick"], ["/proc/windscope-campaign", "check the path"]),
         (["ingest", str(tmp_path / "none"), "--warehouse", str(tmp_path / "wh")], [str(tmp_path / "none")]),
         (
             ["export", "--warehouse", str(warehouse), "--out", "/proc/windscope-export"],
