@@ -27,6 +27,7 @@ from windscope.ingest.common import MAPPING_SUFFIX, MAX_UTC_US, MIN_UTC_US
 from windscope.ingest.dataflash import FMT_ID, HEADER
 from windscope.ingest.registry import READERS, call_reader
 from windscope.ingest.report import ReadResult
+from windscope.ingest.rpmlog import BANNER, RTC_START, STAMP_COLUMN
 from windscope.ingest.ubx import fletcher8
 
 __all__ = ["FORMATS", "detect", "read_any", "read_campaign_file"]
@@ -35,8 +36,8 @@ FORMATS = tuple(READERS)
 
 _HEAD_BYTES = 4096
 _GILL_LINE = re.compile(rb"\x02[^\x02\x03\r\n]*\x03[0-9A-Fa-f]{2}|(?:^|[\s,;])Q,[+\-\d]|\$IIMWV,", re.MULTILINE)
-_RPM_MARKERS = (b"# windscope rotor-speed logger", b"rtc_start")
-_RPM_HEADER = re.compile(rb"^millis,rpm_1", re.MULTILINE)
+_RPM_MARKERS = (BANNER.encode(), RTC_START.encode())
+_RPM_HEADER = re.compile(rf"^{STAMP_COLUMN},rpm_1".encode(), re.MULTILINE)
 
 
 def _tlog_record_end(head: bytes, pos: int) -> int | None:

@@ -46,7 +46,14 @@ from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
 from windscope.schemas.streams import MAX_ROTORS
 
-__all__ = ["read"]
+__all__ = ["BANNER", "RTC_START", "STAMP_COLUMN", "read"]
+
+#: The logger's first line; format detection looks for it.
+BANNER = "# windscope rotor-speed logger"
+#: The comment key of the RTC's time at power-on (``# rtc_start: YYYY-MM-DD HH:MM:SS``).
+RTC_START = "rtc_start"
+#: The first header column: ``millis()`` at the end of each counting window.
+STAMP_COLUMN = "millis"
 
 _ROTOR_COLUMN = re.compile(r"^(?:rpm|motor)_?(\d+)$", re.IGNORECASE)
 _RTC_START = re.compile(r"^(\d{4}-\d{2}-\d{2})[ T](\d{2}:\d{2}:\d{2})Z?$")
@@ -139,7 +146,7 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
 def _rotor_numbers(path: Path, header: str, line: int) -> list[int]:
     names = [name.strip() for name in header.split(",")]
     expected = "expected millis followed by rpm_1, rpm_2, ... (or rpm1, motor1)"
-    if names[0].lower() != "millis" or len(names) < 2:
+    if names[0].lower() != STAMP_COLUMN or len(names) < 2:
         raise FormatError(path, f"header {header.strip()!r} is not a rotor-speed header", line=line, hint=expected)
     numbers = []
     for name in names[1:]:
@@ -172,12 +179,12 @@ def _raise(path: Path, problem: str, line: int, found: int, columns: int) -> Non
 def _clock(
     path: Path, meta: dict[str, tuple[str, int]], device_ns: npt.NDArray[np.int64], report: IngestReport
 ) -> ClockModel | None:
-    if "rtc_start" not in meta:
+    if RTC_START not in meta:
         report.warnings.append(
             "no rtc_start line: the log has no absolute time; set a clock override for this device in campaign.toml"
         )
         return None
-    value, line = meta["rtc_start"]
+    value, line = meta[RTC_START]
     match = _RTC_START.match(value)
     try:
         start = np.datetime64(f"{match.group(1)}T{match.group(2)}", "s") if match else None

@@ -9,6 +9,7 @@ import numpy.typing as npt
 
 from windscope.atomic import atomic_write_bytes
 from windscope.errors import SimulationError
+from windscope.ingest.rpmlog import BANNER, RTC_START, STAMP_COLUMN
 from windscope.schemas.streams import MAX_ROTORS
 
 __all__ = ["write_rpm_log"]
@@ -59,12 +60,11 @@ def write_rpm_log(
         rows = np.strings.add(np.strings.add(rows, ","), rpm_text[:, rotor])
     start = np.datetime_as_string(np.datetime64(int(rtc_start_s), "s")).replace("T", " ")
     header = [
-        "# windscope rotor-speed logger",
-        f"# rtc_start: {start}",
+        BANNER,
+        f"# {RTC_START}: {start}",
         f"# window_ms: {window_ms}",
         f"# pulses_per_rev: {pulses_per_rev}",
-        ",".join(["millis", *(f"rpm_{i + 1}" for i in range(counts.shape[1]))]),
+        ",".join([STAMP_COLUMN, *(f"rpm_{i + 1}" for i in range(counts.shape[1]))]),
     ]
     text = "\n".join(header + rows.tolist()) + "\n"
     atomic_write_bytes(Path(path), text.encode("ascii"))
-
