@@ -34,7 +34,7 @@ import pyarrow as pa
 from windscope.errors import CorruptFileError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.common import MAX_DEVICE_US, read_source
-from windscope.ingest.gpstime import gps_to_utc_ns
+from windscope.ingest.gpstime import SECONDS_PER_WEEK, gps_to_utc_ns
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
 from windscope.physics import enu_flu_euler_from_ned_frd
@@ -522,7 +522,7 @@ _STREAM_NOTE = (
 # Below this span of GPS rows the receiver's latency jitter swamps any drift; fit the offset only.
 _MIN_DRIFT_SPAN_NS = 60e9
 _MAX_GPS_WEEK = 10_000
-_MS_PER_WEEK = 604_800_000
+_MS_PER_WEEK = SECONDS_PER_WEEK * 1000
 _OLD_STYLE_INSTANCE = re.compile(r"^(?P<name>[A-Z]+?)(?P<number>[2-9])?(\[(?P<instance>\d+)\])?$")
 
 
