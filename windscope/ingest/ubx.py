@@ -152,26 +152,48 @@ class _Scan:
     overhanging: _Int
 
 
+_FRAME_BLOCK = 1 << 17  # candidates per block of the checksum pass: bounds its temporaries on hostile files
+
+
 def _scan_frames(buf: npt.NDArray[np.uint8]) -> _Scan:
     size = buf.size
-    candidates = np.flatnonzero((buf[:-1] == _SYNC_1) & (buf[1:] == _SYNC_2)).astype(np.int64)
-    candidates = candidates[candidates + _HEADER <= size]
-    lengths = buf[candidates + 4].astype(np.int64) | buf[candidates + 5].astype(np.int64) << 8
-    ends = candidates + _HEADER + lengths + _CHECKSUM
+    candidates = np.flatnonzero((buf[:-1] == _SYNC_1) & (buf[1:] == _SYNC_2))
+    candidates = candidates[: np.searchsorted(candidates, size - _HEADER, side="right")]  # sorted: a view
+    # The little-endian length at +4, gathered with the offsets shifted in place: a hostile file can put a
+    # candidate every second byte, so no temporary copy of the offsets is made.
+    candidates += 4
+    length_low = buf[candidates]
+    candidates += 1
+    ends = buf[candidates].astype(np.int64)
+    candidates -= 5
+    ends <<= 8
+    ends |= length_low
+    ends += candidates
+    ends += _HEADER + _CHECKSUM
+    del length_low
     fits = ends <= size
     overhanging = candidates[~fits]
-    starts, ends = candidates[fits], ends[fits]
-    # Checksums of all candidates at once from running sums. Only the values mod 256 matter, and wrapping
-    # uint8 arithmetic keeps them exactly, so the running sums cost one byte per file byte.
-    zero = np.zeros(1, dtype=np.uint8)
-    sum_b = np.concatenate([zero, np.cumsum(buf, dtype=np.uint8)])
-    index_mod = np.resize(np.arange(256, dtype=np.uint8), size)
-    sum_ib = np.concatenate([zero, np.cumsum(buf * index_mod, dtype=np.uint8)])
-    lo, hi = starts + 2, ends - _CHECKSUM
-    ck_a = (sum_b[hi].astype(np.int64) - sum_b[lo]) & 0xFF
-    # CK_B = sum over i in [lo, hi) of (hi - i) * b_i = hi * CK_A - sum(i * b_i), mod 256.
-    ck_b = (hi * ck_a - (sum_ib[hi].astype(np.int64) - sum_ib[lo])) & 0xFF
-    good = (ck_a == buf[hi]) & (ck_b == buf[hi + 1])
+    starts = candidates[fits]
+    del candidates  # before the second copy, so that at most three offset arrays are alive
+    ends = ends[fits]
+    del fits
+    # Checksums of all candidates from running sums. Only the values mod 256 matter, and wrapping uint8
+    # arithmetic keeps them exactly, so the running sums cost one byte per file byte.
+    sum_b = np.zeros(size + 1, dtype=np.uint8)
+    np.cumsum(buf, dtype=np.uint8, out=sum_b[1:])
+    weighted = np.resize(np.arange(256, dtype=np.uint8), size)
+    weighted *= buf
+    sum_ib = np.zeros(size + 1, dtype=np.uint8)
+    np.cumsum(weighted, dtype=np.uint8, out=sum_ib[1:])
+    del weighted
+    good = np.zeros(starts.size, dtype=bool)
+    for first in range(0, starts.size, _FRAME_BLOCK):
+        block = slice(first, first + _FRAME_BLOCK)
+        lo, hi = starts[block] + 2, ends[block] - _CHECKSUM
+        ck_a = (sum_b[hi].astype(np.int64) - sum_b[lo]) & 0xFF
+        # CK_B = sum over i in [lo, hi) of (hi - i) * b_i = hi * CK_A - sum(i * b_i), mod 256.
+        ck_b = (hi * ck_a - (sum_ib[hi].astype(np.int64) - sum_ib[lo])) & 0xFF
+        good[block] = (ck_a == buf[hi]) & (ck_b == buf[hi + 1])
     return _Scan(starts, ends, good, overhanging)
 
 
@@ -210,7 +232,6 @@ def _scan_nmea(buf: npt.NDArray[np.uint8], frame_starts: _Int, frame_ends: _Int)
     in_frame[frame_starts] += 1
     in_frame[frame_ends] -= 1
     outside = np.cumsum(in_frame[:size], dtype=np.int8) == 0
-    printable = (buf >= 0x20) & (buf <= 0x7E) & outside
     dollars = np.flatnonzero((buf == ord("$")) & outside).astype(np.int64)
     newlines = np.flatnonzero((buf == ord("\n")) & outside).astype(np.int64)
     empty = np.zeros(0, dtype=np.int64)
@@ -224,7 +245,11 @@ def _scan_nmea(buf: npt.NDArray[np.uint8], frame_starts: _Int, frame_ends: _Int)
     shaped = star >= dollars + 6
     star_c, line_c = np.clip(star, 0, size - 1), np.clip(line_end, 0, size - 1)
     shaped &= (buf[star_c] == ord("*")) & (buf[line_c - 1] == ord("\r"))
-    bad_bytes = np.concatenate([[0], np.cumsum(~printable, dtype=np.int64)])
+    # Running count of non-printable bytes, in 32 bits where the file allows (one entry per file byte).
+    printable = (buf >= 0x20) & (buf <= 0x7E) & outside
+    bad_bytes = np.zeros(size + 1, dtype=np.int32 if size < 2**31 else np.int64)
+    np.cumsum(~printable, dtype=bad_bytes.dtype, out=bad_bytes[1:])
+    del printable
     shaped &= bad_bytes[line_end - 1] == bad_bytes[dollars]
     next_dollar = np.concatenate([dollars[1:], [size]])
     shaped &= next_dollar > line_end
@@ -312,8 +337,12 @@ def _inside(points: _Int, starts: _Int, ends: _Int) -> int:
     """How many of ``points`` fall inside one of the sorted, disjoint ranges ``[starts, ends)``."""
     if points.size == 0 or starts.size == 0:
         return 0
-    k = np.searchsorted(starts, points, side="right") - 1
-    return int(np.count_nonzero((k >= 0) & (points < ends[np.clip(k, 0, None)])))
+    total = 0
+    for first in range(0, points.size, _FRAME_BLOCK):  # in blocks: a hostile file can fail millions of frames
+        block = points[first : first + _FRAME_BLOCK]
+        k = np.searchsorted(starts, block, side="right") - 1
+        total += int(np.count_nonzero((k >= 0) & (block < ends[np.clip(k, 0, None)])))
+    return total
 
 
 def _looks_truncated(buf: npt.NDArray[np.uint8], tail: int) -> bool:
