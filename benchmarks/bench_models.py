@@ -38,7 +38,7 @@ from windscope.views import load_windows, materialise_views
 
 TRAIN_TARGET_S = 60.0
 THESIS_TRAIN_S = 324.0
-INFERENCE_TARGET_S = 1.3e-6
+INFERENCE_TARGET_US = 1.3
 STREAM_P99_TARGET_MS = 1.0
 STREAM_STEPS = 4000
 INFERENCE_KINDS = ("gru", "lstm", "ann", "gpr", "constant_drag", "polynomial")
@@ -72,13 +72,15 @@ def main() -> None:
         gru_config = ModelConfig(kind="gru", epochs=epochs)
         train, validation, data = learning_sets(str(warehouse), gru_config)
         print(f"training a GRU for {epochs} epochs on {train.size:,} examples...")
-        runs, models = [], []
+        runs, cpu_runs, models = [], [], []
         for _ in range(args.repeats):
-            started = time.perf_counter()
+            started, cpu = time.perf_counter(), time.process_time()
             estimator, history, _ = fit(gru_config, train, validation)
             runs.append(time.perf_counter() - started)
+            cpu_runs.append(time.process_time() - cpu)
             models.append(TrainedModel(gru_config, estimator, data, history))
         train_s = statistics.median(runs)
+        train_cpu_s = statistics.median(cpu_runs)
         gru = models[-1]
         best = min(r["validation_rmse"] for r in gru.history)
 
@@ -125,14 +127,22 @@ def main() -> None:
             target=TRAIN_TARGET_S,
             quick=quick or epochs != 50,
         ),
-        judged("GRU training speed-up over the thesis' 324 s", THESIS_TRAIN_S / train_s * epochs / 50, "x"),
+        judged(
+            "GRU training, process CPU time (one thread: the wall time of an idle core)",
+            train_cpu_s,
+            "s",
+            op="<=",
+            target=TRAIN_TARGET_S,
+            quick=quick or epochs != 50,
+        ),
+        judged("GRU training speed-up over the thesis' 324 s (wall)", THESIS_TRAIN_S / train_s * epochs / 50, "x"),
         *(
             judged(
                 f"batched inference per example, {kind}",
-                seconds,
-                "s",
+                seconds * 1e6,
+                "µs",
                 op="<=",
-                target=INFERENCE_TARGET_S,
+                target=INFERENCE_TARGET_US,
                 quick=quick,
             )
             for kind, seconds in inference.items()
@@ -145,7 +155,9 @@ def main() -> None:
             f"- Input: {'quick' if quick else 'default'} campaign, seed 1; training {train.size:,} examples, "
             f"validation {validation.size:,}; inference on {examples:,} validation+test windows.",
             f"- GRU: best validation RMSE against the reference {best:.3f} m/s after {len(gru.history)} epochs; "
-            f"training runs {', '.join(f'{r:.1f}' for r in runs)} s (one torch thread, fused Adam).",
+            f"training runs {', '.join(f'{r:.1f}' for r in runs)} s wall, "
+            f"{', '.join(f'{r:.1f}' for r in cpu_runs)} s CPU (one torch thread, fused Adam). On a machine shared "
+            "by other jobs the wall time includes waiting for a core; the CPU time does not.",
             "- Thesis table 5.3 (MATLAB): LSTM 1.29e-4 s, ANN 1.75e-5 s, GPR 8.17e-4 s per example. A GRU or LSTM "
             "of 90 and 48 units over 10 steps is about 1 MFLOP per example, so 1.3e-6 s would need ~770 GFLOP/s: "
             "more than two CPU cores give; the ANN (~40 kFLOP) can meet it.",
