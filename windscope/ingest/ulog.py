@@ -100,6 +100,7 @@ class _TrackedULog(ULog):  # type: ignore[misc]
     def __init__(self, handle: _TrackingReader) -> None:
         self._tracker = handle
         self.damage: list[tuple[int, int]] = []
+        self.damage_count = 0
         self.topics: list[_Topic] = []
         super().__init__(handle)
 
@@ -110,7 +111,13 @@ class _TrackedULog(ULog):  # type: ignore[misc]
     @_file_corrupt.setter
     def _file_corrupt(self, value: bool) -> None:
         if value and "_file_handle" in self.__dict__:
-            self.damage.append((self._tracker.header_start, self._tracker.tell()))
+            self.damage_count += 1
+            start, end = self._tracker.header_start, self._tracker.tell()
+            if self.damage and self.damage[-1][0] <= start <= self.damage[-1][1]:
+                # Damage flagged message after message merges at once: a hostile file can flag millions of them.
+                self.damage[-1] = (self.damage[-1][0], max(self.damage[-1][1], end))
+            else:
+                self.damage.append((start, end))
         self.__dict__["_corrupt_flag"] = value
 
 
@@ -467,7 +474,7 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
     for start, end in damage:
         report.add_corrupt_range(start, end)
     if damage:
-        report.drop("damaged message", len(ulog.damage))
+        report.drop("damaged message", ulog.damage_count)
     usable = _usable_topics(ulog.data_list, report)
     for topic in usable:
         key = topic.name if topic.multi_id == 0 else f"{topic.name}[{topic.multi_id}]"
