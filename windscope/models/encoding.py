@@ -40,13 +40,14 @@ def encode_inputs(windows: npt.ArrayLike, config: ModelConfig) -> Array:
             f"windows of shape {raw.shape} given; this model takes (examples, {config.window}, "
             f"{len(config.columns)}) with columns {', '.join(config.columns)}"
         )
-    parts: list[Array] = []
-    for j, name in enumerate(config.inputs):
-        if name == "yaw":
-            parts.extend((np.cos(raw[..., j]), np.sin(raw[..., j])))
-        else:
-            parts.append(raw[..., j])
-    return np.stack(parts, axis=-1)
+    # One gather of the input columns (yaw twice), then cos and sin in place: a single pass over the windows.
+    source = [j for j, name in enumerate(config.inputs) for _ in range(2 if name == "yaw" else 1)]
+    out = raw[..., source]
+    if "yaw" in config.inputs:
+        at = source.index(config.inputs.index("yaw"))
+        out[..., at] = np.cos(out[..., at])
+        out[..., at + 1] = np.sin(out[..., at + 1])
+    return out
 
 
 @dataclass(frozen=True)

@@ -124,20 +124,19 @@ class NetworkEstimator:
     def scaled_inputs(self, windows: npt.ArrayLike) -> torch.Tensor:
         """The network's float32 input tensor of window arrays."""
         encoded = self.normaliser.inputs(encode_inputs(windows, self.config))
-        return torch.from_numpy(encoded.astype(np.float32))
+        return torch.from_numpy(encoded.astype(np.float32, copy=False))
 
     def outputs(self, windows: npt.ArrayLike) -> Array:
         """(examples, 2) outputs in m/s; NaN where a window has a missing input."""
         x = self.scaled_inputs(windows)
         finite = torch.isfinite(x).flatten(1).all(dim=1)
         result = np.full((x.shape[0], 2), np.nan)
-        rows = torch.nonzero(finite).flatten()
+        if not bool(finite.all()):
+            x = x[finite]  # only windows with every input: a gap in one must not touch the others
         with torch.inference_mode():
-            for start in range(0, rows.numel(), _PREDICT_BATCH):
-                chosen = rows[start : start + _PREDICT_BATCH]
-                result[chosen.numpy()] = self.net(x[chosen]).double().numpy()
-        finite_rows = finite.numpy()
-        result[finite_rows] = self.normaliser.restore(result[finite_rows])
+            scaled = [self.net(x[i : i + _PREDICT_BATCH]) for i in range(0, x.shape[0], _PREDICT_BATCH)]
+        if scaled:
+            result[finite.numpy()] = self.normaliser.restore(torch.cat(scaled).double().numpy())
         return result
 
     def save(self, folder: Path) -> None:
