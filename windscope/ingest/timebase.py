@@ -345,9 +345,11 @@ def _curvature_fit(residuals: Residuals, theta: Array, steps: Array) -> _Fit | N
         keep[block] = False
         left = _quadratic(points - theta, rows[keep].sum(0))
         estimates.append(theta + (left[0] if left is not None else vertex))
-    jack = np.array(estimates) - np.mean(estimates, axis=0)
-    jackknife = (JACKKNIFE_BLOCKS - 1) / JACKKNIFE_BLOCKS * jack.T @ jack
-    inflate = max(1.0, float(np.max(np.diag(jackknife) / np.maximum(np.diag(sandwich), 1e-30))))
+    # The jackknife's variance (n - 1) / n sum (x_i - mean)^2, with the spread taken as a median absolute
+    # deviation: one block whose own quadratic is nearly flat (its vertex thrown far) must not decide alone.
+    deviation = 1.4826 * np.median(np.abs(np.array(estimates) - np.median(estimates, axis=0)), axis=0)
+    jackknife = (JACKKNIFE_BLOCKS - 1) * deviation**2
+    inflate = max(1.0, float(np.max(jackknife / np.maximum(np.diag(sandwich), 1e-30))))
     covariance = sandwich * inflate
     covariance = covariance * _birge_ratio(per_entry, offsets, steps[0], hessian[0, 0], covariance[0, 0])
     cost = float(_row_costs(residuals, best).sum())
