@@ -109,14 +109,16 @@ def main() -> None:
         state, features = read_flight(str(warehouse), test_flight[0], test_flight[1])
         rows = state.join(features.drop("campaign", "flight"), on="utc_ns").sort("utc_ns").to_dicts()
         stream = StreamingEstimator(gru)
-        latencies = []
+        latencies, cpu_latencies = [], []
         for i in range(STREAM_STEPS):
             row = rows[i % len(rows)]
-            started = time.perf_counter()
+            started, cpu = time.perf_counter(), time.thread_time()
             stream.update(row)
             latencies.append(time.perf_counter() - started)
+            cpu_latencies.append(time.thread_time() - cpu)
         steady = np.asarray(latencies[50:]) * 1e3
         p50, p99 = float(np.percentile(steady, 50)), float(np.percentile(steady, 99))
+        cpu_p99 = float(np.percentile(np.asarray(cpu_latencies[50:]) * 1e3, 99))
     quick = args.quick
     figures = [
         judged(
@@ -149,6 +151,7 @@ def main() -> None:
         ),
         judged("streaming step latency p50 (GRU)", p50, "ms"),
         judged("streaming step latency p99 (GRU)", p99, "ms", op="<", target=STREAM_P99_TARGET_MS, quick=quick),
+        judged("streaming step CPU time p99 (GRU; no waiting for a core)", cpu_p99, "ms"),
     ]
     details = "\n".join(
         [
