@@ -129,8 +129,9 @@ def _child_ingest(campaign: Path, warehouse: Path, code: Path | None) -> dict[st
     env = dict(os.environ)
     if code is not None:
         env["PYTHONPATH"] = str(code)
+    # -P: without it the working directory comes first on sys.path and may hold another windscope than ``code``.
     done = subprocess.run(
-        [sys.executable, "-c", _CHILD, str(campaign), str(warehouse), str(Path(__file__).resolve().parent)],
+        [sys.executable, "-P", "-c", _CHILD, str(campaign), str(warehouse), str(Path(__file__).resolve().parent)],
         check=True,
         capture_output=True,
         text=True,
@@ -181,6 +182,7 @@ class Incremental:
     into_empty_s: float
     into_full_cpu_s: float
     into_empty_cpu_s: float
+    alone_into_full_cpu_s: float
     into_full_mb: float
     into_empty_mb: float
     committed: int
@@ -204,23 +206,28 @@ def incremental(campaign: Path, plus: Path, solo: Path, scratch: Path, code: Pat
     """Build the full warehouse with ``code`` (not timed), then time the new flight into it and into an empty one."""
     full = scratch / "full"
     built = _child_ingest(campaign, full, code)
-    into_full, into_empty = [], []
+    into_full, into_empty, alone_into_full = [], [], []
     for repeat in range(repeats):
         copy = scratch / f"full-{repeat}"
         shutil.copytree(full, copy)
         into_full.append(_child_ingest(plus, copy, code))
         into_empty.append(_child_ingest(solo, scratch / f"empty-{repeat}", code))
         shutil.rmtree(copy)
+        shutil.copytree(full, copy)
+        alone_into_full.append(_child_ingest(solo, copy, code))
+        shutil.rmtree(copy)
         print(
             f"  run {repeat + 1}: into the full warehouse {into_full[-1]['s']:.2f} s ({into_full[-1]['cpu']:.2f} s "
             f"CPU), into an empty one {into_empty[-1]['s']:.2f} s ({into_empty[-1]['cpu']:.2f} s CPU)"
         )
-    assert all([f.split("/")[1] for f in r["ingested"]] == [NEW_FLIGHT_ID] for r in into_full + into_empty), into_full
+    every = into_full + into_empty + alone_into_full
+    assert all([f.split("/")[1] for f in r["ingested"]] == [NEW_FLIGHT_ID] for r in every), every
     return Incremental(
         into_full_s=statistics.median(r["s"] for r in into_full),
         into_empty_s=statistics.median(r["s"] for r in into_empty),
         into_full_cpu_s=statistics.median(r["cpu"] for r in into_full),
         into_empty_cpu_s=statistics.median(r["cpu"] for r in into_empty),
+        alone_into_full_cpu_s=statistics.median(r["cpu"] for r in alone_into_full),
         into_full_mb=statistics.median(r["growth"] for r in into_full) / 1e6,
         into_empty_mb=statistics.median(r["growth"] for r in into_empty) / 1e6,
         committed=len(built["ingested"]),
@@ -239,6 +246,11 @@ def incremental_figures(label: str, result: Incremental, quick: bool) -> list[Fi
         judged(f"{label}: process CPU into the full warehouse", result.into_full_cpu_s, "s"),
         judged(f"{label}: process CPU into an empty warehouse", result.into_empty_cpu_s, "s"),
         judged(f"{label}: process CPU, full / empty", result.cpu_ratio, "x", op="<=", target=target, quick=quick),
+        judged(
+            f"{label}: process CPU, full / empty, the new flight's manifest alone",
+            result.alone_into_full_cpu_s / result.into_empty_cpu_s,
+            "x",
+        ),
         judged(f"{label}: peak RSS growth into the full warehouse", result.into_full_mb, "MB"),
         judged(f"{label}: peak RSS growth into an empty warehouse", result.into_empty_mb, "MB"),
         judged(
@@ -329,7 +341,9 @@ def main() -> None:
         f"{args.repeats} runs, each in a child process (wall time and process CPU time of the ingest call; peak RSS "
         "growth = VmHWM minus VmRSS after imports; on a loaded machine the CPU time is the steadier figure). "
         "Into the full warehouse: through the campaign's manifest with the new flight added "
-        "(the 18 committed flights' raw files are hashed and skipped); into an empty one: a manifest with only it.",
+        "(the 18 committed flights' raw files are hashed and skipped); into an empty one: a manifest with only it. "
+        "The last ratio ingests that manifest with only the new flight into the full warehouse: what the committed "
+        "flights cost beyond hashing their files.",
         *(
             f"- {label}: {m.committed} flights committed first; {m.rewritten} committed flights rewritten by the "
             f"new flight's pooling; wall-time ratio {m.time_ratio:.2f}x, CPU ratio {m.cpu_ratio:.2f}x, memory ratio "
