@@ -288,7 +288,7 @@ def test_rotor_noise_is_felt_per_rotor(tmp_path: Path) -> None:
         folder.mkdir()
         path = folder / "sim.toml"
         path.write_text(
-            f"test_flights = []\n[vehicle]\nrotor_noise_rpm = {noise}\n[[flights]]\nid = \"t1\"\n"
+            f'test_flights = []\n[vehicle]\nrotor_noise_rpm = {noise}\n[[flights]]\nid = "t1"\n'
             'date = "2022-01-28"\nstart_utc = "20:00:00"\npattern = "steady"\nairborne_s = 75.0\n'
             "wind_speed = 2.0\nwind_from_deg = 90.0\n"
         )
