@@ -39,7 +39,7 @@ from windscope.ingest.common import Progress
 from windscope.schemas.views import SPLITS, examples_schema, features_schema, state_schema
 from windscope.store.catalog import campaign_facts, committed_flights, open_warehouse
 from windscope.store.layout import CATALOG, PARTITION_COLUMNS, Warehouse
-from windscope.store.tables import open_table
+from windscope.store.tables import committed_versions, open_committed, open_table
 from windscope.views._frames import Array, as_frame, column
 from windscope.views.examples import FlightWindows, build_examples, flight_windows, split_test_flights
 from windscope.views.features import flight_features
@@ -147,8 +147,9 @@ class _Streams:
 
     def __init__(self, warehouse: Warehouse) -> None:
         self._datasets: dict[str, pads.Dataset] = {}
+        versions = committed_versions(warehouse)  # the versions the catalog vouches for, not a rewrite in progress
         for name in STATE_STREAMS:
-            dt = open_table(warehouse, name)
+            dt = open_committed(warehouse, name, versions)
             if dt is not None:
                 self._datasets[name] = dt.to_pyarrow_dataset()
 
