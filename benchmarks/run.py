@@ -55,7 +55,7 @@ PLANNED = {
         ),
     ),
     "models": Planned(
-        "stage not built",
+        "bench_models.py not in benchmarks/ yet",
         (
             ("GRU training, 50 epochs, rotated+reduced examples", "compare: thesis 324 s (MATLAB, cluster)"),
             ("batched inference per example (GRU, LSTM, ANN, GPR)", f"compare: {THESIS_INFERENCE}"),

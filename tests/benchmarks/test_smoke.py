@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -81,16 +82,25 @@ def test_a_standalone_script_appends_a_dated_section(tmp_path: Path) -> None:
 
 
 def test_runner_lists_unbuilt_stages_with_targets_and_no_number(tmp_path: Path) -> None:
+    # Every stage has its script now; a benchmarks folder without bench_models.py shows how a missing one is listed.
+    folder = tmp_path / "benchmarks"
+    folder.mkdir()
+    for name in ("run.py", "common.py"):
+        shutil.copy(BENCHMARKS / name, folder / name)
     results = tmp_path / "RESULTS.md"
-    _run("run.py", "--quick", "--repeats", "1", "--only", "dataflash", "models", "--results", results)
+    done = subprocess.run(
+        [sys.executable, str(folder / "run.py"), "--quick", "--only", "models", "--results", str(results)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
     text = results.read_text(encoding="utf-8")
     assert "## Benchmark run " in text
-    assert "| DataFlash decode, real ArduCopter 3.3 log: speedup vs pymavlink |" in text
     assert (
         "| GRU training, 50 epochs, rotated+reduced examples | - | compare: thesis 324 s (MATLAB, cluster) | "
-        "not measured: stage not built | - |"
+        "not measured: bench_models.py not in benchmarks/ yet | - |"
     ) in text
-    assert "### DataFlash decode (bench_dataflash.py)" in text
 
 
 def test_replay_bench_times_the_replay_beside_bare_send_columns(tmp_path: Path) -> None:
