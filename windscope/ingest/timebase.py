@@ -791,7 +791,9 @@ def pool_drifts(flights: Mapping[str, Mapping[str, ClockEstimate]]) -> dict[str,
     """
     out = {flight: dict(devices) for flight, devices in flights.items()}
     by_device: dict[str, list[tuple[str, ClockModel]]] = {}
-    for flight, devices in flights.items():
+    # Flights in a fixed order, so that the sums do not depend on the order they came in: a campaign ingested in
+    # two parts (a crash and a resume) pools to the same last bit as one ingest.
+    for flight, devices in sorted(flights.items()):
         for device, estimate in devices.items():
             model = estimate.model
             if model.method in POOLED_METHODS and model.pivot_ns is not None and model.drift_uncertainty_ppm > 0:
