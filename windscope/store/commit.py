@@ -210,19 +210,24 @@ def clock_evidence(row: Mapping[str, Any]) -> ClockEstimate | None:
     """The flight's own estimate kept in a ``clocks`` row (None: a row written before windscope kept it)."""
     if row.get("flight_drift_ppm") is None:
         return None
+    return _estimate_from_row(row, "flight_")
+
+
+def _estimate_from_row(row: Mapping[str, Any], prefix: str) -> ClockEstimate:
+    """A ``clocks`` row's pooled model (``prefix`` empty) or the flight's own one (``prefix`` ``flight_``)."""
     model = ClockModel(
-        offset_ns=row["flight_offset_ns"],
-        drift_ppm=row["flight_drift_ppm"],
+        offset_ns=row[f"{prefix}offset_ns"],
+        drift_ppm=row[f"{prefix}drift_ppm"],
         d0_ns=row["d0_ns"],
-        uncertainty_s=row["flight_uncertainty_s"],
+        uncertainty_s=row[f"{prefix}uncertainty_s"],
         method=row["method"],
-        confidence=row["flight_confidence"],
-        note=row["flight_note"],
-        drift_uncertainty_ppm=row["flight_drift_uncertainty_ppm"],
-        pivot_ns=row["pivot_ns"],
-        verdict=row["flight_verdict"],
+        confidence=row[f"{prefix}confidence"],
+        note=row[f"{prefix}note"],
+        drift_uncertainty_ppm=row.get(f"{prefix}drift_uncertainty_ppm") or 0.0,
+        pivot_ns=row.get("pivot_ns"),
+        verdict=row.get(f"{prefix}verdict") or "ok",
     )
-    return ClockEstimate(row["device"], model, _initial(row), tuple(json.loads(row["flight_warnings"])))
+    return ClockEstimate(row["device"], model, _initial(row), tuple(json.loads(row[f"{prefix}warnings"])))
 
 
 @dataclass(frozen=True)
@@ -504,21 +509,7 @@ def stored_flight(
         notes=flight_facts.notes,
         loose=not facts.from_manifest,
     )
-    written = {}
-    for device, row in clock_rows.items():
-        model = ClockModel(
-            offset_ns=row["offset_ns"],
-            drift_ppm=row["drift_ppm"],
-            d0_ns=row["d0_ns"],
-            uncertainty_s=row["uncertainty_s"],
-            method=row["method"],
-            confidence=row["confidence"],
-            note=row["note"],
-            drift_uncertainty_ppm=row.get("drift_uncertainty_ppm") or 0.0,
-            pivot_ns=row.get("pivot_ns"),
-            verdict=row.get("verdict") or "ok",
-        )
-        written[device] = ClockEstimate(device, model, _initial(row), tuple(json.loads(row["warnings"])))
+    written = {device: _estimate_from_row(row, "") for device, row in clock_rows.items()}
     own = {d: clock_evidence(row) or written[d] for d, row in clock_rows.items()}
     initial = {d: _initial(clock_rows[d]) if d in clock_rows else None for d in devices}
     return FlightData(plan, devices, reports, own, written, raw), initial
