@@ -30,7 +30,9 @@ __all__ = [
     "enu_flu_euler_from_ned_frd_quaternion",
     "enu_to_geodetic",
     "euler_from_matrix",
+    "euler_from_quaternion",
     "geodetic_to_enu",
+    "matrix_from_quaternion",
     "rotate_z",
     "rotate_z_expr",
     "rotation_matrix",
@@ -76,6 +78,32 @@ def euler_from_matrix(R: Array) -> tuple[Array, Array, Array]:
     pitch = -np.arcsin(np.clip(R[..., 2, 0], -1.0, 1.0))
     yaw = wrap_angle(np.arctan2(R[..., 1, 0], R[..., 0, 0]))
     return roll, pitch, yaw
+
+
+def matrix_from_quaternion(q: npt.ArrayLike) -> Array:
+    """Rotation matrices, shape ``(n, 3, 3)``, of quaternions ``(n, 4)`` holding w, x, y, z (Hamilton convention).
+
+    Quaternions need not be normalised; a zero one gives the identity. For a quaternion rotating FLU body vectors to
+    ENU (REP 103, as ROS 2 and Foxglove write them) this is the ``R`` of :func:`rotation_matrix`.
+    """
+    quaternions = np.asarray(q, dtype=np.float64).reshape(-1, 4)
+    norm = np.linalg.norm(quaternions, axis=1, keepdims=True)
+    unit = np.where(norm > 0, quaternions / np.where(norm > 0, norm, 1.0), np.array([1.0, 0.0, 0.0, 0.0]))
+    w, x, y, z = unit.T
+    rows = (
+        (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+    )
+    return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
+
+
+def euler_from_quaternion(q: npt.ArrayLike) -> tuple[Array, Array, Array]:
+    """Roll, pitch, yaw (rad, yaw in (-pi, pi]) of quaternions ``(n, 4)`` (w, x, y, z) rotating FLU body vectors to ENU.
+
+    The counterpart, for sources already in ENU/FLU, of :func:`enu_flu_euler_from_ned_frd_quaternion`.
+    """
+    return euler_from_matrix(matrix_from_quaternion(q))
 
 
 def _wrap_heading(angle: Array) -> Array:
