@@ -45,16 +45,22 @@ def simulate(
     sensors: Annotated[
         str | None, typer.Option(help="logging-rate preset: thesis, slow (IMU 10 Hz, GNSS 1 Hz), fast (400/10 Hz)")
     ] = None,
+    fc_format: Annotated[
+        str | None, typer.Option(help="flight controller's log: dataflash (default) or ros2 (a rosbag2 bag)")
+    ] = None,
+    ros2_storage: Annotated[str | None, typer.Option(help="with --fc-format ros2: mcap (default) or sqlite3")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print a JSON summary")] = False,
 ) -> None:
     """Fly a simulated campaign and write its native raw logs, campaign.toml and truth/.
 
-    Presets apply first, then the --config file's overrides.
+    Presets apply first, then the --config file's overrides, then --seed, --fc-format and --ros2-storage.
     """
     from windscope.sim.campaign import simulate_campaign
     from windscope.sim.config import load_config
 
-    cfg = load_config(config, quick=quick, seed=seed, vehicle=vehicle, sensors=sensors)
+    cfg = load_config(
+        config, quick=quick, seed=seed, vehicle=vehicle, sensors=sensors, fc_format=fc_format, ros2_storage=ros2_storage
+    )
     started = time.perf_counter()
     with console.status("simulating") as status:
         summary = simulate_campaign(directory, cfg, progress=status.update)

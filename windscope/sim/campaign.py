@@ -4,6 +4,8 @@ Layout written under ``DIR``::
 
     campaign.toml                         the manifest (windscope.schemas.manifest)
     raw/<date>/<flight>/00000NNN.BIN      Pixhawk DataFlash log (boot clock, drifting)
+    raw/<date>/<flight>/rosbag2_<...>/    instead, with fc_format "ros2": the flight controller as a ROS 2 bag
+                                          (windscope.sim.ros2_writer); campaign.toml lists its storage file
     raw/<date>/<flight>/rover_HHMMSS.ubx  u-blox rover, NAV-PVT 5 Hz with NMEA GGA interleaved (GPS time)
     raw/<date>/<flight>/RPMNNNNN.CSV      rotor-speed logger (Arduino millis + RTC start, drifting)
     raw/<date>/<flight>/<station>.txt     Gill anemometer ASCII, stamped by an NTP-disciplined computer
@@ -23,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -30,16 +33,30 @@ from windscope.atomic import atomic_write_text
 from windscope.errors import SimulationError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.common import Progress
-from windscope.physics import RPM_TO_RAD_S, euler_from_matrix, thrust_from_rpm
+from windscope.ingest.gpstime import gps_to_utc_ns
+from windscope.physics import RPM_TO_RAD_S, enu_flu_euler_from_ned_frd, euler_from_matrix, thrust_from_rpm
 from windscope.schemas.manifest import MANIFEST_NAME, dumps_toml
-from windscope.sim.config import FlightSpec, SimConfig, StationSpec
+from windscope.sim.config import FC_FORMATS, FlightSpec, SimConfig, StationSpec
 from windscope.sim.dataflash_writer import DataFlashWriter
 from windscope.sim.gill_writer import write_windmaster, write_windsonic
 from windscope.sim.patterns import PatternPlan, Reference, build_reference
+from windscope.sim.ros2_writer import (
+    STORAGES,
+    FlightControllerBag,
+    ImuSamples,
+    LogLines,
+    MotorOutputs,
+    NavSatFixes,
+    PoseSamples,
+    Stamps,
+    write_flight_bag,
+)
 from windscope.sim.rpm_writer import write_rpm_log
 from windscope.sim.sensors import (
     FlightTrack,
+    Sampler,
     anemometer_stamps,
+    gauss_markov,
     gnss_solution,
     pixhawk_logs,
     rotor_noise,
@@ -139,6 +156,24 @@ def _parameters(config: SimConfig) -> tuple[dict[str, float], str]:
     return params, frame
 
 
+def _boot_us(clock: ClockModel, start_ns: int, seconds: float) -> int:
+    """The flight controller's boot-clock microseconds ``seconds`` after the simulation's start."""
+    return int(clock.to_device(np.array([start_ns + int(seconds * 1e9)]))[0]) // 1000
+
+
+def _fc_messages(clock: ClockModel, ref: Reference, start_ns: int, frame: str) -> list[tuple[int, str]]:
+    """The flight controller's text messages: (boot-clock microseconds, text)."""
+    d0_us = clock.d0_ns // 1000
+    return [
+        (d0_us, "ArduCopter V4.3.7 (c9a5b39f)"),
+        (d0_us, "ChibiOS: 49b2d5d8"),
+        (d0_us, f"Frame: {frame}"),
+        (_boot_us(clock, start_ns, 5.0), "EKF3 IMU0 is using GPS"),
+        (_boot_us(clock, start_ns, ref.arm_s), "Arming motors"),
+        (_boot_us(clock, start_ns, ref.disarm_s), "Disarming motors"),
+    ]
+
+
 def _write_pixhawk(
     path: Path,
     logs: dict[str, dict[str, object]],
@@ -148,20 +183,13 @@ def _write_pixhawk(
     config: SimConfig,
 ) -> None:
     def stamp(seconds: float) -> int:
-        return int(clock.to_device(np.array([start_ns + int(seconds * 1e9)]))[0]) // 1000
+        return _boot_us(clock, start_ns, seconds)
 
     parameters, frame = _parameters(config)
     d0_us = clock.d0_ns // 1000
     mode_times = [d0_us, stamp(ref.takeoff_s), stamp(ref.pattern_start_s), stamp(ref.pattern_end_s + 10.0)]
     mode_names = ["STABILIZE", "LOITER", "AUTO", "LAND"]
-    messages = [
-        (d0_us, "ArduCopter V4.3.7 (c9a5b39f)"),
-        (d0_us, "ChibiOS: 49b2d5d8"),
-        (d0_us, f"Frame: {frame}"),
-        (stamp(5.0), "EKF3 IMU0 is using GPS"),
-        (stamp(ref.arm_s), "Arming motors"),
-        (stamp(ref.disarm_s), "Disarming motors"),
-    ]
+    messages = _fc_messages(clock, ref, start_ns, frame)
     with DataFlashWriter(path) as log:
         log.add_messages(
             "PARM",
@@ -183,6 +211,109 @@ def _write_pixhawk(
         )
         for name in ("IMU", "ATT", "GPS", "BARO", "RCOU"):
             log.add_messages(name, logs[name])  # type: ignore[arg-type]
+
+
+def _logged(logs: dict[str, dict[str, object]], message: str, *labels: str) -> npt.NDArray[np.float64]:
+    """Columns of one DataFlash message as floats, side by side (one label gives a 1-D array)."""
+    columns = [np.asarray(logs[message][label], dtype=np.float64) for label in labels]
+    return columns[0] if len(columns) == 1 else np.stack(columns, axis=1)
+
+
+def _rtc_shift_ns(logs: dict[str, dict[str, object]]) -> int:
+    """How far the flight controller's real-time clock runs ahead of its boot clock.
+
+    ArduPilot sets its RTC from the first GPS fix's time and runs it on the boot clock from then on, so the RTC is
+    late by that fix's latency and drifts with the boot clock's crystal; its ROS 2 messages carry that time.
+    """
+    gps = logs["GPS"]
+    weeks = np.asarray(gps["GWk"], dtype=np.int64)
+    fixed = np.flatnonzero(weeks > 0)
+    if not len(fixed):
+        raise SimulationError("the flight controller has no GPS fix to set its clock from; fly a longer flight")
+    first = int(fixed[0])
+    fix_utc = int(gps_to_utc_ns(weeks[first], np.asarray(gps["GMS"], dtype=np.int64)[first]))
+    return fix_utc - int(np.asarray(gps["TimeUS"], dtype=np.int64)[first]) * 1000
+
+
+def _bag_name(spec: FlightSpec) -> str:
+    """The folder name ``ros2 bag record`` gives a bag started at the flight's start."""
+    return f"rosbag2_{spec.date.replace('-', '_')}-{spec.start_utc.replace(':', '_')}"
+
+
+def _write_fc_bag(
+    folder: Path,
+    logs: dict[str, dict[str, object]],
+    clock: ClockModel,
+    ref: Reference,
+    start_ns: int,
+    config: SimConfig,
+    track: FlightTrack,
+    rng: np.random.Generator,
+) -> tuple[Path, ClockModel]:
+    """The flight controller's samples (the very ones its DataFlash log would hold) as a ROS 2 bag.
+
+    Returns the bag's storage file and the clock of its header stamps (the RTC, see :func:`_rtc_shift_ns`).
+    """
+    shift_ns = _rtc_shift_ns(logs)
+    rtc = clock.shifted(-shift_ns, d0_ns=clock.d0_ns + shift_ns)
+    delay_s = config.clocks.transport_delay_s
+    recorder_offset_ns = round(float(rng.uniform(-1, 1)) * config.clocks.ntp_offset_s * 1e9)
+
+    def stamps(boot_us: npt.ArrayLike) -> Stamps:
+        boot_ns = np.asarray(boot_us, dtype=np.int64) * 1000
+        delay_ns = np.rint(rng.uniform(*delay_s, len(boot_ns)) * 1e9).astype(np.int64)
+        # One topic's messages travel in order: none overtakes the one sent before it.
+        received = np.maximum.accumulate(clock.to_utc(boot_ns) + delay_ns) + recorder_offset_ns
+        return Stamps(boot_ns + shift_ns, received)
+
+    noise = config.noise
+    frd_to_flu = np.array([1.0, -1.0, -1.0])
+    imu = ImuSamples(
+        stamps(logs["IMU"]["TimeUS"]),  # type: ignore[arg-type]
+        _logged(logs, "IMU", "AccX", "AccY", "AccZ") * frd_to_flu,
+        _logged(logs, "IMU", "GyrX", "GyrY", "GyrZ") * frd_to_flu,
+        noise.imu_acc,
+        noise.imu_gyro,
+    )
+    # The estimator's pose at the attitude's times: the logged attitude, and position and velocity with errors of
+    # the GNSS they come from.
+    att_us = np.asarray(logs["ATT"]["TimeUS"], dtype=np.int64)
+    roll, pitch, yaw = enu_flu_euler_from_ned_frd(*np.radians(_logged(logs, "ATT", "Roll", "Pitch", "Yaw")).T)
+    at_att = Sampler(track.utc_ns, clock.to_utc(att_us * 1000))
+    n = len(att_us)
+    position_sigma = np.array([noise.gnss_pos_h, noise.gnss_pos_h, noise.gnss_pos_v])
+    velocity_sigma = np.array([noise.gnss_vel_h, noise.gnss_vel_h, noise.gnss_vel_v])
+    pose = PoseSamples(
+        stamps(att_us),
+        at_att.of(track.pos) + gauss_markov(rng, n, 1.0 / config.rates.attitude, 1.0, 30.0, 3) * position_sigma,
+        at_att.of(track.vel) + rng.standard_normal((n, 3)) * velocity_sigma,
+        roll,
+        pitch,
+        yaw,
+        at_att.of(track.rates),
+    )
+    gps_status = np.asarray(logs["GPS"]["Status"], dtype=np.int64)
+    fixed = gps_status >= 3
+    fix = NavSatFixes(
+        stamps(logs["GPS"]["TimeUS"]),  # type: ignore[arg-type]
+        _logged(logs, "GPS", "Lat"),
+        _logged(logs, "GPS", "Lng"),
+        # NavSatFix holds the height above the ellipsoid, DataFlash the height above mean sea level.
+        np.where(fixed, _logged(logs, "GPS", "Alt") + config.geoid_undulation_m, 0.0),
+        # RTK (float or fixed) is a ground-based augmentation in NavSatStatus' terms.
+        np.select([gps_status >= 5, fixed], [2, 0], -1).astype(np.int8),
+    )
+    channels = [label for label in logs["RCOU"] if label.startswith("C")]
+    motors = MotorOutputs(
+        stamps(logs["RCOU"]["TimeUS"]),  # type: ignore[arg-type]
+        np.rint(_logged(logs, "RCOU", *channels)).astype(np.uint16),
+    )
+    messages = _fc_messages(clock, ref, start_ns, _parameters(config)[1])
+    log = LogLines(
+        stamps([t for t, _ in messages]), [text for _, text in messages], np.full(len(messages), 20, dtype=np.uint8)
+    )
+    bag = FlightControllerBag(imu, pose, fix, motors, log)
+    return write_flight_bag(folder, bag, storage=config.ros2_storage), rtc
 
 
 def _truth_frames(
@@ -256,6 +387,10 @@ def simulate_campaign(root: str | Path, config: SimConfig, progress: Progress | 
             f"vehicle: {config.vehicle.rotor_count} rotors with {len(config.vehicle.spin)} spins; "
             f"give rotor_count 4, 6 or 8 and one spin (+1 or -1) per rotor"
         )
+    if config.fc_format not in FC_FORMATS:
+        raise SimulationError(f"fc_format {config.fc_format!r} is not one of {', '.join(FC_FORMATS)}")
+    if config.ros2_storage not in STORAGES:
+        raise SimulationError(f"ros2_storage {config.ros2_storage!r} is not one of {', '.join(STORAGES)}")
     ids = {f.id for f in config.flights}
     for name in config.test_flights:
         if name not in ids:
@@ -343,8 +478,17 @@ def simulate_campaign(root: str | Path, config: SimConfig, progress: Progress | 
         px_logs = pixhawk_logs(
             rng, track, px_clock, solution, latency, config.rates, config.noise, site, config.vehicle
         )
-        px_path = folder / f"{index + 1:08d}.BIN"
-        _write_pixhawk(px_path, px_logs, px_clock, ref, start_ns, config)
+        if config.fc_format == "ros2":
+            # Its own random stream: a campaign's other devices are the same whichever way the FC is written.
+            ros_rng = np.random.default_rng([config.seed, 13, index])
+            px_path, bag_clock = _write_fc_bag(
+                folder / _bag_name(spec), px_logs, px_clock, ref, start_ns, config, track, ros_rng
+            )
+            px_truth = {**_truth_entry(bag_clock, bag_clock.d0_ns), "gps_latency_s": latency}
+        else:
+            px_path = folder / f"{index + 1:08d}.BIN"
+            _write_pixhawk(px_path, px_logs, px_clock, ref, start_ns, config)
+            px_truth = {"offset_s": px_clock.offset_s, "drift_ppm": px_clock.drift_ppm, "gps_latency_s": latency}
         # Rover: GNSS time is its clock.
         rover_path = folder / f"rover_{spec.start_utc.replace(':', '')}.ubx"
         vel = solution.vel_enu
@@ -385,7 +529,7 @@ def simulate_campaign(root: str | Path, config: SimConfig, progress: Progress | 
         files = {"pixhawk": px_path, "rover": rover_path, "rpm": rpm_path}
         first_rpm = int(stamps[0]) // 1_000_000 * 1_000_000
         clocks_truth[spec.id] = {
-            "pixhawk": {"offset_s": px_clock.offset_s, "drift_ppm": px_clock.drift_ppm, "gps_latency_s": latency},
+            "pixhawk": px_truth,
             "rover": {"offset_s": 0.0, "drift_ppm": 0.0},
             "rpm": _truth_entry(rpm_clock, first_rpm),
         }

@@ -21,6 +21,7 @@ from windscope.sim.vehicle import VehicleParams
 from windscope.sim.wind import WindConfig
 
 __all__ = [
+    "FC_FORMATS",
     "SENSOR_PRESETS",
     "VEHICLE_PRESETS",
     "ClockConfig",
@@ -70,6 +71,9 @@ class ClockConfig:
     rpm_drift_ppm: float = 50.0
     ntp_offset_s: float = 0.005
     ntp_jitter_s: float = 0.002
+    # A ROS 2 bag's receipt times: the flight controller's messages reach the recorder this much later (the serial
+    # or network link and the bridge), on the recording computer's NTP-disciplined clock (ntp_offset_s).
+    transport_delay_s: tuple[float, float] = (0.002, 0.02)
 
 
 @dataclass(frozen=True)
@@ -182,6 +186,13 @@ class SimConfig:
     flights: tuple[FlightSpec, ...] = _THESIS_FLIGHTS
     test_flights: tuple[str, ...] = ("2021-08-06_f1", "2021-09-12_f1", "2021-09-12_f2")
     dt_s: float = 0.01
+    fc_format: str = "dataflash"  # the flight controller's log: one of FC_FORMATS
+    ros2_storage: str = "mcap"  # with fc_format "ros2": the bag's storage, one of windscope.sim.ros2_writer.STORAGES
+
+
+#: How the simulated flight controller's data is written: an ArduPilot DataFlash log, or a ROS 2 bag recorded on a
+#: companion computer (windscope.sim.ros2_writer).
+FC_FORMATS = ("dataflash", "ros2")
 
 
 #: Vehicles the time base was not tuned to: mass 1.5-6 kg, 4 or 6 rotors, other controller bandwidths,
@@ -355,8 +366,13 @@ def load_config(
     seed: int | None = None,
     vehicle: str | None = None,
     sensors: str | None = None,
+    fc_format: str | None = None,
+    ros2_storage: str | None = None,
 ) -> SimConfig:
-    """The default (or quick) configuration, with a vehicle and a sensor preset, then a TOML file's overrides."""
+    """The default (or quick) configuration, with a vehicle and a sensor preset, then a TOML file's overrides.
+
+    ``seed``, ``fc_format`` and ``ros2_storage``, when given, win over the file's values (they are command options).
+    """
     base = quick_config() if quick else default_config()
     if vehicle is not None:
         base = dataclasses.replace(base, vehicle=_preset("vehicle", VEHICLE_PRESETS, vehicle))
@@ -373,4 +389,8 @@ def load_config(
         base = _override(config_path, "", base, table)
     if seed is not None:
         base = dataclasses.replace(base, seed=seed)
+    if fc_format is not None:
+        base = dataclasses.replace(base, fc_format=fc_format)
+    if ros2_storage is not None:
+        base = dataclasses.replace(base, ros2_storage=ros2_storage)
     return base
