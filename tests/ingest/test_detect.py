@@ -101,7 +101,7 @@ def test_read_any_refuses_an_option_the_reader_does_not_take(tmp_path: Path) -> 
 
 def test_every_registered_reader_takes_exactly_its_declared_options() -> None:
     # The registry's declarations are what read_any checks against: they must be the readers' own signatures.
-    assert FORMATS == ("dataflash", "ulog", "tlog", "ubx", "gill", "rpm", "mapped-csv")
+    assert FORMATS == ("dataflash", "ulog", "tlog", "ubx", "gill", "rpm", "mapped-csv", "rosbag2", "mcap")
     for name, entry in READERS.items():
         parameters = inspect.signature(entry.load()).parameters
         assert list(parameters)[:2] == ["path", "strict"], name

@@ -11,12 +11,20 @@ Rules, checked in this order on the first few KiB:
 - ``gill``: Gill anemometer lines: ``STX ... ETX`` with two hex digits, ``Q,`` sentences, or ``$IIMWV``.
 - ``mapped-csv``: a TOML mapping file (with ``file`` and ``stream`` keys), or a file with a sibling
   ``<name>.mapping.toml``.
+- ``rosbag2``: a ROS 2 bag: a folder with a ``metadata.yaml`` or rosbag2 storage files, an MCAP file of profile
+  ``ros2``, or an SQLite3 file with rosbag2's ``topics`` and ``messages`` tables.
+- ``mcap``: any other MCAP recording (Foxglove, protobuf or JSON channels), except windscope's own archives and
+  exports (header library ``windscope``), which are not raw logs.
+
+A folder is a raw log only when it is a bag; these rules are checked before the others.
 """
 
 from __future__ import annotations
 
 import re
+import sqlite3
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -27,8 +35,10 @@ from windscope.ingest.common import MAPPING_SUFFIX, MAX_UTC_US, MIN_UTC_US
 from windscope.ingest.dataflash import FMT_ID, HEADER
 from windscope.ingest.registry import READERS, call_reader
 from windscope.ingest.report import ReadResult
+from windscope.ingest.rosbag import BAG_FORMAT, MCAP_FORMAT, MCAP_MAGIC, SQLITE_MAGIC, is_bag_folder, mcap_header
 from windscope.ingest.rpmlog import BANNER, RTC_START, STAMP_COLUMN
 from windscope.ingest.ubx import fletcher8
+from windscope.schemas.manifest import TopicMapping
 
 __all__ = ["FORMATS", "detect", "read_any", "read_campaign_file"]
 
@@ -87,6 +97,40 @@ def _is_mapping(path: Path, head: bytes) -> bool:
     return path.stat().st_size <= _HEAD_BYTES and "file" in config and "stream" in config
 
 
+def _folder_format(folder: Path) -> str:
+    if is_bag_folder(folder):
+        return BAG_FORMAT
+    raise UnknownFormatError(
+        folder,
+        "a folder, not a raw log (no metadata.yaml and no rosbag2 storage file in it)",
+        hint="give the raw files, or the folder of a ROS 2 bag",
+    )
+
+
+def _storage_format(path: Path, head: bytes) -> str:
+    """``rosbag2`` or ``mcap`` for MCAP and SQLite3 content, refusing windscope's own MCAP and other databases."""
+    if head.startswith(MCAP_MAGIC):
+        profile, library = mcap_header(head)
+        if library == "windscope":
+            raise UnknownFormatError(
+                path,
+                "a windscope archive or export (MCAP written by windscope), not a raw log",
+                offset=0,
+                hint="ingest the raw files it holds as attachments, or open it in Foxglove or rerun",
+            )
+        return BAG_FORMAT if profile == "ros2" else MCAP_FORMAT
+    try:
+        with sqlite3.connect(f"file:{path}?immutable=1", uri=True) as database:
+            tables = {row[0] for row in database.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    except sqlite3.Error:
+        tables = set()
+    if {"topics", "messages"} <= tables:
+        return BAG_FORMAT
+    raise UnknownFormatError(
+        path, "an SQLite database without rosbag2's topics and messages tables", offset=0, hint="not a ROS 2 bag"
+    )
+
+
 def detect(path: str | Path) -> str:
     """The format of a raw file, from its first bytes.
 
@@ -94,15 +138,20 @@ def detect(path: str | Path) -> str:
         path: any raw log file.
 
     Returns:
-        One of ``"dataflash"``, ``"ulog"``, ``"tlog"``, ``"ubx"``, ``"gill"``, ``"rpm"``, ``"mapped-csv"``.
+        One of ``"dataflash"``, ``"ulog"``, ``"tlog"``, ``"ubx"``, ``"gill"``, ``"rpm"``, ``"mapped-csv"``,
+        ``"rosbag2"``, ``"mcap"``.
 
     Raises:
         UnknownFormatError: no rule matches; the message shows the first bytes.
     """
+    if Path(getattr(path, "path", path)).is_dir():
+        return _folder_format(Path(getattr(path, "path", path)))
     path = Path(path)
     with open(path, "rb") as handle:
         head = handle.read(_HEAD_BYTES)
     size = path.stat().st_size
+    if head.startswith((MCAP_MAGIC, SQLITE_MAGIC)):
+        return _storage_format(path, head)
     if head.startswith(b"ULog\x01\x12\x35"):
         return "ulog"
     if head.startswith(HEADER + bytes([FMT_ID])):
@@ -147,12 +196,18 @@ def read_any(path: str | Path, *, strict: bool = False, **options: Any) -> ReadR
 
 
 def read_campaign_file(
-    path: str | Path, *, strict: bool = False, north_offset_deg: float = 0.0, timezone: str = "UTC"
+    path: str | Path,
+    *,
+    strict: bool = False,
+    north_offset_deg: float = 0.0,
+    timezone: str = "UTC",
+    topics: Mapping[str, TopicMapping] | None = None,
 ) -> ReadResult:
     """Read one raw file of a campaign, giving its reader the campaign facts its format needs.
 
     A Gill log gets its station's ``north_offset_deg`` and the campaign's ``timezone`` (for stamps without a
-    UTC offset), a mapped CSV the ``timezone``; the binary formats carry their own time and frames. A station
+    UTC offset), a mapped CSV the ``timezone``, a ROS 2 bag or MCAP recording the campaign's ``topics`` mapping; the
+    other binary formats carry their own time and frames. A station
     offset that the file's reader cannot apply is not dropped silently: the report warns.
 
     Args:
@@ -160,12 +215,13 @@ def read_campaign_file(
         strict: passed to the reader.
         north_offset_deg: the station's ``north_offset_deg`` when the file is a station's log.
         timezone: the campaign's declared zone (``site.timezone`` in ``campaign.toml``).
+        topics: the campaign's per-topic mapping (``[topics]`` in ``campaign.toml``) for bags and MCAP recordings.
 
     Returns:
         The reader's :class:`ReadResult`.
     """
     entry = READERS[detect(path)]
-    facts: dict[str, Any] = {"north_offset_deg": north_offset_deg, "timezone": timezone}
+    facts: dict[str, Any] = {"north_offset_deg": north_offset_deg, "timezone": timezone, "topics": topics}
     result = call_reader(
         entry, path, strict=strict, options={key: value for key, value in facts.items() if key in entry.campaign_facts}
     )

@@ -2,7 +2,8 @@
 
 Every reader is ``read(path, *, strict=False, **its own options) -> ReadResult``. Five take no option at all
 (:class:`Reader`); the Gill reader takes the station's ``north_offset_deg``, an unstamped log's ``rate_hz`` and the
-campaign's ``timezone`` (:class:`GillReader`); the mapped CSV reader takes the ``timezone`` (:class:`MappedReader`).
+campaign's ``timezone`` (:class:`GillReader`); the mapped CSV reader takes the ``timezone`` (:class:`MappedReader`);
+the ROS 2 bag and MCAP reader takes the campaign's per-topic ``topics`` mapping (:class:`RosbagReader`).
 Each entry names its options, so :func:`windscope.ingest.detect.read_any` can refuse one the reader does not
 take, and the campaign facts its format needs, so :func:`windscope.ingest.detect.read_campaign_file` passes each
 reader just those. A reader module is imported only when a file of its format is read (pymavlink, pyulog and polars
@@ -11,13 +12,14 @@ are slow to load).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
 from windscope.errors import ReaderOptionError
 from windscope.ingest.report import ReadResult
+from windscope.schemas.manifest import TopicMapping
 
 __all__ = [
     "READERS",
@@ -25,6 +27,7 @@ __all__ = [
     "MappedReader",
     "Reader",
     "ReaderEntry",
+    "RosbagReader",
     "call_reader",
 ]
 
@@ -55,7 +58,15 @@ class MappedReader(Protocol):
     def __call__(self, path: str | Path, *, strict: bool = False, timezone: str = "UTC") -> ReadResult: ...
 
 
-AnyReader = Reader | GillReader | MappedReader
+class RosbagReader(Protocol):
+    """The ROS 2 bag and foreign MCAP reader (:func:`windscope.ingest.rosbag.read`); a bag may be a folder."""
+
+    def __call__(
+        self, path: str | Path, *, strict: bool = False, topics: Mapping[str, TopicMapping] | None = None
+    ) -> ReadResult: ...
+
+
+AnyReader = Reader | GillReader | MappedReader | RosbagReader
 
 
 @dataclass(frozen=True)
@@ -118,6 +129,12 @@ def _mapped() -> MappedReader:
     return mapped.read
 
 
+def _rosbag() -> RosbagReader:
+    from windscope.ingest import rosbag
+
+    return rosbag.read
+
+
 #: format -> reader, in the order :func:`~windscope.ingest.detect.detect` lists them.
 READERS: dict[str, ReaderEntry] = {
     entry.format: entry
@@ -134,6 +151,8 @@ READERS: dict[str, ReaderEntry] = {
         ),
         ReaderEntry("rpm", _rpm),
         ReaderEntry("mapped-csv", _mapped, options=frozenset({"timezone"}), campaign_facts=frozenset({"timezone"})),
+        ReaderEntry("rosbag2", _rosbag, options=frozenset({"topics"}), campaign_facts=frozenset({"topics"})),
+        ReaderEntry("mcap", _rosbag, options=frozenset({"topics"}), campaign_facts=frozenset({"topics"})),
     )
 }
 

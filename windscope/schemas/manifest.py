@@ -34,6 +34,10 @@ Example::
     files = { pixhawk = "raw/2021-09-12/f1/00000012.BIN", sonic_a = "raw/2021-09-12/f1/sonic_a.txt" }
     clock_overrides = { rpm = { offset_s = 1631462401.25, drift_ppm = 0.0, reason = "hand-aligned" } }
 
+    [topics]                                # optional: ROS 2 bag / MCAP topics that override the type's default
+    "/wind/sonic" = { stream = "wind_ref", frame = "enu" }   # geometry_msgs/Vector3Stamped from an anemometer
+    "/camera/pose" = { stream = "none" }                       # keep it in the archive only
+
 Every relative path is resolved against the manifest's folder and may not leave it.
 """
 
@@ -52,11 +56,14 @@ from windscope.errors import ManifestError
 
 __all__ = [
     "MANIFEST_NAME",
+    "TOPIC_FRAMES",
+    "TOPIC_STREAMS",
     "Campaign",
     "ClockOverride",
     "Flight",
     "Site",
     "Station",
+    "TopicMapping",
     "Vehicle",
     "dumps_toml",
     "load_campaign",
@@ -101,6 +108,21 @@ class Station:
     north_offset_deg: float = 0.0
 
 
+#: What a ``[topics]`` entry may send a topic to: a canonical stream, ``"pose"`` (attitude and position),
+#: ``"velocity"`` (the position rows' velocity) or ``"none"`` (kept in the archive, not decoded).
+TOPIC_STREAMS = ("imu", "attitude", "position", "pose", "velocity", "gnss", "events", "rotors", "wind_ref", "none")
+#: A topic's frame: ``"enu"`` (ENU world, FLU body: REP 103), ``"ned"`` (NED world, FRD body: PX4), ``""`` the type's.
+TOPIC_FRAMES = ("", "enu", "ned")
+
+
+@dataclass(frozen=True)
+class TopicMapping:
+    """How a ROS 2 bag's (or MCAP recording's) topic maps to a stream, overriding its type's default."""
+
+    stream: str
+    frame: str = ""
+
+
 @dataclass(frozen=True)
 class ClockOverride:
     """A clock model fixed by hand, replacing the estimate for one (flight, device)."""
@@ -134,6 +156,7 @@ class Campaign:
     flights: tuple[Flight, ...]
     test_flights: tuple[str, ...]
     root: Path
+    topics: Mapping[str, TopicMapping] = field(default_factory=dict)
 
     def flight(self, flight_id: str) -> Flight:
         for flight in self.flights:
@@ -257,6 +280,25 @@ def _parse_flight(table: _Table, root: Path, device_ids: set[str]) -> Flight:
     )
 
 
+def _parse_topics(table: _Table) -> dict[str, TopicMapping]:
+    topics: dict[str, TopicMapping] = {}
+    for name in table.data:
+        entry = table.table(name)
+        stream = entry.string("stream")
+        if stream not in TOPIC_STREAMS:
+            raise ManifestError(
+                table.path, entry._key("stream"), f"{stream!r} is not one of {', '.join(TOPIC_STREAMS)}"
+            )
+        frame = entry.string("frame", "")
+        if frame not in TOPIC_FRAMES:
+            raise ManifestError(table.path, entry._key("frame"), f"{frame!r} must be 'enu' or 'ned' (or left out)")
+        unknown = sorted(set(entry.data) - {"stream", "frame"})
+        if unknown:
+            raise ManifestError(table.path, entry._key(unknown[0]), "is not a topic option (stream, frame)")
+        topics[name] = TopicMapping(stream=stream, frame=frame)
+    return topics
+
+
 def load_campaign(path: str | Path) -> Campaign:
     """Read and validate a ``campaign.toml`` (or a folder holding one)."""
     manifest = Path(path)
@@ -317,6 +359,7 @@ def load_campaign(path: str | Path) -> Campaign:
         flights=flights,
         test_flights=tuple(test_raw),
         root=root,
+        topics=_parse_topics(top.table("topics", {})),
     )
 
 

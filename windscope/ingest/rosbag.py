@@ -1,0 +1,987 @@
+"""ROS 2 bags (rosbag2, MCAP or SQLite3 storage) and foreign MCAP recordings (Foxglove, rosbag2) into canonical streams.
+
+What is read:
+
+- a bag folder with its ``metadata.yaml`` (split bags: every storage file it lists, in order), a bag folder without
+  one (every ``.mcap`` and ``.db3`` file in it, in natural name order), or a single storage file;
+- MCAP files are read record by record with the ``mcap`` library's stream reader, whatever their profile, so that a
+  recording cut off mid-write (no summary, no footer) still gives every complete record; SQLite3 files through
+  ``rosbags``' own storage reader;
+- message definitions embedded in the bag (``ros2msg`` or ``ros2idl``: every rosbag2 MCAP, SQLite3 bags since
+  Iron) take precedence over ``rosbags``' type store of the latest ROS 2 release, which decodes the rest; CDR with
+  ``rosbags``, protobuf with ``mcap_protobuf``, JSON with the standard library.
+
+The mapping (type -> streams; :data:`DEFAULT_KINDS`), overridden per topic by ``topics`` (``campaign.toml``'s
+``[topics]`` table, :class:`~windscope.schemas.manifest.TopicMapping`):
+
+==========================================================================  ==========================================
+type                                                                        streams
+==========================================================================  ==========================================
+``sensor_msgs/msg/Imu``, ``px4_msgs/msg/SensorCombined``                    ``imu`` (one instance per topic)
+``geometry_msgs/msg/PoseStamped``, ``nav_msgs/msg/Odometry``,               ``attitude``, ``position`` (velocity from
+``px4_msgs/msg/VehicleOdometry``, ``foxglove.PoseInFrame``                  the odometry's twist when it has one)
+``geometry_msgs/msg/TwistStamped``                                          ``position``'s velocity (nearest earlier
+                                                                            pose row)
+``sensor_msgs/msg/NavSatFix``, ``px4_msgs/msg/VehicleGlobalPosition``,      ``gnss``
+``foxglove.LocationFix``
+``rcl_interfaces/msg/Log`` (``/rosout``), ``foxglove.Log``                  ``events`` (``kind="message"``)
+``px4_msgs/msg/ActuatorMotors``                                             ``rotors`` (``pwm_i``)
+``geometry_msgs/msg/Vector3Stamped`` (only when mapped)                     ``wind_ref``
+``std_msgs/msg/Float32MultiArray``, ``Float64MultiArray`` (only when        ``rotors`` (``rpm_i``)
+mapped)
+==========================================================================  ==========================================
+
+Only one topic gives the attitude and one the position (the first by name among those that can; a mapping picks
+another); ``position`` comes from a pose only when the bag has no GNSS topic, because the warehouse derives
+``position`` from GNSS in the site's frame and a ROS local frame has another origin.
+
+Frames: ROS types are ENU world and FLU body (REP 103), ``px4_msgs`` types NED world and FRD body; a mapping's
+``frame`` (``"enu"`` or ``"ned"``) overrides that. Conversions use :mod:`windscope.physics`. Odometry twists are in
+the body frame (the child frame) and rotated to ENU with the same message's orientation.
+
+Time: ``device_ns`` is the header stamp (``header.stamp``, Foxglove's ``timestamp``) where the type has one and
+every stamp of the topic is a date after 2000; otherwise (PX4 types, unstamped publishers, simulated time) the
+bag's receive time (the MCAP log time, the SQLite3 ``timestamp``). The clock model says which (``method``
+``"ros-header-stamp"``, ``"bag-receive-time"`` or both joined by ``+``, the topics of each in its note); both are
+the recording computer's system clock, taken as UTC. A bag whose times are not dates gets no clock.
+
+Every message is counted per topic in ``report.records``. Messages of a type without a definition (or with one that
+does not parse) are not decoded but kept (the bag is archived byte for byte) and said in a warning; messages that
+do not deserialise are dropped and counted per topic (strict: an error). A truncated or damaged storage file keeps
+every complete record before the damage and reports the rest as a corrupt byte range (strict: an error).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sqlite3
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+import numpy.typing as npt
+import pyarrow as pa
+
+from windscope.errors import CorruptFileError, FormatError, ReaderOptionError, TruncatedFileError
+from windscope.ingest.clock import ClockModel
+from windscope.ingest.common import MIN_UTC_US, unreadable
+from windscope.ingest.report import IngestReport, ReadResult
+from windscope.ingest.tables import EventRows, drop_out_of_range, stream_table
+from windscope.physics import (
+    enu_flu_euler_from_ned_frd_quaternion,
+    euler_from_matrix,
+    matrix_from_quaternion,
+    to_global,
+)
+from windscope.schemas.manifest import TopicMapping
+from windscope.schemas.streams import MAX_ROTORS, empty_table
+
+__all__ = [
+    "BAG_FORMAT",
+    "DEFAULT_KINDS",
+    "MCAP_FORMAT",
+    "MCAP_MAGIC",
+    "SQLITE_MAGIC",
+    "TopicMapping",
+    "is_bag_folder",
+    "mcap_header",
+    "read",
+    "storage_files",
+]
+
+BAG_FORMAT = "rosbag2"
+MCAP_FORMAT = "mcap"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+SQLITE_MAGIC = b"SQLite format 3\x00"
+METADATA_NAME = "metadata.yaml"
+
+# A record larger than this is damage (a storage file holds messages, never a gigabyte in one record).
+_RECORD_SIZE_LIMIT = 1 << 30
+# Sequences in a hostile CDR message cannot claim more elements than this (rosbags allocates them up front).
+_MAX_SEQUENCE_LENGTH = 1 << 24
+# The recording computer's system clock, usually NTP- or chrony-disciplined over the companion computer's link.
+_ROS_CLOCK_UNCERTAINTY_S = 0.05
+_MIN_UTC_NS = MIN_UTC_US * 1000
+
+#: message type -> what it holds (the mapping table of the module docstring).
+DEFAULT_KINDS: dict[str, str] = {
+    "sensor_msgs/msg/Imu": "imu",
+    "px4_msgs/msg/SensorCombined": "imu",
+    "geometry_msgs/msg/PoseStamped": "pose",
+    "geometry_msgs/msg/PoseWithCovarianceStamped": "pose",
+    "nav_msgs/msg/Odometry": "pose",
+    "px4_msgs/msg/VehicleOdometry": "pose",
+    "foxglove.PoseInFrame": "pose",
+    "geometry_msgs/msg/TwistStamped": "twist",
+    "sensor_msgs/msg/NavSatFix": "fix",
+    "px4_msgs/msg/VehicleGlobalPosition": "fix",
+    "foxglove.LocationFix": "fix",
+    "rcl_interfaces/msg/Log": "log",
+    "foxglove.Log": "log",
+    "px4_msgs/msg/ActuatorMotors": "motors",
+}
+# Types decoded only when a mapping names a stream for them.
+_MAPPABLE_KINDS = {
+    "geometry_msgs/msg/Vector3Stamped": "vector",
+    "std_msgs/msg/Float32MultiArray": "array",
+    "std_msgs/msg/Float64MultiArray": "array",
+}
+# kind -> the streams a mapping may send it to (the first is the default); "none" keeps a topic raw only.
+_KIND_STREAMS: dict[str, tuple[str, ...]] = {
+    "imu": ("imu",),
+    "pose": ("pose", "attitude", "position"),
+    "twist": ("velocity",),
+    "fix": ("gnss",),
+    "log": ("events",),
+    "motors": ("rotors",),
+    "vector": ("wind_ref",),
+    "array": ("rotors",),
+}
+_PX4_PREFIX = "px4_msgs/"
+# rcl_interfaces/msg/Log levels (10 debug ... 50 fatal) and foxglove.Log levels (1 debug ... 5 fatal) as the
+# syslog severities the events stream uses for every format (7 debug ... 2 critical).
+_ROS_LEVELS = {10: 7, 20: 6, 30: 4, 40: 3, 50: 2}
+_FOXGLOVE_LEVELS = {1: 7, 2: 6, 3: 4, 4: 3, 5: 2}
+# sensor_msgs/NavSatStatus: -1 no fix, 0 unaugmented fix, 1 SBAS, 2 GBAS; NavSatFix does not say 2-D or 3-D.
+_NAVSAT_FIX_TYPES = {-1: 0, 0: 3, 1: 4, 2: 4}
+# px4_msgs VehicleOdometry frames: POSE_FRAME_NED = 1, VELOCITY_FRAME_NED = 1, VELOCITY_FRAME_BODY_FRD = 3.
+_PX4_NED, _PX4_BODY_FRD = 1, 3
+# PX4's default motor output range (PWM_MAIN_MIN / PWM_MAIN_MAX) for the normalised ActuatorMotors controls.
+_PWM_MIN_US, _PWM_MAX_US = 1000.0, 2000.0
+
+_Int = npt.NDArray[np.int64]
+_Float = npt.NDArray[np.float64]
+_T = TypeVar("_T")
+
+
+# -- storage: what a bag holds, raw ---------------------------------------------------------------------------------
+
+
+@dataclass
+class _Topic:
+    """One topic's raw messages across every storage file of the bag."""
+
+    name: str
+    msgtype: str
+    encoding: str  # message encoding: "cdr", "protobuf" or "json"
+    definition: tuple[str, bytes] | None  # (schema encoding, schema data) when the bag embeds one
+    log_ns: list[int] = field(default_factory=list)
+    payloads: list[bytes] = field(default_factory=list)
+
+
+@dataclass
+class _Bag:
+    path: Path
+    report: IngestReport
+    strict: bool
+    topics: dict[tuple[str, str], _Topic] = field(default_factory=dict)
+
+    def topic(self, name: str, msgtype: str, encoding: str, definition: tuple[str, bytes] | None) -> _Topic:
+        key = (name, msgtype)
+        found = self.topics.get(key)
+        if found is None:
+            found = self.topics[key] = _Topic(name, msgtype, encoding, definition)
+        elif found.definition is None and definition is not None:
+            found.definition = definition
+        return found
+
+
+def _natural_key(path: Path) -> list[Any]:
+    # bag_2.mcap before bag_10.mcap, as rosbag2 numbers its splits.
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
+
+
+def storage_files(folder: Path) -> list[Path]:
+    """The storage files of a bag folder, in recording order (``metadata.yaml``'s list when it has one)."""
+    metadata = folder / METADATA_NAME
+    if metadata.is_file():
+        listed = _metadata(metadata).get("relative_file_paths")
+        if isinstance(listed, list) and all(isinstance(name, str) for name in listed):
+            return [folder / Path(name).name for name in listed]
+    found = [p for p in folder.iterdir() if p.is_file() and p.suffix in (".mcap", ".db3")]
+    return sorted(found, key=_natural_key)
+
+
+def is_bag_folder(folder: Path) -> bool:
+    """True when ``folder`` is a rosbag2 bag: a ``metadata.yaml`` or a storage file whose content is one."""
+    if (folder / METADATA_NAME).is_file():
+        return True
+    for path in storage_files(folder):
+        with open(path, "rb") as handle:
+            head = handle.read(4096)
+        if head.startswith(SQLITE_MAGIC) or (head.startswith(MCAP_MAGIC) and mcap_header(head)[0] == "ros2"):
+            return True
+    return False
+
+
+def mcap_header(head: bytes) -> tuple[str, str]:
+    """The ``(profile, library)`` of an MCAP file's header record, from its first bytes (``("", "")`` if cut)."""
+    try:
+        position = len(MCAP_MAGIC)
+        if head[position] != 0x01:
+            return "", ""
+        strings = []
+        position += 9
+        for _ in range(2):
+            length = int.from_bytes(head[position : position + 4], "little")
+            strings.append(head[position + 4 : position + 4 + length].decode("utf-8"))
+            position += 4 + length
+        return strings[0], strings[1]
+    except (IndexError, UnicodeDecodeError):
+        return "", ""
+
+
+def _metadata(path: Path) -> dict[str, Any]:
+    from ruamel.yaml import YAML
+    from ruamel.yaml.error import YAMLError
+
+    try:
+        document = YAML(typ="safe").load(path.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise unreadable(path, err) from err
+    except (YAMLError, UnicodeDecodeError, ValueError) as err:
+        problem = f"not readable YAML: {err}".splitlines()[0]
+        raise FormatError(path, problem, hint="restore the bag's metadata.yaml") from err
+    info = document.get("rosbag2_bagfile_information") if isinstance(document, dict) else None
+    if not isinstance(info, dict):
+        raise FormatError(
+            path, "no rosbag2_bagfile_information table", hint="restore the bag's metadata.yaml or delete it"
+        )
+    return info
+
+
+def _fail(bag: _Bag, where: Path, start: int, size: int, problem: str, *, truncated: bool) -> None:
+    """Damage from byte ``start`` of a storage file: strict raises; lenient keeps what came before and reports it."""
+    if bag.strict:
+        error = TruncatedFileError if truncated else CorruptFileError
+        raise error(where, problem, offset=start, hint="read without strict to keep every complete message before it")
+    bag.report.truncated |= truncated
+    if size > start:
+        bag.report.add_corrupt_range(start, size)
+    bag.report.warnings.append(f"{where.name}: {problem} at byte {start}; the messages before it are kept")
+
+
+def _read_mcap(bag: _Bag, path: Path) -> None:
+    from mcap.exceptions import EndOfFile, McapError
+    from mcap.records import Channel, Header, Message, Schema
+    from mcap.stream_reader import CRCValidationError, StreamReader
+
+    size = path.stat().st_size
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, _Topic] = {}
+    with open(path, "rb") as handle:
+        good_end = 0
+        reader = StreamReader(handle, record_size_limit=_RECORD_SIZE_LIMIT)
+        try:
+            for record in reader.records:
+                if isinstance(record, Message):
+                    topic = channels.get(record.channel_id)
+                    if topic is None:
+                        bag.report.drop("message of an unknown channel")
+                        continue
+                    topic.log_ns.append(record.log_time)
+                    topic.payloads.append(record.data)
+                elif isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    schema = schemas.get(record.schema_id)
+                    definition = (schema.encoding, schema.data) if schema is not None and schema.data else None
+                    name = schema.name if schema is not None else ""
+                    channels[record.id] = bag.topic(record.topic, name, record.message_encoding, definition)
+                elif isinstance(record, Header) and record.library == "windscope":
+                    raise FormatError(
+                        path,
+                        "a windscope archive, not a raw recording",
+                        offset=0,
+                        hint="ingest the raw files it was made from (they are its attachments)",
+                    )
+                good_end = handle.tell()
+        except EndOfFile:
+            _fail(bag, path, good_end, size, "the file ends inside a record", truncated=True)
+        except (McapError, CRCValidationError, ValueError, KeyError, OverflowError, UnicodeDecodeError) as err:
+            problem = f"damaged MCAP record ({type(err).__name__}: {err})".splitlines()[0]
+            _fail(bag, path, good_end, size, problem, truncated=False)
+        except MemoryError:
+            _fail(bag, path, good_end, size, "a record claims more memory than there is", truncated=False)
+
+
+def _read_db3(bag: _Bag, path: Path) -> None:
+    import apsw
+    from rosbags.interfaces import MessageDefinitionFormat
+    from rosbags.rosbag2 import ReaderError
+    from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
+
+    size = path.stat().st_size
+    storage = Sqlite3Reader(path)
+    try:
+        storage.open()
+    except (ReaderError, apsw.Error, sqlite3.Error, KeyError, ValueError) as err:
+        _fail(bag, path, 0, size, f"not a readable rosbag2 SQLite3 file ({err})".splitlines()[0], truncated=False)
+        return
+    try:
+        topics: dict[int, _Topic] = {}
+        for connection in storage.connections:
+            formats = {MessageDefinitionFormat.MSG: "ros2msg", MessageDefinitionFormat.IDL: "ros2idl"}
+            msgdef = connection.msgdef
+            definition = (formats[msgdef.format], msgdef.data.encode()) if msgdef.format in formats else None
+            topics[connection.id] = bag.topic(connection.topic, connection.msgtype, "cdr", definition)
+        try:
+            for connection, stamp, data in storage.messages(storage.connections):
+                topic = topics[connection.id]
+                topic.log_ns.append(stamp)
+                topic.payloads.append(bytes(data))
+        except (apsw.Error, ReaderError) as err:
+            # SQLite gives no byte offset; the damage is somewhere in the pages not yet read.
+            _fail(bag, path, 0, size, f"damaged SQLite3 database ({err})".splitlines()[0], truncated=False)
+    finally:
+        storage.close()
+
+
+def _read_compressed(bag: _Bag, folder: Path) -> None:
+    """A bag compressed by rosbag2 itself (whole files or every message, zstd): ``rosbags`` undoes it."""
+    from rosbags.interfaces import MessageDefinitionFormat
+    from rosbags.rosbag2 import Reader, ReaderError
+
+    formats = {MessageDefinitionFormat.MSG: "ros2msg", MessageDefinitionFormat.IDL: "ros2idl"}
+    try:
+        with Reader(folder) as reader:
+            topics: dict[int, _Topic] = {}
+            for connection in reader.connections:
+                msgdef = connection.msgdef
+                definition = (formats[msgdef.format], msgdef.data.encode()) if msgdef.format in formats else None
+                topics[connection.id] = bag.topic(connection.topic, connection.msgtype, "cdr", definition)
+            for connection, stamp, data in reader.messages():
+                topics[connection.id].log_ns.append(stamp)
+                topics[connection.id].payloads.append(bytes(data))
+    except (ReaderError, OSError, ValueError, KeyError, EOFError) as err:
+        _fail(bag, folder, 0, 0, f"compressed bag not readable ({err})".splitlines()[0], truncated=False)
+
+
+def _read_file(bag: _Bag, path: Path) -> None:
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(len(SQLITE_MAGIC))
+    except OSError as err:
+        raise unreadable(path, err) from err
+    if head.startswith(MCAP_MAGIC):
+        _read_mcap(bag, path)
+    elif head.startswith(SQLITE_MAGIC):
+        _read_db3(bag, path)
+    else:
+        _fail(bag, path, 0, path.stat().st_size, "neither MCAP nor SQLite3 content", truncated=False)
+
+
+def _read_storage(path: Path, report: IngestReport, strict: bool) -> _Bag:
+    bag = _Bag(path, report, strict)
+    if not path.is_dir():
+        _read_file(bag, path)
+        return bag
+    metadata = path / METADATA_NAME
+    info = _metadata(metadata) if metadata.is_file() else {}
+    if str(info.get("compression_mode") or "none").lower() != "none":
+        _read_compressed(bag, path)
+        return bag
+    files = storage_files(path)
+    if not files:
+        raise FormatError(path, "a folder with no .mcap or .db3 storage file", hint="give the bag's folder or file")
+    for storage in files:
+        if not storage.is_file():
+            if strict:
+                raise TruncatedFileError(metadata, f"lists {storage.name}, which is missing", hint="restore the file")
+            report.truncated = True
+            report.warnings.append(f"{METADATA_NAME} lists {storage.name}, which is missing: its messages are lost")
+            continue
+        _read_file(bag, storage)
+    return bag
+
+
+# -- decoding -------------------------------------------------------------------------------------------------------
+
+
+class _Json:
+    """Attribute access to a decoded JSON object, so JSON and protobuf Foxglove messages read alike."""
+
+    def __init__(self, data: Any) -> None:
+        self._data = data if isinstance(data, dict) else {}
+
+    def __getattr__(self, name: str) -> Any:
+        value = self._data.get(name, 0)
+        return _Json(value) if isinstance(value, dict) else value
+
+
+class _Decoders:
+    """How to decode each topic's payloads: CDR with the bag's own definitions or ROS 2's, protobuf per schema.
+
+    Embedded definitions come first, but a recorder may embed a wrong one (rosbag2's own SQLite3 test bags hold
+    ``uint8 level`` for ``rcl_interfaces/msg/Log``): a topic whose first message the embedded definition cannot
+    decode and the standard one can is decoded with the standard one, and the report says so.
+    """
+
+    def __init__(self, bag: _Bag) -> None:
+        from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
+
+        self.bag = bag
+        self.standard = get_typestore(Stores.LATEST)
+        self.standard.max_sequence_length = _MAX_SEQUENCE_LENGTH
+        embedded: dict[str, Any] = {}
+        for topic in bag.topics.values():
+            if topic.encoding != "cdr" or topic.definition is None:
+                continue
+            kind, data = topic.definition
+            try:
+                text = data.decode("utf-8")
+                if kind == "ros2msg":
+                    embedded.update(get_types_from_msg(text, topic.msgtype))
+                elif kind in ("ros2idl", "omgidl"):
+                    embedded.update(_idl_types(text, get_types_from_idl))
+            except (TypesysError, UnicodeDecodeError, ValueError, KeyError, IndexError, RecursionError) as err:
+                fallback = "the ROS 2 standard definition is used" if topic.msgtype in self.standard.fielddefs else ""
+                bag.report.warnings.append(
+                    f"{topic.name}: its {topic.msgtype} definition does not parse ({err}); {fallback or 'not decoded'}"
+                )
+        self.own = None
+        if embedded:
+            own = get_typestore(Stores.EMPTY)
+            own.max_sequence_length = _MAX_SEQUENCE_LENGTH
+            try:
+                own.register({**self.standard.fielddefs, **embedded})
+                self.own = own
+            except (TypesysError, SyntaxError, ValueError, KeyError, TypeError, RecursionError) as err:
+                bag.report.warnings.append(f"the bag's embedded definitions do not fit together ({err}); not used")
+
+    def decoder(self, topic: _Topic) -> Callable[[bytes], Any] | None:
+        """A function decoding one payload of ``topic``, or None when the bag cannot say how."""
+        if topic.encoding == "cdr":
+            return self._cdr(topic)
+        if topic.encoding == "protobuf" and topic.definition is not None and topic.definition[0] == "protobuf":
+            return _protobuf_decoder(topic)
+        if topic.encoding == "json":
+            return lambda payload: _Json(json.loads(payload))
+        return None
+
+    def _cdr(self, topic: _Topic) -> Callable[[bytes], Any] | None:
+        from rosbags.serde import SerdeError
+
+        msgtype = topic.msgtype
+        stores = [s for s in (self.own, self.standard) if s is not None and msgtype in s.fielddefs]
+        if not stores:
+            return None
+        for store in stores:
+            try:
+                if topic.payloads:
+                    store.deserialize_cdr(topic.payloads[0], msgtype)
+            except (SerdeError, ValueError, IndexError, KeyError):
+                continue
+            if store is self.standard and self.own is not None and msgtype in self.own.fielddefs:
+                self.bag.report.warnings.append(
+                    f"{topic.name}: the bag's embedded {msgtype} definition does not decode its messages; "
+                    "the ROS 2 standard definition does and is used"
+                )
+            break
+        else:
+            store = stores[0]
+        return partial(store.deserialize_cdr, typename=msgtype)
+
+
+def _idl_types(text: str, parse: Callable[[str], Any]) -> dict[str, Any]:
+    separator = "=" * 80 + "\n"
+    if not text.startswith(f"{separator}IDL: "):
+        found: dict[str, Any] = parse(text)
+        return found
+    types: dict[str, Any] = {}
+    for block in text.split(separator)[1:]:
+        types.update(parse(block.split("\n", 1)[1]))
+    return types
+
+
+def _protobuf_decoder(topic: _Topic) -> Callable[[bytes], Any] | None:
+    from google.protobuf.descriptor_pb2 import FileDescriptorSet  # type: ignore[import-untyped]
+    from google.protobuf.descriptor_pool import DescriptorPool  # type: ignore[import-untyped]
+    from google.protobuf.message import DecodeError  # type: ignore[import-untyped]
+    from google.protobuf.message_factory import GetMessageClass  # type: ignore[import-untyped]
+
+    assert topic.definition is not None
+    try:
+        files = FileDescriptorSet.FromString(topic.definition[1])
+        pool = DescriptorPool()
+        remaining = {f.name: f for f in files.file}
+
+        def add(descriptor: Any) -> None:
+            for dependency in descriptor.dependency:
+                if dependency in remaining:
+                    add(remaining.pop(dependency))
+            pool.Add(descriptor)
+
+        while remaining:
+            add(remaining.popitem()[1])
+        message_class = GetMessageClass(pool.FindMessageTypeByName(topic.msgtype))
+    except (DecodeError, TypeError, KeyError, ValueError, RecursionError):
+        return None
+    parse: Callable[[bytes], Any] = message_class.FromString
+    return parse
+
+
+# -- streams --------------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Decoded:
+    """One topic decoded: its messages, receive times, and which frame its numbers are in."""
+
+    topic: _Topic
+    messages: list[Any]
+    log_ns: _Int
+    ned: bool
+
+    @property
+    def name(self) -> str:
+        return self.topic.name
+
+
+@dataclass
+class _Streams:
+    """The stream parts gathered from every topic, and which time each topic was put on."""
+
+    parts: dict[str, list[tuple[_Int, dict[str, Any]]]] = field(default_factory=dict)
+    events: EventRows = field(default_factory=EventRows)
+    event_ns: list[int] = field(default_factory=list)
+    header_topics: list[str] = field(default_factory=list)
+    receive_topics: list[str] = field(default_factory=list)
+
+    def add(self, stream: str, device_ns: _Int, columns: dict[str, Any]) -> None:
+        self.parts.setdefault(stream, []).append((device_ns, columns))
+
+
+def _stamp_ns(stamp: Any) -> int:
+    # ROS builtin_interfaces/Time (sec, nanosec), protobuf Timestamp (seconds, nanos), Foxglove JSON (sec, nsec).
+    if hasattr(stamp, "nanosec"):
+        return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    if hasattr(stamp, "seconds"):
+        return int(stamp.seconds) * 1_000_000_000 + int(stamp.nanos)
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nsec)
+
+
+def _device_ns(decoded: _Decoded, stamps: Callable[[Any], Any] | None, streams: _Streams, report: IngestReport) -> _Int:
+    """Header stamps when every one of the topic's is a date; the bag's receive times otherwise (said in the report)."""
+    if stamps is not None and decoded.messages:
+        header = np.array([_stamp_ns(stamps(m)) for m in decoded.messages], dtype=np.int64)
+        if int(header.min()) >= _MIN_UTC_NS:
+            streams.header_topics.append(decoded.name)
+            return header
+        if int(decoded.log_ns.min()) >= _MIN_UTC_NS:
+            report.warnings.append(
+                f"{decoded.name}: header stamps are not dates (zero or simulated time): the bag's receive time is used"
+            )
+    streams.receive_topics.append(decoded.name)
+    return decoded.log_ns
+
+
+def _header(message: Any) -> Any:
+    return message.header.stamp
+
+
+def _vectors(messages: list[Any], get: Callable[[Any], Any]) -> _Float:
+    """``(n, 3)`` float64 from each message's x, y, z (or a 3-element array)."""
+    values = [get(m) for m in messages]
+    if values and hasattr(values[0], "x"):
+        return np.array([(v.x, v.y, v.z) for v in values], dtype=np.float64).reshape(-1, 3)
+    return np.array([list(v)[:3] for v in values], dtype=np.float64).reshape(-1, 3)
+
+
+def _world_enu(vectors: _Float, ned: bool) -> _Float:
+    # NED (north, east, down) -> ENU (east, north, up).
+    return np.column_stack([vectors[:, 1], vectors[:, 0], -vectors[:, 2]]) if ned else vectors
+
+
+def _body_flu(vectors: _Float, ned: bool) -> _Float:
+    # FRD -> FLU: x stays, y and z change sign.
+    return vectors * np.array([1.0, -1.0, -1.0]) if ned else vectors
+
+
+def _imu(decoded: _Decoded, instance: int, streams: _Streams, report: IngestReport) -> None:
+    messages = decoded.messages
+    if decoded.topic.msgtype.startswith(_PX4_PREFIX):
+        acc = _vectors(messages, lambda m: m.accelerometer_m_s2)
+        gyr = _vectors(messages, lambda m: m.gyro_rad)
+        device = _device_ns(decoded, None, streams, report)
+    else:
+        acc = _vectors(messages, lambda m: m.linear_acceleration)
+        gyr = _vectors(messages, lambda m: m.angular_velocity)
+        device = _device_ns(decoded, _header, streams, report)
+    acc, gyr = _body_flu(acc, decoded.ned), _body_flu(gyr, decoded.ned)
+    columns: dict[str, Any] = {"instance": np.full(len(messages), instance, dtype=np.uint8)}
+    for axis, k in (("x", 0), ("y", 1), ("z", 2)):
+        columns[f"acc_{axis}"] = acc[:, k]
+        columns[f"gyr_{axis}"] = gyr[:, k]
+    streams.add("imu", device, columns)
+
+
+@dataclass
+class _Pose:
+    device_ns: _Int
+    roll: _Float
+    pitch: _Float
+    yaw: _Float
+    position: _Float  # ENU
+    velocity: _Float | None  # ENU
+
+
+def _pose(decoded: _Decoded, streams: _Streams, report: IngestReport) -> _Pose:
+    messages, msgtype, n = decoded.messages, decoded.topic.msgtype, len(decoded.messages)
+    velocity: _Float | None = None
+    if msgtype == "px4_msgs/msg/VehicleOdometry":
+        device = _device_ns(decoded, None, streams, report)
+        q = np.array([list(m.q)[:4] for m in messages], dtype=np.float64).reshape(-1, 4)
+        position = _vectors(messages, lambda m: m.position)
+        frames = np.array([(int(m.pose_frame), int(m.velocity_frame)) for m in messages], dtype=np.int64).reshape(-1, 2)
+        speeds = _vectors(messages, lambda m: m.velocity)
+        if decoded.ned:
+            roll, pitch, yaw = enu_flu_euler_from_ned_frd_quaternion(q)
+            rotation = matrix_from_quaternion(q)  # FRD body to NED
+            world = np.where(frames[:, 1:2] == _PX4_BODY_FRD, to_global(rotation, speeds), speeds)
+            velocity = np.where(np.isin(frames[:, 1:2], (_PX4_NED, _PX4_BODY_FRD)), _world_enu(world, True), np.nan)
+            position = np.where(frames[:, 0:1] == _PX4_NED, _world_enu(position, True), np.nan)
+        else:
+            roll, pitch, yaw = euler_from_matrix(matrix_from_quaternion(q))
+            velocity = speeds
+        return _Pose(device, roll, pitch, yaw, position, velocity)
+    if msgtype in ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseWithCovarianceStamped"):
+        pose = [m.pose.pose for m in messages]
+    else:  # geometry_msgs/PoseStamped, foxglove.PoseInFrame
+        pose = [m.pose for m in messages]
+    stamps = (lambda m: m.timestamp) if msgtype.startswith("foxglove.") else _header
+    device = _device_ns(decoded, stamps, streams, report)
+    xyzw = np.array([(p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w) for p in pose])
+    q = np.asarray(xyzw, dtype=np.float64).reshape(-1, 4)[:, [3, 0, 1, 2]]
+    position = np.array([(p.position.x, p.position.y, p.position.z) for p in pose], dtype=np.float64).reshape(-1, 3)
+    if decoded.ned:
+        roll, pitch, yaw = enu_flu_euler_from_ned_frd_quaternion(q)
+        rotation = matrix_from_quaternion(q)
+    else:
+        rotation = matrix_from_quaternion(q)
+        roll, pitch, yaw = euler_from_matrix(rotation)
+    if msgtype == "nav_msgs/msg/Odometry":
+        # nav_msgs/Odometry: the twist is in the child (body) frame; the pose's rotation takes it to the world.
+        body = _vectors(messages, lambda m: m.twist.twist.linear)
+        velocity = _world_enu(to_global(rotation, body), decoded.ned)
+    assert len(roll) == n
+    return _Pose(device, roll, pitch, yaw, _world_enu(position, decoded.ned), velocity)
+
+
+def _attitude(pose: _Pose, streams: _Streams) -> None:
+    streams.add("attitude", pose.device_ns, {"roll": pose.roll, "pitch": pose.pitch, "yaw": pose.yaw})
+
+
+def _position(pose: _Pose, twist: tuple[_Int, _Float] | None, streams: _Streams) -> None:
+    velocity = pose.velocity
+    if twist is not None:
+        # Velocity of the nearest twist at or before each pose row (a twist before the first pose is not used).
+        twist_ns, twist_enu = twist
+        order = np.argsort(twist_ns, kind="stable")
+        index = np.searchsorted(twist_ns[order], pose.device_ns, side="right") - 1
+        matched = np.where(index[:, None] >= 0, twist_enu[order][np.clip(index, 0, None)], np.nan)
+        velocity = matched if velocity is None else np.where(np.isnan(velocity), matched, velocity)
+    columns: dict[str, Any] = {"pos_e": pose.position[:, 0], "pos_n": pose.position[:, 1], "pos_u": pose.position[:, 2]}
+    if velocity is not None:
+        columns.update(vel_e=velocity[:, 0], vel_n=velocity[:, 1], vel_u=velocity[:, 2])
+    streams.add("position", pose.device_ns, columns)
+
+
+def _twist(decoded: _Decoded, streams: _Streams, report: IngestReport) -> tuple[_Int, _Float]:
+    device = _device_ns(decoded, _header, streams, report)
+    return device, _world_enu(_vectors(decoded.messages, lambda m: m.twist.linear), decoded.ned)
+
+
+def _fix(decoded: _Decoded, instance: int, streams: _Streams, report: IngestReport) -> None:
+    messages, msgtype, n = decoded.messages, decoded.topic.msgtype, len(decoded.messages)
+    columns: dict[str, Any] = {"instance": np.full(n, instance, dtype=np.uint8)}
+    if msgtype == "px4_msgs/msg/VehicleGlobalPosition":
+        device = _device_ns(decoded, None, streams, report)
+        values = np.array([(m.lat, m.lon, m.alt, m.eph, m.epv) for m in messages], dtype=np.float64).reshape(-1, 5)
+        valid = np.array([bool(getattr(m, "lat_lon_valid", True)) for m in messages], dtype=bool)
+        columns.update(lat=values[:, 0], lon=values[:, 1], alt=values[:, 2], h_acc=values[:, 3], v_acc=values[:, 4])
+        columns["fix_type"] = np.where(valid, 3, 0).astype(np.uint8)
+    else:
+        foxglove = msgtype.startswith("foxglove.")
+        device = _device_ns(decoded, (lambda m: m.timestamp) if foxglove else _header, streams, report)
+        values = np.array([(m.latitude, m.longitude, m.altitude) for m in messages], dtype=np.float64).reshape(-1, 3)
+        covariance = np.array([list(m.position_covariance)[:9] for m in messages], dtype=np.float64).reshape(-1, 9)
+        known = np.array([int(m.position_covariance_type) for m in messages], dtype=np.int64) > 0
+        if foxglove:
+            fix_type = np.full(n, 3, dtype=np.uint8)  # a LocationFix is a fix; it carries no status
+        else:
+            status = np.array([int(m.status.status) for m in messages], dtype=np.int64)
+            fix_type = np.array([_NAVSAT_FIX_TYPES.get(int(s), 3 if s > 2 else 0) for s in status], dtype=np.uint8)
+        columns.update(lat=values[:, 0], lon=values[:, 1], alt=values[:, 2], fix_type=fix_type)
+        # One sigma of the horizontal position (east and north variances together) and of the height.
+        columns["h_acc"] = np.where(known, np.sqrt(np.abs(covariance[:, 0] + covariance[:, 4])), np.nan)
+        columns["v_acc"] = np.where(known, np.sqrt(np.abs(covariance[:, 8])), np.nan)
+        report.warnings.append(
+            f"{decoded.name}: the altitude is taken as given (ROS and Foxglove fixes are above the WGS84 ellipsoid, "
+            "not mean sea level)"
+        )
+    streams.add("gnss", device, columns)
+
+
+def _log(decoded: _Decoded, streams: _Streams, report: IngestReport) -> None:
+    foxglove = decoded.topic.msgtype.startswith("foxglove.")
+    device = _device_ns(decoded, (lambda m: m.stamp) if not foxglove else (lambda m: m.timestamp), streams, report)
+    levels = _FOXGLOVE_LEVELS if foxglove else _ROS_LEVELS
+    for stamp, message in zip(device.tolist(), decoded.messages, strict=True):
+        level = int(message.level)
+        text = f"{message.name}: {message.msg if not foxglove else message.message}" if message.name else ""
+        text = text or str(message.message if foxglove else message.msg)
+        streams.events.add(stamp, "message", text, levels.get(level, level))
+        streams.event_ns.append(stamp)
+
+
+def _rotors(decoded: _Decoded, streams: _Streams, report: IngestReport) -> None:
+    messages = decoded.messages
+    if decoded.topic.msgtype == "px4_msgs/msg/ActuatorMotors":
+        device = _device_ns(decoded, None, streams, report)
+        controls = np.array([list(m.control)[:MAX_ROTORS] for m in messages], dtype=np.float64)
+        values = _PWM_MIN_US + (_PWM_MAX_US - _PWM_MIN_US) * controls.reshape(len(messages), -1)
+        prefix = "pwm"
+        report.warnings.append(
+            f"{decoded.name}: normalised motor controls are written as pwm_i = {_PWM_MIN_US:g} + "
+            f"{_PWM_MAX_US - _PWM_MIN_US:g} * control (PX4's default output range); unused motors (NaN) are null"
+        )
+    else:  # std_msgs Float32MultiArray / Float64MultiArray mapped to rotor speeds
+        device = _device_ns(decoded, None, streams, report)
+        width = max((len(m.data) for m in messages), default=0)
+        values = np.full((len(messages), min(width, MAX_ROTORS)), np.nan)
+        for row, message in enumerate(messages):
+            data = np.asarray(message.data, dtype=np.float64)[:MAX_ROTORS]
+            values[row, : len(data)] = data
+        prefix = "rpm"
+    streams.add("rotors", device, {f"{prefix}_{i + 1}": values[:, i] for i in range(values.shape[1])})
+
+
+def _wind(decoded: _Decoded, streams: _Streams, report: IngestReport) -> None:
+    device = _device_ns(decoded, _header, streams, report)
+    wind = _world_enu(_vectors(decoded.messages, lambda m: m.vector), decoded.ned)
+    east, north = wind[:, 0], wind[:, 1]
+    columns = {
+        "wind_e": east,
+        "wind_n": north,
+        "wind_u": wind[:, 2],
+        "speed": np.hypot(east, north),
+        # Meteorological: where the air comes from, clockwise from true North.
+        "direction": np.mod(np.degrees(np.arctan2(-east, -north)), 360.0),
+        "status": np.zeros(len(east), dtype=np.uint8),
+    }
+    streams.add("wind_ref", device, columns)
+
+
+# -- reading --------------------------------------------------------------------------------------------------------
+
+
+def _kind(topic: _Topic, mapping: TopicMapping | None) -> str | None:
+    kind = DEFAULT_KINDS.get(topic.msgtype)
+    if mapping is None:
+        return kind
+    kind = kind or _MAPPABLE_KINDS.get(topic.msgtype)
+    if mapping.stream == "none":
+        return None
+    if kind is None or mapping.stream not in _KIND_STREAMS[kind]:
+        offered = sorted({s for k, streams in _KIND_STREAMS.items() for s in streams if k == kind})
+        raise ReaderOptionError(
+            f"topics mapping of {topic.name}: a {topic.msgtype or 'schemaless'} topic cannot be the "
+            f"{mapping.stream!r} stream (it can be {', '.join(offered) or 'none'}, or 'none')"
+        )
+    return kind
+
+
+def _decode(
+    bag: _Bag, decoders: _Decoders, topic: _Topic, mapping: TopicMapping | None
+) -> tuple[list[Any], list[int]] | None:
+    decode = decoders.decoder(topic)
+    report = bag.report
+    if decode is None:
+        report.warnings.append(
+            f"{topic.name}: {len(topic.payloads)} messages of type {topic.msgtype or '(none)'} "
+            f"({topic.encoding}) have no usable definition: kept in the archive, not decoded"
+        )
+        return None
+    messages: list[Any] = []
+    kept: list[int] = []
+    for index, payload in enumerate(topic.payloads):
+        try:
+            messages.append(decode(payload))
+        except Exception as err:  # the decoders raise many kinds (serde, struct, protobuf, json): all are damage
+            if bag.strict:
+                raise CorruptFileError(
+                    bag.path,
+                    f"message {index} of {topic.name} ({topic.msgtype}) does not deserialise ({type(err).__name__})",
+                    hint="read without strict to drop it and keep the others",
+                ) from err
+            report.drop(f"undecodable {topic.name} message")
+            continue
+        kept.append(index)
+    return messages, kept
+
+
+def _extract(decoded: _Decoded, kind: str, report: IngestReport, run: Callable[[], _T]) -> _T | None:
+    """Run a stream builder; a message missing a field its type should have drops the topic, with a count."""
+    try:
+        return run()
+    except (AttributeError, TypeError, ValueError, IndexError) as err:
+        report.warnings.append(f"{decoded.name}: not a usable {kind} topic ({type(err).__name__}: {err}); skipped")
+        report.drop(f"{decoded.name} without usable fields", len(decoded.messages))
+        return None
+
+
+def _clock(streams: _Streams, stamps: list[_Int], report: IngestReport) -> ClockModel | None:
+    firsts = [int(s.min()) for s in stamps if s.size]
+    if not firsts:
+        return None
+    if min(firsts) < _MIN_UTC_NS:
+        report.warnings.append(
+            "the bag's times are not dates (simulated time?): utc_ns equals device_ns; "
+            "set a clock override for this device in campaign.toml"
+        )
+        return None
+    methods, notes = [], []
+    if streams.header_topics:
+        methods.append("ros-header-stamp")
+        notes.append(f"header stamps of {', '.join(sorted(set(streams.header_topics)))}")
+    if streams.receive_topics:
+        methods.append("bag-receive-time")
+        notes.append(f"receive time of {', '.join(sorted(set(streams.receive_topics)))}")
+    return ClockModel(
+        offset_ns=0,
+        drift_ppm=0.0,
+        d0_ns=min(firsts),
+        uncertainty_s=_ROS_CLOCK_UNCERTAINTY_S,
+        method="+".join(methods),
+        confidence=0.8,
+        note="; ".join(notes) + " (the recording computer's system clock, taken as UTC)",
+    )
+
+
+def read(path: str | Path, *, strict: bool = False, topics: Mapping[str, TopicMapping] | None = None) -> ReadResult:
+    """Read a ROS 2 bag (folder or storage file) or a foreign MCAP recording into canonical streams.
+
+    Args:
+        path: a bag folder (with or without ``metadata.yaml``), a ``.mcap`` or ``.db3`` storage file, or any MCAP
+            recording with ROS 2, protobuf or JSON messages.
+        strict: raise on the first damage (a truncated or corrupt storage file, a message that does not
+            deserialise) instead of keeping everything intact and reporting.
+        topics: per-topic mappings overriding the defaults of :data:`DEFAULT_KINDS` (``campaign.toml``'s
+            ``[topics]``): the stream a topic feeds (``"none"`` keeps it raw only) and its frame.
+
+    Returns:
+        Streams ``imu``, ``attitude``, ``position``, ``gnss``, ``rotors``, ``wind_ref`` and ``events`` (empty when no
+        topic feeds them), the report (``records``: messages per topic), and the clock model of the recording
+        computer (``None`` when its times are not dates).
+
+    Raises:
+        FormatError: not a bag, or its ``metadata.yaml`` is unreadable.
+        CorruptFileError: strict mode, damaged bytes or a message that does not deserialise.
+        TruncatedFileError: strict mode, a storage file ends inside a record or a listed split is missing.
+        ReaderOptionError: a mapping sends a topic to a stream its type cannot feed.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FormatError(path, "no such file or folder", hint="check the path")
+    files = storage_files(path) if path.is_dir() else [path]
+    size = sum(p.stat().st_size for p in files if p.is_file())
+    fmt = BAG_FORMAT
+    if not path.is_dir():
+        with open(path, "rb") as handle:
+            head = handle.read(4096)
+        if head.startswith(MCAP_MAGIC) and mcap_header(head)[0] != "ros2":
+            fmt = MCAP_FORMAT
+    report = IngestReport(path=str(path), format=fmt, size_bytes=size)
+    bag = _read_storage(path, report, strict)
+    mappings = dict(topics or {})
+    for name in sorted(set(mappings) - {t.name for t in bag.topics.values()}):
+        report.warnings.append(f"the topics mapping names {name}, which this bag does not hold")
+    decoders = _Decoders(bag)
+    streams = _Streams()
+    by_kind: dict[str, list[tuple[_Decoded, TopicMapping | None]]] = {}
+    for topic in sorted(bag.topics.values(), key=lambda t: (t.name, t.msgtype)):
+        report.count(topic.name, len(topic.payloads))
+        mapping = mappings.get(topic.name)
+        kind = _kind(topic, mapping)
+        if kind is None or not topic.payloads:
+            continue
+        decoded_messages = _decode(bag, decoders, topic, mapping)
+        if decoded_messages is None:
+            continue
+        messages, kept = decoded_messages
+        default_ned = topic.msgtype.startswith(_PX4_PREFIX)
+        ned = default_ned if mapping is None or not mapping.frame else mapping.frame == "ned"
+        log_ns = np.array(topic.log_ns, dtype=np.int64)[np.array(kept, dtype=np.int64)]
+        if messages:
+            by_kind.setdefault(kind, []).append((_Decoded(topic, messages, log_ns, ned), mapping))
+    _build(by_kind, streams, report)
+    return _tables(streams, report)
+
+
+def _build(
+    by_kind: dict[str, list[tuple[_Decoded, TopicMapping | None]]], streams: _Streams, report: IngestReport
+) -> None:
+    for instance, (decoded, _) in enumerate(by_kind.get("imu", [])):
+        _extract(decoded, "imu", report, partial(_imu, decoded, instance, streams, report))
+    for instance, (decoded, _) in enumerate(by_kind.get("fix", [])):
+        _extract(decoded, "gnss", report, partial(_fix, decoded, instance, streams, report))
+    for kind, builder in (("log", _log), ("motors", _rotors), ("array", _rotors), ("vector", _wind)):
+        for decoded, _ in by_kind.get(kind, []):
+            _extract(decoded, kind, report, partial(builder, decoded, streams, report))
+    twists = by_kind.get("twist", [])
+    twist = _extract(twists[0][0], "twist", report, partial(_twist, twists[0][0], streams, report)) if twists else None
+    for decoded, _ in twists[1:]:
+        report.warnings.append(f"{decoded.name}: another twist topic gives the velocity; not used")
+    poses = by_kind.get("pose", [])
+    attitude_topic = next((d for d, m in poses if m is None or m.stream in ("pose", "attitude")), None)
+    explicit_position = next((d for d, m in poses if m is not None and m.stream in ("pose", "position")), None)
+    position_topic = explicit_position or next((d for d, m in poses if m is None), None)
+    if position_topic is not None and explicit_position is None and streams.parts.get("gnss"):
+        report.warnings.append(
+            f"{position_topic.name}: positions not used (the bag has GNSS, from which the warehouse derives position "
+            "in the site's frame); map the topic to 'position' in campaign.toml to use them"
+        )
+        position_topic = None
+    if twist is not None and position_topic is None:
+        report.warnings.append("the twist topic's velocity is not used: no pose topic gives the position rows")
+    for decoded in {id(d): d for d in (attitude_topic, position_topic) if d is not None}.values():
+        pose = _extract(decoded, "pose", report, partial(_pose, decoded, streams, report))
+        if pose is not None and decoded is attitude_topic:
+            _attitude(pose, streams)
+        if pose is not None and decoded is position_topic:
+            _position(pose, twist, streams)
+    for decoded, _ in poses:
+        if decoded is not attitude_topic and decoded is not position_topic:
+            report.warnings.append(f"{decoded.name}: another topic gives the attitude and position; not used")
+
+
+def _tables(streams: _Streams, report: IngestReport) -> ReadResult:
+    device_by_stream: dict[str, _Int] = {}
+    columns_by_stream: dict[str, dict[str, Any]] = {}
+    for stream, parts in streams.parts.items():
+        device_by_stream[stream] = np.concatenate([device for device, _ in parts])
+        names = dict.fromkeys(name for _, columns in parts for name in columns)
+        merged: dict[str, Any] = {}
+        for name in names:
+            merged[name] = np.concatenate(
+                [
+                    np.asarray(columns[name]) if name in columns else np.full(len(device), np.nan)
+                    for device, columns in parts
+                ]
+            )
+        columns_by_stream[stream] = merged
+    clock = _clock(streams, [*device_by_stream.values(), np.array(streams.event_ns, dtype=np.int64)], report)
+    tables: dict[str, pa.Table] = {}
+    for stream in ("imu", "attitude", "position", "gnss", "rotors", "wind_ref", "events"):
+        if stream == "events":
+            tables[stream] = streams.events.table(clock)
+        elif stream in device_by_stream:
+            tables[stream] = stream_table(stream, device_by_stream[stream], clock, columns_by_stream[stream])
+        else:
+            tables[stream] = empty_table(stream)
+    return ReadResult(streams=drop_out_of_range(tables, report), report=report, clock=clock)
