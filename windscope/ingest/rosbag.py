@@ -53,9 +53,11 @@ every complete record before the damage and reports the rest as a corrupt byte r
 
 from __future__ import annotations
 
+import io
 import json
 import re
 import sqlite3
+import tarfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from functools import partial
@@ -87,6 +89,7 @@ __all__ = [
     "MCAP_MAGIC",
     "SQLITE_MAGIC",
     "TopicMapping",
+    "bag_bytes",
     "is_bag_folder",
     "mcap_header",
     "read",
@@ -207,15 +210,37 @@ def storage_files(folder: Path) -> list[Path]:
 
 
 def is_bag_folder(folder: Path) -> bool:
-    """True when ``folder`` is a rosbag2 bag: a ``metadata.yaml`` or a storage file whose content is one."""
+    """True when ``folder`` is a rosbag2 bag: it has a ``metadata.yaml``, or holds nothing but storage files (hidden
+    files aside) of which one at least is rosbag2's (a folder of other raw files with one bag file is not a bag)."""
     if (folder / METADATA_NAME).is_file():
         return True
-    for path in storage_files(folder):
+    entries = [p for p in folder.iterdir() if not p.name.startswith(".")]
+    if not entries or any(not p.is_file() or p.suffix not in (".mcap", ".db3") for p in entries):
+        return False
+    for path in entries:
         with open(path, "rb") as handle:
             head = handle.read(4096)
         if head.startswith(SQLITE_MAGIC) or (head.startswith(MCAP_MAGIC) and mcap_header(head)[0] == "ros2"):
             return True
     return False
+
+
+def bag_bytes(folder: Path) -> bytes:
+    """A bag folder as one raw source: an uncompressed tar of its files, byte-exact, in name order.
+
+    Every member's time, owner and mode are fixed, so the same bag always gives the same bytes (and sha256): the
+    warehouse archives a bag as one attachment and knows it again when it is ingested a second time. ``tar -xf``
+    gives the folder back.
+    """
+    buffer = io.BytesIO()
+    with tarfile.open(fileobj=buffer, mode="w", format=tarfile.PAX_FORMAT) as archive:
+        for path in sorted(p for p in folder.rglob("*") if p.is_file()):
+            info = tarfile.TarInfo(f"{folder.name}/{path.relative_to(folder).as_posix()}")
+            info.size = path.stat().st_size
+            info.mode = 0o644
+            with open(path, "rb") as handle:
+                archive.addfile(info, handle)
+    return buffer.getvalue()
 
 
 def mcap_header(head: bytes) -> tuple[str, str]:

@@ -160,6 +160,7 @@ def read_flight(plan: FlightPlan, say: Progress, warnings: list[str]) -> FlightD
                 path,
                 north_offset_deg=plan.stations.get(device, 0.0),
                 timezone=site.timezone if site is not None else "UTC",
+                topics=plan.topics,
             )
         devices[device], reports[device], initial[device] = dict(result.streams), result.report, result.clock
         raw[device] = RawFile(plan.names[device], device, result.report.format, content.sha256, content.data)

@@ -21,8 +21,9 @@ from windscope.errors import UnknownFormatError, WarehouseError
 from windscope.ingest.common import Progress
 from windscope.ingest.detect import read_any
 from windscope.ingest.report import ReadResult
+from windscope.ingest.rosbag import bag_bytes, is_bag_folder
 from windscope.schemas.campaign import LOOSE_SOURCE, CampaignFacts
-from windscope.schemas.manifest import MANIFEST_NAME, ClockOverride, Vehicle, load_campaign
+from windscope.schemas.manifest import MANIFEST_NAME, ClockOverride, TopicMapping, Vehicle, load_campaign
 from windscope.store.layout import attachment_name
 
 __all__ = [
@@ -52,8 +53,8 @@ class RawBytes:
 
 
 def load_raw(path: Path) -> RawBytes:
-    """Read a raw file once and hash it."""
-    data = path.read_bytes()
+    """Read a raw file once and hash it (a ROS 2 bag folder as one tar of its files, :func:`bag_bytes`)."""
+    data = bag_bytes(path) if path.is_dir() else path.read_bytes()
     return RawBytes(hashlib.sha256(data).hexdigest(), data)
 
 
@@ -80,6 +81,7 @@ class FlightPlan:
     loose: bool = False
     raw: dict[str, RawBytes] = field(default_factory=dict)
     decoded: dict[str, ReadResult] = field(default_factory=dict)
+    topics: Mapping[str, TopicMapping] = field(default_factory=dict)
 
     @property
     def key(self) -> tuple[str, str]:
@@ -114,14 +116,27 @@ def collect_sources(sources: Sequence[Path]) -> Sources:
             manifests.append(source / MANIFEST_NAME)
         elif source.is_file() and source.name == MANIFEST_NAME:
             manifests.append(source)
+        elif source.is_dir() and is_bag_folder(source):
+            loose.append(source)
         elif source.is_dir():
-            loose.extend(p for p in sorted(source.rglob("*")) if p.is_file() and not p.name.startswith("."))
+            loose.extend(_loose_sources(source))
         elif source.is_file():
             loose.append(source)
         else:
             raise WarehouseError(f"{source}: no such file or folder to ingest")
     root = sources[0] if len(sources) == 1 and sources[0].is_dir() else None
     return Sources(tuple(manifests), tuple(loose), root)
+
+
+def _loose_sources(folder: Path) -> list[Path]:
+    """The raw files under ``folder``; a ROS 2 bag folder among them is one source (its files are not loose)."""
+    bags = [d for d in sorted(folder.rglob("*")) if d.is_dir() and is_bag_folder(d)]
+    files = [
+        p
+        for p in sorted(folder.rglob("*"))
+        if p.is_file() and not p.name.startswith(".") and not any(p.is_relative_to(bag) for bag in bags)
+    ]
+    return sorted([*(b for b in bags if not any(b != o and b.is_relative_to(o) for o in bags)), *files])
 
 
 def manifest_plans(manifest: Path, campaign_name: str | None) -> list[FlightPlan]:
@@ -145,6 +160,7 @@ def manifest_plans(manifest: Path, campaign_name: str | None) -> list[FlightPlan
             facts=facts,
             pattern=flight.pattern,
             notes=flight.notes,
+            topics=campaign.topics,
         )
         for flight in campaign.flights
     ]
