@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +16,7 @@ from windscope.ingest.clock import ClockModel
 from windscope.ingest.dataflash import read_messages
 from windscope.ingest.gpstime import gps_to_utc_ns
 from windscope.physics import enu_flu_euler_from_ned_frd, euler_from_matrix, rotation_matrix, wrap_angle
-from windscope.schemas.manifest import load_campaign
+from windscope.schemas.manifest import Flight, load_campaign
 from windscope.sim.campaign import simulate_campaign
 from windscope.sim.config import FC_FORMATS, load_config, quick_config
 from windscope.sim.ros2_writer import (
@@ -37,24 +34,10 @@ from windscope.sim.ros2_writer import (
     write_flight_bag,
 )
 
-WINDSCOPE = shutil.which("windscope", path=str(Path(sys.executable).parent))
 
-
-@pytest.fixture(scope="module")
-def ros2_campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The quick campaign (seed 1) with the flight controller as ROS 2 bags, written by the command line."""
-    assert WINDSCOPE is not None, "the windscope console script is not installed in this environment"
-    root = tmp_path_factory.mktemp("ros2") / "campaign"
-    done = subprocess.run(
-        [WINDSCOPE, "simulate", str(root), "--quick", "--fc-format", "ros2", "--json"],
-        check=False,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert done.returncode == 0, done.stderr
-    assert json.loads(done.stdout)["flights"] == 3
-    return root
+def _pairs(ros2: Path, dataflash: Path) -> list[tuple[Flight, Flight]]:
+    """The flights of the ROS 2 campaign beside those of the DataFlash campaign of the same seed."""
+    return list(zip(load_campaign(ros2).flights, load_campaign(dataflash).flights, strict=True))
 
 
 def _messages(bag: Path) -> dict[str, list[tuple[int, Any]]]:
@@ -91,8 +74,8 @@ def _quaternions(orientations: list[Any]) -> np.ndarray:
     return np.array([[o.x, o.y, o.z, o.w] for o in orientations])
 
 
-def test_the_manifest_lists_each_bag_and_rosbags_reads_every_topic(ros2_campaign: Path) -> None:
-    campaign = load_campaign(ros2_campaign)
+def test_the_manifest_lists_each_bag_and_rosbags_reads_every_topic(ros2_quick_campaign: Path) -> None:
+    campaign = load_campaign(ros2_quick_campaign)
     for flight in campaign.flights:
         storage = flight.files["pixhawk"]
         assert storage.suffix == ".mcap" and (storage.parent / "metadata.yaml").is_file()
@@ -112,10 +95,10 @@ def test_the_manifest_lists_each_bag_and_rosbags_reads_every_topic(ros2_campaign
             assert sum(c.msgcount for c in bare.connections) == sum(counts.values())
 
 
-def test_the_bag_holds_the_samples_of_the_dataflash_log(ros2_campaign: Path, quick_campaign: Path) -> None:
+def test_the_bag_holds_the_samples_of_the_dataflash_log(ros2_quick_campaign: Path, quick_campaign: Path) -> None:
     """Same seed, same flights: the bag carries the DataFlash log's very samples, in REP 103 frames."""
     undulation = quick_config().geoid_undulation_m
-    for ours, theirs in zip(load_campaign(ros2_campaign).flights, load_campaign(quick_campaign).flights, strict=True):
+    for ours, theirs in _pairs(ros2_quick_campaign, quick_campaign):
         bag = _messages(ours.files["pixhawk"].parent)
         log = read_messages(theirs.files["pixhawk"])
         imu, att, gps, rcou = log["IMU[0]"], log["ATT"], log["GPS[0]"], log["RCOU"]
@@ -162,12 +145,12 @@ def test_the_bag_holds_the_samples_of_the_dataflash_log(ros2_campaign: Path, qui
         assert texts == [str(t) for t in log["MSG"].column("Message").to_pylist()]
 
 
-def test_odometry_velocity_is_in_the_body_frame_and_the_pose_is_the_truth(ros2_campaign: Path) -> None:
+def test_odometry_velocity_is_in_the_body_frame_and_the_pose_is_the_truth(ros2_quick_campaign: Path) -> None:
     import pyarrow.parquet as pq
 
-    truth = pq.read_table(ros2_campaign / "truth" / "state.parquet").to_pandas()
-    clocks = json.loads((ros2_campaign / "truth" / "clocks.json").read_text(encoding="utf-8"))
-    for flight in load_campaign(ros2_campaign).flights:
+    truth = pq.read_table(ros2_quick_campaign / "truth" / "state.parquet").to_pandas()
+    clocks = json.loads((ros2_quick_campaign / "truth" / "clocks.json").read_text(encoding="utf-8"))
+    for flight in load_campaign(ros2_quick_campaign).flights:
         odom = _messages(flight.files["pixhawk"].parent)["/odom"]
         entry = clocks[flight.id]["pixhawk"]
         stamps = _header_ns(odom)
@@ -197,12 +180,14 @@ def test_odometry_velocity_is_in_the_body_frame_and_the_pose_is_the_truth(ros2_c
         assert np.degrees(np.sqrt(np.mean(wrap_angle(yaw[inside] - true_yaw) ** 2))) < 1.0
 
 
-def test_header_stamps_are_the_fc_clock_and_bag_times_the_recorders(ros2_campaign: Path, quick_campaign: Path) -> None:
+def test_header_stamps_are_the_fc_clock_and_bag_times_the_recorders(
+    ros2_quick_campaign: Path, quick_campaign: Path
+) -> None:
     """The bag's clock maps each sample to the UTC the DataFlash log's clock maps it to; receipts come later."""
-    ros_clocks = json.loads((ros2_campaign / "truth" / "clocks.json").read_text(encoding="utf-8"))
+    ros_clocks = json.loads((ros2_quick_campaign / "truth" / "clocks.json").read_text(encoding="utf-8"))
     df_clocks = json.loads((quick_campaign / "truth" / "clocks.json").read_text(encoding="utf-8"))
     clocks = load_config(None, quick=True).clocks
-    for ours, theirs in zip(load_campaign(ros2_campaign).flights, load_campaign(quick_campaign).flights, strict=True):
+    for ours, theirs in _pairs(ros2_quick_campaign, quick_campaign):
         bag = _messages(ours.files["pixhawk"].parent)
         log = read_messages(theirs.files["pixhawk"])
         first_header = min(int(_header_ns(bag[t])[0]) for t in TOPICS if t != "/rosout")
@@ -241,14 +226,15 @@ def test_header_stamps_are_the_fc_clock_and_bag_times_the_recorders(ros2_campaig
 
 
 def test_the_other_devices_and_the_truth_are_those_of_the_dataflash_campaign(
-    ros2_campaign: Path, quick_campaign: Path
+    ros2_quick_campaign: Path, quick_campaign: Path
 ) -> None:
-    for ours, theirs in zip(load_campaign(ros2_campaign).flights, load_campaign(quick_campaign).flights, strict=True):
+    for ours, theirs in _pairs(ros2_quick_campaign, quick_campaign):
         assert set(ours.files) == set(theirs.files)
         for device in set(ours.files) - {"pixhawk"}:
             assert ours.files[device].read_bytes() == theirs.files[device].read_bytes(), device
     for name in ("wind.parquet", "state.parquet", "faults.json"):
-        assert (ros2_campaign / "truth" / name).read_bytes() == (quick_campaign / "truth" / name).read_bytes(), name
+        written, expected = ros2_quick_campaign / "truth" / name, quick_campaign / "truth" / name
+        assert written.read_bytes() == expected.read_bytes(), name
 
 
 def _stamps(n: int, start_ns: int, period_ns: int) -> Stamps:
