@@ -286,8 +286,10 @@ def write_bag(
     standard: bool = True,
     first: int = 0,
     extra: dict[tuple[str, str], list[Any]] | None = None,
+    only: set[str] | None = None,
 ) -> Path:
-    """Write a rosbag2 bag of messages ``first .. first + n - 1`` of each topic; returns the bag folder.
+    """Write a rosbag2 bag of messages ``first .. first + n - 1`` of each topic (``only`` those topics when given)
+    and of ``extra`` (lists of messages per topic); returns the bag folder.
 
     Every message is received (the bag's time) :data:`RECEIVE_LAG_NS` after its header stamp; PX4 topics at the
     same index are received at the same time.
@@ -303,6 +305,8 @@ def write_bag(
                 messages.update(standard_messages(store, flight, i))
             if px4:
                 messages.update(px4_messages(store, flight, i))
+            if only is not None:
+                messages = {key: m for key, m in messages.items() if key[0] in only}
             for key, values in (extra or {}).items():
                 messages[key] = values[i - first]
             for (topic, msgtype), message in messages.items():
@@ -316,8 +320,10 @@ def write_bag(
 def split_bag(folder: Path, *, storage: str = "mcap", flight: Flight | None = None, keep_metadata: bool = True) -> Path:
     """A bag split in two storage files (messages 0..n-1 and n..2n-1), as rosbag2's ``--max-bag-size`` leaves it."""
     flight = flight or Flight()
-    parts = [write_bag(folder.with_name(f"{folder.name}_part{k}"), storage=storage, flight=flight, first=k * flight.n)
-             for k in range(2)]
+    parts = [
+        write_bag(folder.with_name(f"{folder.name}_part{k}"), storage=storage, flight=flight, first=k * flight.n)
+        for k in range(2)
+    ]
     folder.mkdir()
     suffix = ".mcap" if storage == "mcap" else ".db3"
     names = [f"{folder.name}_{k}{suffix}" for k in range(2)]
@@ -331,7 +337,8 @@ def split_bag(folder: Path, *, storage: str = "mcap", flight: Flight | None = No
         info["relative_file_paths"] = names
         info["message_count"] = sum(d["rosbag2_bagfile_information"]["message_count"] for d in documents)
         info["files"] = [
-            {**d["rosbag2_bagfile_information"]["files"][0], "path": name} for d, name in zip(documents, names, strict=True)
+            {**d["rosbag2_bagfile_information"]["files"][0], "path": name}
+            for d, name in zip(documents, names, strict=True)
         ]
         with open(folder / "metadata.yaml", "w", encoding="utf-8") as handle:
             yaml.dump(documents[0], handle)

@@ -60,9 +60,9 @@ import sqlite3
 import tarfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from functools import partial
+from functools import lru_cache, partial
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -81,6 +81,9 @@ from windscope.physics import (
 )
 from windscope.schemas.manifest import TopicMapping
 from windscope.schemas.streams import MAX_ROTORS, empty_table
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
 
 __all__ = [
     "BAG_FORMAT",
@@ -279,15 +282,22 @@ def _metadata(path: Path) -> dict[str, Any]:
     return info
 
 
-def _fail(bag: _Bag, where: Path, start: int, size: int, problem: str, *, truncated: bool) -> None:
-    """Damage from byte ``start`` of a storage file: strict raises; lenient keeps what came before and reports it."""
+def _fail(bag: _Bag, where: Path, start: int, size: int, problem: str, *, truncated: bool, whole: bool = False) -> None:
+    """Damage from byte ``start`` of a storage file (``whole``: the file cannot be read at all): strict raises;
+    lenient keeps every message read before it and reports the rest of the file as corrupt."""
     if bag.strict:
         error = TruncatedFileError if truncated else CorruptFileError
-        raise error(where, problem, offset=start, hint="read without strict to keep every complete message before it")
+        hint = (
+            "the file cannot be read; copy it again from the recording computer"
+            if whole
+            else "read without strict to keep every complete message before it"
+        )
+        raise error(where, problem, offset=start, hint=hint)
     bag.report.truncated |= truncated
     if size > start:
         bag.report.add_corrupt_range(start, size)
-    bag.report.warnings.append(f"{where.name}: {problem} at byte {start}; the messages before it are kept")
+    kept = "none of its messages are read" if whole else "the messages before it are kept"
+    bag.report.warnings.append(f"{where.name}: {problem} at byte {start}; {kept}")
 
 
 def _read_mcap(bag: _Bag, path: Path) -> None:
@@ -345,7 +355,8 @@ def _read_db3(bag: _Bag, path: Path) -> None:
     try:
         storage.open()
     except (ReaderError, apsw.Error, sqlite3.Error, KeyError, ValueError) as err:
-        _fail(bag, path, 0, size, f"not a readable rosbag2 SQLite3 file ({err})".splitlines()[0], truncated=False)
+        problem = f"not a readable rosbag2 SQLite3 file ({err})".splitlines()[0]
+        _fail(bag, path, 0, size, problem, truncated=False, whole=True)
         return
     try:
         topics: dict[int, _Topic] = {}
@@ -383,7 +394,7 @@ def _read_compressed(bag: _Bag, folder: Path) -> None:
                 topics[connection.id].log_ns.append(stamp)
                 topics[connection.id].payloads.append(bytes(data))
     except (ReaderError, OSError, ValueError, KeyError, EOFError) as err:
-        _fail(bag, folder, 0, 0, f"compressed bag not readable ({err})".splitlines()[0], truncated=False)
+        _fail(bag, folder, 0, 0, f"compressed bag not readable ({err})".splitlines()[0], truncated=False, whole=True)
 
 
 def _read_file(bag: _Bag, path: Path) -> None:
@@ -397,7 +408,7 @@ def _read_file(bag: _Bag, path: Path) -> None:
     elif head.startswith(SQLITE_MAGIC):
         _read_db3(bag, path)
     else:
-        _fail(bag, path, 0, path.stat().st_size, "neither MCAP nor SQLite3 content", truncated=False)
+        _fail(bag, path, 0, path.stat().st_size, "neither MCAP nor SQLite3 content", truncated=False, whole=True)
 
 
 def _read_storage(path: Path, report: IngestReport, strict: bool) -> _Bag:
@@ -447,36 +458,31 @@ class _Decoders:
     """
 
     def __init__(self, bag: _Bag) -> None:
-        from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
-
         self.bag = bag
-        self.standard = get_typestore(Stores.LATEST)
-        self.standard.max_sequence_length = _MAX_SEQUENCE_LENGTH
-        embedded: dict[str, Any] = {}
+        self.standard = _standard_store()
+        definitions = set()
         for topic in bag.topics.values():
-            if topic.encoding != "cdr" or topic.definition is None:
-                continue
-            kind, data = topic.definition
-            try:
-                text = data.decode("utf-8")
-                if kind == "ros2msg":
-                    embedded.update(get_types_from_msg(text, topic.msgtype))
-                elif kind in ("ros2idl", "omgidl"):
-                    embedded.update(_idl_types(text, get_types_from_idl))
-            except (TypesysError, UnicodeDecodeError, ValueError, KeyError, IndexError, RecursionError) as err:
+            if topic.encoding == "cdr" and topic.definition is not None:
+                kind, data = topic.definition
+                definitions.add((topic.msgtype, kind, data))
+        self.own, problems = _own_store(frozenset(definitions)) if definitions else (None, {})
+        for topic in bag.topics.values():
+            if topic.msgtype in problems:
                 fallback = "the ROS 2 standard definition is used" if topic.msgtype in self.standard.fielddefs else ""
                 bag.report.warnings.append(
-                    f"{topic.name}: its {topic.msgtype} definition does not parse ({err}); {fallback or 'not decoded'}"
+                    f"{topic.name}: its {topic.msgtype} definition does not parse ({problems[topic.msgtype]}); "
+                    f"{fallback or 'not decoded'}"
                 )
-        self.own = None
-        if embedded:
-            own = get_typestore(Stores.EMPTY)
-            own.max_sequence_length = _MAX_SEQUENCE_LENGTH
-            try:
-                own.register({**self.standard.fielddefs, **embedded})
-                self.own = own
-            except (TypesysError, SyntaxError, ValueError, KeyError, TypeError, RecursionError) as err:
-                bag.report.warnings.append(f"the bag's embedded definitions do not fit together ({err}); not used")
+        if "" in problems:
+            bag.report.warnings.append(f"the bag's embedded definitions do not fit together ({problems['']}); not used")
+
+    def knows(self, topic: _Topic) -> bool:
+        """Whether ``topic``'s messages could be decoded (without building a decoder)."""
+        if topic.encoding == "cdr":
+            return any(s is not None and topic.msgtype in s.fielddefs for s in (self.own, self.standard))
+        if topic.encoding == "protobuf":
+            return topic.definition is not None and topic.definition[0] == "protobuf"
+        return topic.encoding == "json"
 
     def decoder(self, topic: _Topic) -> Callable[[bytes], Any] | None:
         """A function decoding one payload of ``topic``, or None when the bag cannot say how."""
@@ -510,6 +516,48 @@ class _Decoders:
         else:
             store = stores[0]
         return partial(store.deserialize_cdr, typename=msgtype)
+
+
+@lru_cache(maxsize=1)
+def _standard_store() -> Typestore:
+    """ROS 2's latest message types (decoding is compiled per type on first use, so the store is kept)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.LATEST)
+    store.max_sequence_length = _MAX_SEQUENCE_LENGTH
+    return store
+
+
+@lru_cache(maxsize=16)
+def _own_store(definitions: frozenset[tuple[str, str, bytes]]) -> tuple[Typestore | None, dict[str, str]]:
+    """A type store of the latest ROS 2 types overridden by a bag's embedded definitions ``(type, encoding, text)``,
+    and why any did not parse (type -> reason; ``""``: they do not fit together and no store is made).
+
+    Compiling a store takes tens of milliseconds; bags of one vehicle embed the same definitions, so it is kept.
+    """
+    from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
+
+    embedded: dict[str, Any] = {}
+    problems: dict[str, str] = {}
+    for msgtype, kind, data in sorted(definitions):
+        try:
+            text = data.decode("utf-8")
+            if kind == "ros2msg":
+                embedded.update(get_types_from_msg(text, msgtype))
+            elif kind in ("ros2idl", "omgidl"):
+                embedded.update(_idl_types(text, get_types_from_idl))
+        except (TypesysError, UnicodeDecodeError, ValueError, KeyError, IndexError, RecursionError) as err:
+            problems[msgtype] = str(err).splitlines()[0] if str(err) else type(err).__name__
+    if not embedded:
+        return None, problems
+    own = get_typestore(Stores.EMPTY)
+    own.max_sequence_length = _MAX_SEQUENCE_LENGTH
+    try:
+        own.register({**_standard_store().fielddefs, **embedded})
+    except (TypesysError, SyntaxError, ValueError, KeyError, TypeError, RecursionError) as err:
+        problems[""] = str(err).splitlines()[0] if str(err) else type(err).__name__
+        return None, problems
+    return own, problems
 
 
 def _idl_types(text: str, parse: Callable[[str], Any]) -> dict[str, Any]:
@@ -821,16 +869,18 @@ def _kind(topic: _Topic, mapping: TopicMapping | None) -> str | None:
     return kind
 
 
-def _decode(
-    bag: _Bag, decoders: _Decoders, topic: _Topic, mapping: TopicMapping | None
-) -> tuple[list[Any], list[int]] | None:
+def _undecoded(topic: _Topic, report: IngestReport) -> None:
+    report.warnings.append(
+        f"{topic.name}: {len(topic.payloads)} messages of type {topic.msgtype or '(none)'} "
+        f"({topic.encoding}) have no usable definition: kept in the archive, not decoded"
+    )
+
+
+def _decode(bag: _Bag, decoders: _Decoders, topic: _Topic) -> tuple[list[Any], list[int]] | None:
     decode = decoders.decoder(topic)
     report = bag.report
     if decode is None:
-        report.warnings.append(
-            f"{topic.name}: {len(topic.payloads)} messages of type {topic.msgtype or '(none)'} "
-            f"({topic.encoding}) have no usable definition: kept in the archive, not decoded"
-        )
+        _undecoded(topic, report)
         return None
     messages: list[Any] = []
     kept: list[int] = []
@@ -933,9 +983,13 @@ def read(path: str | Path, *, strict: bool = False, topics: Mapping[str, TopicMa
         report.count(topic.name, len(topic.payloads))
         mapping = mappings.get(topic.name)
         kind = _kind(topic, mapping)
-        if kind is None or not topic.payloads:
+        if not topic.payloads or (mapping is not None and mapping.stream == "none"):
             continue
-        decoded_messages = _decode(bag, decoders, topic, mapping)
+        if kind is None:
+            if not decoders.knows(topic):
+                _undecoded(topic, report)
+            continue
+        decoded_messages = _decode(bag, decoders, topic)
         if decoded_messages is None:
             continue
         messages, kept = decoded_messages
