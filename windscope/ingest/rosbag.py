@@ -19,21 +19,23 @@ type                                                                        stre
 ==========================================================================  ==========================================
 ``sensor_msgs/msg/Imu``, ``px4_msgs/msg/SensorCombined``                    ``imu`` (one instance per topic)
 ``geometry_msgs/msg/PoseStamped``, ``nav_msgs/msg/Odometry``,               ``attitude``, ``position`` (velocity from
-``px4_msgs/msg/VehicleOdometry``, ``foxglove.PoseInFrame``                  the odometry's twist when it has one)
+``px4_msgs/msg/VehicleOdometry``, Foxglove ``PoseInFrame``, ``Odometry``    the odometry's twist when it has one)
 ``geometry_msgs/msg/TwistStamped``                                          ``position``'s velocity (nearest earlier
                                                                             pose row)
 ``sensor_msgs/msg/NavSatFix``, ``px4_msgs/msg/VehicleGlobalPosition``,      ``gnss``
-``foxglove.LocationFix``
-``rcl_interfaces/msg/Log`` (``/rosout``), ``foxglove.Log``                  ``events`` (``kind="message"``)
+Foxglove ``LocationFix``
+``rcl_interfaces/msg/Log`` (``/rosout``), Foxglove ``Log``                  ``events`` (``kind="message"``)
 ``px4_msgs/msg/ActuatorMotors``                                             ``rotors`` (``pwm_i``)
 ``geometry_msgs/msg/Vector3Stamped`` (only when mapped)                     ``wind_ref``
 ``std_msgs/msg/Float32MultiArray``, ``Float64MultiArray`` (only when        ``rotors`` (``rpm_i``)
 mapped)
 ==========================================================================  ==========================================
 
-Only one topic gives the attitude and one the position (the first by name among those that can; a mapping picks
-another); ``position`` comes from a pose only when the bag has no GNSS topic, because the warehouse derives
-``position`` from GNSS in the site's frame and a ROS local frame has another origin.
+Foxglove's well-known schemas are recognised by their protobuf and JSON names (``foxglove.LocationFix``) and their
+ROS 2 names (``foxglove_msgs/msg/LocationFix``); Foxglove has no IMU schema. Only one topic gives the attitude and
+one the position (the first by name among those that can; a mapping picks another); ``position`` comes from a pose
+only when the bag has no GNSS topic, because the warehouse derives ``position`` from GNSS in the site's frame and a
+ROS local frame has another origin.
 
 Frames: ROS types are ENU world and FLU body (REP 103), ``px4_msgs`` types NED world and FRD body; a mapping's
 ``frame`` (``"enu"`` or ``"ned"``) overrides that. Conversions use :mod:`windscope.physics`. Odometry twists are in
@@ -57,6 +59,7 @@ import io
 import json
 import re
 import sqlite3
+import struct
 import tarfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -122,12 +125,17 @@ DEFAULT_KINDS: dict[str, str] = {
     "nav_msgs/msg/Odometry": "pose",
     "px4_msgs/msg/VehicleOdometry": "pose",
     "foxglove.PoseInFrame": "pose",
+    "foxglove_msgs/msg/PoseInFrame": "pose",
+    "foxglove.Odometry": "pose",
+    "foxglove_msgs/msg/Odometry": "pose",
     "geometry_msgs/msg/TwistStamped": "twist",
     "sensor_msgs/msg/NavSatFix": "fix",
     "px4_msgs/msg/VehicleGlobalPosition": "fix",
     "foxglove.LocationFix": "fix",
+    "foxglove_msgs/msg/LocationFix": "fix",
     "rcl_interfaces/msg/Log": "log",
     "foxglove.Log": "log",
+    "foxglove_msgs/msg/Log": "log",
     "px4_msgs/msg/ActuatorMotors": "motors",
 }
 # Types decoded only when a mapping names a stream for them.
@@ -148,6 +156,13 @@ _KIND_STREAMS: dict[str, tuple[str, ...]] = {
     "array": ("rotors",),
 }
 _PX4_PREFIX = "px4_msgs/"
+
+
+def _foxglove(msgtype: str) -> bool:
+    """A Foxglove well-known schema (``timestamp`` instead of a header; protobuf, JSON or ROS 2 spelling)."""
+    return msgtype.startswith(("foxglove.", "foxglove_msgs/"))
+
+
 # rcl_interfaces/msg/Log levels (10 debug ... 50 fatal) and foxglove.Log levels (1 debug ... 5 fatal) as the
 # syslog severities the events stream uses for every format (7 debug ... 2 critical).
 _ROS_LEVELS = {10: 7, 20: 6, 30: 4, 40: 3, 50: 2}
@@ -335,8 +350,11 @@ def _read_mcap(bag: _Bag, path: Path) -> None:
                         hint="ingest the raw files it was made from (they are its attachments)",
                     )
                 good_end = handle.tell()
-        except EndOfFile:
-            _fail(bag, path, good_end, size, "the file ends inside a record", truncated=True)
+        except (EndOfFile, struct.error) as err:
+            if handle.tell() < size and not isinstance(err, EndOfFile):
+                _fail(bag, path, good_end, size, f"damaged MCAP record ({err})", truncated=False)
+            else:
+                _fail(bag, path, good_end, size, "the file ends inside a record", truncated=True)
         except (McapError, CRCValidationError, ValueError, KeyError, OverflowError, UnicodeDecodeError) as err:
             problem = f"damaged MCAP record ({type(err).__name__}: {err})".splitlines()[0]
             _fail(bag, path, good_end, size, problem, truncated=False)
@@ -445,7 +463,9 @@ class _Json:
         self._data = data if isinstance(data, dict) else {}
 
     def __getattr__(self, name: str) -> Any:
-        value = self._data.get(name, 0)
+        if name not in self._data:
+            raise AttributeError(name)
+        value = self._data[name]
         return _Json(value) if isinstance(value, dict) else value
 
 
@@ -657,6 +677,10 @@ def _header(message: Any) -> Any:
     return message.header.stamp
 
 
+def _timestamp(message: Any) -> Any:
+    return message.timestamp
+
+
 def _vectors(messages: list[Any], get: Callable[[Any], Any]) -> _Float:
     """``(n, 3)`` float64 from each message's x, y, z (or a 3-element array)."""
     values = [get(m) for m in messages]
@@ -704,7 +728,7 @@ class _Pose:
 
 
 def _pose(decoded: _Decoded, streams: _Streams, report: IngestReport) -> _Pose:
-    messages, msgtype, n = decoded.messages, decoded.topic.msgtype, len(decoded.messages)
+    messages, msgtype = decoded.messages, decoded.topic.msgtype
     velocity: _Float | None = None
     if msgtype == "px4_msgs/msg/VehicleOdometry":
         device = _device_ns(decoded, None, streams, report)
@@ -724,9 +748,9 @@ def _pose(decoded: _Decoded, streams: _Streams, report: IngestReport) -> _Pose:
         return _Pose(device, roll, pitch, yaw, position, velocity)
     if msgtype in ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseWithCovarianceStamped"):
         pose = [m.pose.pose for m in messages]
-    else:  # geometry_msgs/PoseStamped, foxglove.PoseInFrame
+    else:  # geometry_msgs/PoseStamped, Foxglove PoseInFrame and Odometry
         pose = [m.pose for m in messages]
-    stamps = (lambda m: m.timestamp) if msgtype.startswith("foxglove.") else _header
+    stamps = _timestamp if _foxglove(msgtype) else _header
     device = _device_ns(decoded, stamps, streams, report)
     xyzw = np.array([(p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w) for p in pose])
     q = np.asarray(xyzw, dtype=np.float64).reshape(-1, 4)[:, [3, 0, 1, 2]]
@@ -737,11 +761,10 @@ def _pose(decoded: _Decoded, streams: _Streams, report: IngestReport) -> _Pose:
     else:
         rotation = matrix_from_quaternion(q)
         roll, pitch, yaw = euler_from_matrix(rotation)
-    if msgtype == "nav_msgs/msg/Odometry":
-        # nav_msgs/Odometry: the twist is in the child (body) frame; the pose's rotation takes it to the world.
-        body = _vectors(messages, lambda m: m.twist.twist.linear)
-        velocity = _world_enu(to_global(rotation, body), decoded.ned)
-    assert len(roll) == n
+    if msgtype == "nav_msgs/msg/Odometry" or (_foxglove(msgtype) and msgtype.endswith("Odometry")):
+        # Odometry velocities are in the body (child) frame; the pose's rotation takes them to the world.
+        get = (lambda m: m.twist.twist.linear) if msgtype.startswith("nav_msgs/") else (lambda m: m.linear_velocity)
+        velocity = _world_enu(to_global(rotation, _vectors(messages, get)), decoded.ned)
     return _Pose(device, roll, pitch, yaw, _world_enu(position, decoded.ned), velocity)
 
 
@@ -779,8 +802,8 @@ def _fix(decoded: _Decoded, instance: int, streams: _Streams, report: IngestRepo
         columns.update(lat=values[:, 0], lon=values[:, 1], alt=values[:, 2], h_acc=values[:, 3], v_acc=values[:, 4])
         columns["fix_type"] = np.where(valid, 3, 0).astype(np.uint8)
     else:
-        foxglove = msgtype.startswith("foxglove.")
-        device = _device_ns(decoded, (lambda m: m.timestamp) if foxglove else _header, streams, report)
+        foxglove = _foxglove(msgtype)
+        device = _device_ns(decoded, _timestamp if foxglove else _header, streams, report)
         values = np.array([(m.latitude, m.longitude, m.altitude) for m in messages], dtype=np.float64).reshape(-1, 3)
         covariance = np.array([list(m.position_covariance)[:9] for m in messages], dtype=np.float64).reshape(-1, 9)
         known = np.array([int(m.position_covariance_type) for m in messages], dtype=np.int64) > 0
@@ -801,8 +824,8 @@ def _fix(decoded: _Decoded, instance: int, streams: _Streams, report: IngestRepo
 
 
 def _log(decoded: _Decoded, streams: _Streams, report: IngestReport) -> None:
-    foxglove = decoded.topic.msgtype.startswith("foxglove.")
-    device = _device_ns(decoded, (lambda m: m.stamp) if not foxglove else (lambda m: m.timestamp), streams, report)
+    foxglove = _foxglove(decoded.topic.msgtype)
+    device = _device_ns(decoded, _timestamp if foxglove else (lambda m: m.stamp), streams, report)
     levels = _FOXGLOVE_LEVELS if foxglove else _ROS_LEVELS
     for stamp, message in zip(device.tolist(), decoded.messages, strict=True):
         level = int(message.level)
