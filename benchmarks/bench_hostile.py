@@ -5,14 +5,21 @@ size, whichever is larger; and the report's corrupt ranges are coalesced and cap
 fresh interpreter, after a warm-up read of a small copy of the same kind (pyarrow's and the reader's one-time set-up
 is excluded), by windscope's own reader in lenient mode, as ingest reads it.
 
-Usage: ``.venv/bin/python benchmarks/bench_hostile.py [--quick] [--size-mb N]`` (``--quick``: 1 MB files, targets
-not judged). Appends a dated section to ``benchmarks/RESULTS.md`` (``--json FILE``: hands it to ``run.py`` instead).
+The text readers read line blocks, so they must not get slower on clean files for it: clean logs of the same size
+(a stamped WindMaster at 20 Hz, the rotor-speed logger's CSV, a station CSV through its mapping) are read too, and
+``--before DIR`` reads them with the code in DIR as well (``PYTHONPATH=DIR``), alternating, for a side-by-side ratio.
+
+Usage: ``.venv/bin/python benchmarks/bench_hostile.py [--quick] [--size-mb N] [--before DIR]`` (``--quick``: 1 MB
+files, targets not judged). Appends a dated section to ``benchmarks/RESULTS.md`` (``--json FILE``: hands it to
+``run.py`` instead).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import statistics
 import struct
 import subprocess
 import sys
@@ -146,6 +153,87 @@ print(json.dumps(result))
 """
 
 
+def clean_windmaster(size: int) -> bytes:
+    """A stamped WindMaster UVW log at 20 Hz, every line valid."""
+    from windscope.sim.gill_writer import write_windmaster
+
+    lines = max(size // 85, 1)
+    rng = np.random.default_rng(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "clean.txt"
+        stamps = logs.UTC0_NS + np.arange(lines) * 50_000_000
+        wind = rng.normal(0.0, 3.0, (3, lines))
+        write_windmaster(path, stamps, *wind, np.full(lines, 340.0), np.full(lines, 15.0), np.zeros(lines, dtype=int))
+        return path.read_bytes()
+
+
+def clean_rpm(size: int) -> bytes:
+    """The rotor-speed logger's CSV at 4 Hz, four rotors, every line valid."""
+    from windscope.sim.rpm_writer import write_rpm_log
+
+    rows = max(size // 36, 1)
+    counts = 300 + (np.arange(rows * 4).reshape(rows, 4) * 7) % 200
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "clean.csv"
+        write_rpm_log(path, 1_717_000_000, 250 * np.arange(1, rows + 1), counts)
+        return path.read_bytes()
+
+
+def clean_station(size: int) -> bytes:
+    """A foreign station CSV at 10 Hz (ISO 8601 stamps), every row valid, read through its mapping."""
+    rows = max(size // 40, 1)
+    stamps = np.datetime64("2024-05-01T12:00:00", "ms") + np.arange(rows) * np.timedelta64(100, "ms")
+    k = np.arange(rows)
+    lines = [
+        f"{stamp}Z,{u:.2f},{v:.2f},{ws:.2f}"
+        for stamp, u, v, ws in zip(stamps.astype(str), np.sin(k * 0.01), np.cos(k * 0.01), 1 + 0 * k, strict=True)
+    ]
+    return ("timestamp,u,v,ws\n" + "\n".join(lines) + "\n").encode()
+
+
+CLEAN = (
+    Hostile("Gill WindMaster UVW, 20 Hz", "gill", ".txt", clean_windmaster),
+    Hostile("RPM logger, 4 rotors", "rpmlog", ".csv", clean_rpm),
+    Hostile("mapped station CSV, ISO stamps", "mapped", ".csv", clean_station, mapping=True),
+)
+CLEAN_READS = 5
+
+_TIMER = """
+import importlib, json, sys, time
+from pathlib import Path
+read = importlib.import_module("windscope.ingest." + sys.argv[1]).read
+path = Path(sys.argv[2])
+if sys.argv[1] == "mapped":
+    path = path.with_suffix(".toml")
+rows = read(path).streams  # warm-up
+seconds = []
+for _ in range(int(sys.argv[3])):
+    start = time.perf_counter()
+    result = read(path)
+    seconds.append(time.perf_counter() - start)
+print(json.dumps({"seconds": seconds, "rows": sum(t.num_rows for t in result.streams.values()),
+                  "dropped": sum(result.report.dropped.values())}))
+"""
+
+
+def time_clean(clean: Hostile, path: Path, code: Path | None, reads: int) -> dict[str, object]:
+    """Read times of one clean file, in a fresh interpreter running the code in ``code`` (this tree if None)."""
+    env = dict(os.environ)
+    if code is not None:
+        env["PYTHONPATH"] = str(code)
+    done = subprocess.run(
+        [sys.executable, "-P", "-c", _TIMER, clean.module, str(path), str(reads)],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=1800,
+        env=env,
+        cwd=str(code) if code is not None else str(Path(__file__).resolve().parents[1]),
+    )
+    result: dict[str, object] = json.loads(done.stdout.strip().splitlines()[-1])
+    return result
+
+
 @dataclass(frozen=True)
 class Measured:
     hostile: Hostile
@@ -195,30 +283,75 @@ def render(measured: list[Measured]) -> str:
     return "\n".join(rows)
 
 
+def render_clean(rows: list[tuple[Hostile, int, dict[str, float], dict[str, object]]], trees: list[str]) -> str:
+    lines = [
+        "| clean file | MB | rows | " + " | ".join(f"read s ({tree})" for tree in trees) + " | MB/s (this tree) |",
+        "|---|---|---|" + "---|" * len(trees) + "---|",
+    ]
+    for clean, size, medians, outcome in rows:
+        times = " | ".join(f"{medians[tree]:.3f}" for tree in trees)
+        lines.append(
+            f"| {clean.name} | {size / 1e6:.1f} | {outcome['rows']} | {times} | {size / 1e6 / medians[trees[-1]]:.0f} |"
+        )
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size-mb", type=float, help=f"size of each hostile file (default {FULL_SIZE_MB:g} MB)")
+    parser.add_argument("--before", type=Path, help="also read the clean files with the code in this folder")
     args = parse_arguments(parser, repeats=1, quick_repeats=1)
     load_at_start = load_average()
     size_mb = args.size_mb or (QUICK_SIZE_MB if args.quick else FULL_SIZE_MB)
+    codes: list[tuple[str, Path | None]] = [("this tree", None)]
+    if args.before is not None:
+        codes.insert(0, (f"before ({args.before})", args.before.resolve()))
     with tempfile.TemporaryDirectory() as tmp:
         measured = [measure(h, int(size_mb * 1e6), Path(tmp)) for h in HOSTILE]
+        clean_rows = []
+        for clean in CLEAN:
+            path = Path(tmp) / f"clean{clean.suffix}"
+            path.write_bytes(clean.build(int(size_mb * 1e6)))
+            if clean.mapping:
+                path.with_suffix(".toml").write_text(logs.MAPPING.replace('"station.csv"', f'"{path.name}"'))
+            seconds: dict[str, list[float]] = {name: [] for name, _ in codes}
+            outcome: dict[str, object] = {}
+            for _ in range(2):  # alternate the trees, so that the load of the moment falls on both
+                for name, code in codes:
+                    outcome = time_clean(clean, path, code, CLEAN_READS)
+                    seconds[name] += list(outcome["seconds"])  # type: ignore[call-overload]
+            clean_rows.append(
+                (clean, path.stat().st_size, {k: statistics.median(v) for k, v in seconds.items()}, outcome)
+            )
     figures: list[Figure] = []
     for m in measured:
         excess_mb = (m.peak_growth_bytes - m.limit_bytes) / 1e6
         figures.append(
             judged(f"{m.hostile.name}: growth beyond the limit", excess_mb, "MB", op="<=", target=0.0, quick=args.quick)
         )
+    for clean, _, medians, _ in clean_rows:
+        if len(codes) == 2:
+            ratio = medians[codes[1][0]] / medians[codes[0][0]]
+            figures.append(
+                judged(
+                    f"{clean.name}: read time, this tree / before", ratio, "x", op="<=", target=1.1, quick=args.quick
+                )
+            )
     details = "\n".join(
         [
             render(measured),
+            "",
+            render_clean(clean_rows, [name for name, _ in codes]),
             "",
             f"- Limit per file: the larger of {RATIO_TARGET:g}x its size and its size + {ALLOWANCE_MB:g} MB; a figure "
             "is the peak RSS growth minus that limit (met when <= 0).",
             "- Peak RSS growth: VmHWM after the read minus VmRSS before it (VmHWM reset through /proc/self/clear_refs),"
             f" in a fresh interpreter after a warm-up read of a {WARM_UP_BYTES // 1024} KiB file of the same kind.",
             "- Corrupt ranges: those kept in the report (coalesced, the first ones) + those only counted.",
-            f"- Command: `.venv/bin/python benchmarks/bench_hostile.py{' --quick' if args.quick else ''}`.",
+            f"- Clean files: median of {2 * CLEAN_READS} reads per tree after a warm-up read, in fresh interpreters,"
+            " the trees alternating; the target for the ratio is 1.1 (no slower, within the noise of a shared machine)."
+            f"- Command: `.venv/bin/python benchmarks/bench_hostile.py{' --quick' if args.quick else ''}"
+            f"{f' --before {args.before}' if args.before else ''}`.",
         ]
     )
     publish(args, "Reader memory on hostile input (bench_hostile.py)", figures, details, load_at_start)

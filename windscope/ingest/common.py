@@ -7,7 +7,8 @@
 - Time stamp bounds: :data:`MIN_UTC_US` and :data:`MAX_UTC_US` bracket the stamps a logging computer can
   write (2000-01-01 to 2100-01-01), :data:`MAX_DEVICE_US` is the largest microsecond stamp that still fits int64
   nanoseconds; beyond them only damaged bytes produce a "time".
-- Text logs: :func:`split_lines`, :func:`drop_by_reason`, :func:`last_line_cut`, :func:`string_buffers`;
+- Text logs: :func:`line_blocks` (the lines as Arrow strings, a block at a time), :func:`line_at`,
+  :func:`ends_with_newline`, :func:`last_line_cut`, :func:`string_buffers`;
   checksums: :data:`HEX_DIGITS`, :func:`xor_of`.
 - :data:`MAPPING_SUFFIX`: how a CSV's mapping file is named (``<csv name>.mapping.toml``), which both the mapped
   CSV reader and format detection look for.
@@ -16,8 +17,8 @@
 
 from __future__ import annotations
 
-import collections
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -25,20 +26,25 @@ import numpy.typing as npt
 import pyarrow as pa
 
 from windscope.errors import FormatError, TruncatedFileError
-from windscope.ingest.report import IngestReport
 
 __all__ = [
+    "BLOCK_BYTES",
+    "BLOCK_LINES",
     "FIX_TYPE_TO_CANONICAL",
     "HEX_DIGITS",
     "MAPPING_SUFFIX",
     "MAX_DEVICE_US",
     "MAX_UTC_US",
     "MIN_UTC_US",
+    "NOT_ASCII",
+    "LineBlock",
     "Progress",
-    "drop_by_reason",
+    "block_end",
+    "ends_with_newline",
     "last_line_cut",
+    "line_at",
+    "line_blocks",
     "read_source",
-    "split_lines",
     "string_buffers",
     "unreadable",
     "xor_of",
@@ -82,17 +88,80 @@ def read_source(path: str | Path) -> tuple[Path, bytes]:
         raise unreadable(source, err) from err
 
 
-def split_lines(data: bytes) -> tuple[list[str], bool]:
-    """The lines of a text log and whether its last line ended with a newline.
+@dataclass(frozen=True)
+class LineBlock:
+    """A run of whole lines of a text log, as Arrow strings over a copy of their bytes (no Python string per line).
 
-    latin-1 maps every byte to one character, so damaged bytes never stop the decode; they fail the parse of
-    their own line. A trailing CR stays on its line (the line patterns allow it).
+    ``text[k]`` is line ``first_line + k`` (1-based) without its newline; a trailing CR stays on its line (the line
+    patterns allow it). Bytes outside ASCII are read as :data:`NOT_ASCII` (the text logs are ASCII, so such a byte
+    fails the parse of its own line and never stops the decode); ``starts[k]`` is the byte offset of the line in
+    the file, for messages (:func:`line_at` gives the line as it stands).
     """
-    lines = data.decode("latin-1").split("\n")
-    ends_with_newline = lines[-1] == ""
-    if ends_with_newline:
-        lines.pop()
-    return lines, ends_with_newline
+
+    first_line: int
+    starts: npt.NDArray[np.int64]
+    text: pa.LargeStringArray
+
+
+#: What a byte outside ASCII reads as in a :class:`LineBlock`: ASCII's own SUB(stitute) character.
+NOT_ASCII = 0x1A
+#: About how many bytes of lines a :class:`LineBlock` holds (a single longer line is a block of its own), and at
+#: most how many lines: per-line arrays cost the same for a line of 2 bytes as for one of 80.
+BLOCK_BYTES = 1 << 18
+BLOCK_LINES = 1 << 15
+_NEWLINE = ord("\n")
+
+
+def block_end(data: bytes, start: int, block_bytes: int = BLOCK_BYTES, block_lines: int = BLOCK_LINES) -> int:
+    """Where a block of whole lines that begins at byte ``start`` ends (exclusive): after about ``block_bytes``
+    bytes or ``block_lines`` lines, whichever comes first, or at the end of the file."""
+    newline = data.find(b"\n", min(start + block_bytes, len(data)) - 1)
+    end = len(data) if newline < 0 else newline + 1
+    if end - start > block_lines:
+        chunk = np.frombuffer(data, dtype=np.uint8, count=end - start, offset=start)
+        newlines = np.flatnonzero(chunk == _NEWLINE)
+        if len(newlines) > block_lines:
+            end = start + int(newlines[block_lines - 1]) + 1
+    return end
+
+
+def line_blocks(data: bytes, block_bytes: int = BLOCK_BYTES) -> Iterator[LineBlock]:
+    """The lines of a text log in blocks of about ``block_bytes`` (see :func:`block_end`), in file order.
+
+    A reader that keeps per block only what it needs holds about one block's worth of per-line arrays at a time,
+    whatever the number of lines. A last line without its newline is a line (see :func:`ends_with_newline`); an
+    empty file has none.
+    """
+    buffer = np.frombuffer(data, dtype=np.uint8)
+    start, first_line = 0, 1
+    while start < len(data):
+        end = block_end(data, start, block_bytes)
+        chunk = buffer[start:end]
+        newlines = np.flatnonzero(chunk == _NEWLINE)
+        ends = newlines if end < len(data) or data[-1] == _NEWLINE else np.append(newlines, len(chunk))
+        count = len(ends)
+        starts = np.empty(count, dtype=np.int64)
+        starts[0], starts[1:] = 0, ends[:-1] + 1
+        # Without its newlines, line k of the chunk starts k bytes earlier.
+        offsets = np.empty(count + 1, dtype=np.int64)
+        offsets[:-1] = starts - np.arange(count)
+        offsets[-1] = ends[-1] - (count - 1)
+        text = chunk[chunk != _NEWLINE]
+        text[text >= 0x80] = NOT_ASCII
+        array = pa.LargeStringArray.from_buffers(count, pa.py_buffer(offsets), pa.py_buffer(text))
+        yield LineBlock(first_line, starts + start, array)
+        start, first_line = end, first_line + count
+
+
+def ends_with_newline(data: bytes) -> bool:
+    """Whether the last line of a text log ended with its newline (an empty file has no cut line)."""
+    return not data or data[-1] == _NEWLINE
+
+
+def line_at(data: bytes, start: int) -> str:
+    """The line that starts at byte ``start``, as it stands (latin-1 maps every byte to one character)."""
+    end = data.find(b"\n", start)
+    return data[start : len(data) if end < 0 else end].decode("latin-1")
 
 
 def last_line_cut(path: Path, line: int) -> TruncatedFileError:
@@ -100,14 +169,6 @@ def last_line_cut(path: Path, line: int) -> TruncatedFileError:
     return TruncatedFileError(
         path, "the last line is cut off", line=line, hint="read without strict=True to keep the complete lines"
     )
-
-
-def drop_by_reason(report: IngestReport, reasons: npt.NDArray[np.object_]) -> None:
-    """Count the lines dropped for each reason (``""`` keeps a line) in ``report.dropped``."""
-    # Counted from the object array itself: a fixed-width unicode copy would take 4 bytes per character of the
-    # longest reason for every dropped line, and a hostile file can drop every line.
-    for reason, count in sorted(collections.Counter(reasons[reasons != ""].tolist()).items()):
-        report.drop(str(reason), count)
 
 
 def string_buffers(strings: pa.Array) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64]]:

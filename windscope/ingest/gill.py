@@ -49,7 +49,9 @@ Time: ``device_ns`` is the logging computer's stamp in UTC and the clock model t
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -60,10 +62,11 @@ from windscope.errors import CorruptFileError, FormatError, ReaderOptionError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.common import (
     HEX_DIGITS,
-    drop_by_reason,
+    ends_with_newline,
     last_line_cut,
+    line_at,
+    line_blocks,
     read_source,
-    split_lines,
     string_buffers,
     xor_of,
 )
@@ -145,71 +148,82 @@ def read(
         raise ReaderOptionError(f"{path}: option timezone of the gill reader: {problem}")
     path, data = read_source(path)
     report = IngestReport(path=str(path), format="gill", size_bytes=len(data))
-    lines, ends_with_newline = split_lines(data)
-    raw = pa.array(lines, type=pa.large_string())
-    line_numbers = np.arange(1, len(lines) + 1)
-    content = pc.not_equal(pc.utf8_trim_whitespace(raw), "").to_numpy(zero_copy_only=False)
-    raw, line_numbers = raw.filter(pa.array(content)), line_numbers[content]
-    sample_index = np.arange(line_numbers.size)
+    scan = _scan(data, timezone)
+    layout_name = max(scan.layout_counts, key=lambda name: scan.layout_counts[name])
+    layout_bit = 1 << list(LAYOUTS).index(layout_name)
+    cut = not ends_with_newline(data)
 
-    parts = pc.extract_regex(raw, _LINE)
-    framed_ok = parts.is_valid().to_numpy(zero_copy_only=False)
-    parts = parts.fill_null({"stamp": "", "body": "", "cs": "", "nbody": "", "ncs": ""})
-    framed = pc.not_equal(parts.field("cs"), "").to_numpy(zero_copy_only=False)
-    body = pc.if_else(pa.array(framed), parts.field("body"), parts.field("nbody"))
-    stated = _hex_value(pc.if_else(pa.array(framed), parts.field("cs"), parts.field("ncs")))
-    checksum_ok = framed_ok & (sentence_checksums(body) == stated)
+    # The file-wide facts are known now (stamped or not, the layout): judge each sentence line by them.
+    judged: list[tuple[_Sentences, npt.NDArray[np.bool_]]] = []
+    layout_lines = 0
+    first_bad: _Line | None = scan.first_damage
+    codes = list(scan.codes)
+    for sentences in scan.sentences:
+        layout_ok = (sentences.layouts & layout_bit) != 0
+        layout_lines += int(np.count_nonzero(layout_ok))
+        time_ok = sentences.stamp_ok if scan.stamped else ~sentences.has_stamp
+        bad_stamp = sentences.has_stamp & ~sentences.stamp_ok
+        sound = time_ok & layout_ok
+        damaged = np.flatnonzero(~sound)
+        # A last line that lost its end and does not parse is "truncated" rather than "malformed".
+        truncated = cut and bool(sentences.lines.size) and sentences.lines[-1] == scan.line_count and not layout_ok[-1]
+        codes[_MALFORMED] += int(damaged.size) - int(truncated)
+        if damaged.size:
+            k = int(damaged[0])
+            kind = _BAD_STAMP if bad_stamp[k] else _MALFORMED
+            first_bad = _earliest(first_bad, _Line(int(sentences.lines[k]), int(sentences.starts[k]), kind))
+        if truncated:
+            codes[_TRUNCATED] += 1
+            first_bad = _earliest(first_bad, _Line(scan.line_count, int(sentences.starts[-1]), _TRUNCATED))
+        judged.append((sentences, sound))
+    if scan.cut_line is not None:
+        # The cut last line was no sentence at all, or failed its checksum: counted as truncated instead.
+        codes[scan.cut_line.kind] -= 1
+        codes[_TRUNCATED] += 1
+        first_bad = _earliest(first_bad, _Line(scan.cut_line.line, scan.cut_line.start, _TRUNCATED))
+    if strict and first_bad is not None:
+        _raise_first(path, data, first_bad)
+    if not scan.stamped and rate_hz is None and scan.first_bad_stamp is not None:
+        raise _stamp_error(path, data, scan.first_bad_stamp)
+    for code, count in enumerate(codes):
+        if code and count:
+            report.drop(_REASONS[code], count)
+    report.truncated = codes[_TRUNCATED] > 0
 
-    layout_name, layout = _detect_layout(body.filter(pa.array(checksum_ok)))
-    fields = pc.extract_regex(body, layout)
-    layout_ok = checksum_ok & fields.is_valid().to_numpy(zero_copy_only=False)
-
-    stamp = parts.field("stamp")
-    has_stamp = pc.not_equal(stamp, "").to_numpy(zero_copy_only=False)
-    stamp_ns, stamp_ok = parse_stamps(stamp, timezone=timezone)
-    stamp_ok &= has_stamp
-    stamped_file = bool(np.any(stamp_ok & framed_ok))
-    time_ok = stamp_ok if stamped_file else ~has_stamp
-    # A sentence whose checksum holds behind a stamp that is not one: the stamp, not the sentence, is wrong.
-    bad_stamp = has_stamp & ~stamp_ok & checksum_ok
-
-    reasons = np.full(line_numbers.size, "", dtype=object)
-    reasons[~time_ok | ~layout_ok] = "malformed"
-    reasons[framed_ok & ~checksum_ok] = "checksum"
-    if not ends_with_newline and line_numbers.size and not layout_ok[-1]:
-        reasons[-1] = "truncated"
-    status = fields.field("status").fill_null("").to_numpy(zero_copy_only=False)
-    damaged = reasons != ""
-    if strict and np.any(damaged):
-        _raise_first(path, reasons, line_numbers, bad_stamp, lines)
-    if not stamped_file and rate_hz is None and np.any(bad_stamp):
-        first = int(np.flatnonzero(bad_stamp)[0])
-        raise _stamp_error(path, lines, int(line_numbers[first]))
-    fault = ~damaged & ~np.isin(status, list(_OK_STATUS))
-    reasons[fault] = np.char.add("status ", status[fault].astype(str)).astype(object)
-    drop_by_reason(report, reasons)
-    if "truncated" in report.dropped:
-        report.truncated = True
-
-    keep = reasons == ""
-    report.count(layout_name, int(np.count_nonzero(layout_ok)))
-    if stamped_file:
-        device_ns = stamp_ns[keep]
-    elif line_numbers.size:
-        if rate_hz is None or not rate_hz > 0:
-            raise FormatError(
-                path,
-                "the lines carry no time stamps, so the samples cannot be placed in time",
-                line=int(line_numbers[0]),
-                hint="pass rate_hz=<the instrument's output rate> or log through a time-stamping logger",
-            )
-        device_ns = np.rint(sample_index[keep] * (1e9 / rate_hz)).astype(np.int64)
-    else:
-        device_ns = np.zeros(0, dtype=np.int64)
-    wind = _wind_table(fields.filter(pa.array(keep)), device_ns, layout_name, north_offset_deg)
+    parts: list[tuple[dict[str, npt.NDArray[Any]], npt.NDArray[np.int64]]] = []
+    for sentences, sound in judged:
+        rows = np.flatnonzero(sound)
+        if not rows.size:
+            continue
+        fields = pc.extract_regex(sentences.bodies.take(pa.array(rows)), LAYOUTS[layout_name])
+        status = fields.field("status")
+        faulty = pc.invert(pc.is_in(status, pa.array(sorted(_OK_STATUS)))).to_numpy(zero_copy_only=False)
+        for entry in pc.value_counts(status.filter(pa.array(faulty))).to_pylist():
+            report.drop(f"status {entry['values']}", int(entry["counts"]))
+        keep = rows[~faulty]
+        if scan.stamped:
+            device_ns = sentences.stamp_ns[keep]
+        elif rate_hz is not None and rate_hz > 0:
+            device_ns = np.rint(sentences.sample_index[keep] * (1e9 / rate_hz)).astype(np.int64)
+        else:
+            device_ns = np.zeros(keep.size, dtype=np.int64)  # refused below: no way to place them in time
+        parts.append((_wind_columns(fields.filter(pa.array(~faulty)), layout_name, north_offset_deg), device_ns))
+    report.count(layout_name, layout_lines)
+    if not scan.stamped and scan.first_content is not None and (rate_hz is None or not rate_hz > 0):
+        raise FormatError(
+            path,
+            "the lines carry no time stamps, so the samples cannot be placed in time",
+            line=scan.first_content,
+            hint="pass rate_hz=<the instrument's output rate> or log through a time-stamping logger",
+        )
+    columns = {name: np.concatenate([p[0][name] for p in parts]) for name in _WIND_COLUMNS} if parts else {}
+    device_ns = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0, dtype=np.int64)
+    if not parts:
+        columns = {name: np.zeros(0) for name in _WIND_COLUMNS}
+    wind = stream_table("wind_ref", device_ns, None, columns)
     table = drop_out_of_range({"wind_ref": wind}, report)["wind_ref"]
     clock: ClockModel | None = None
-    if stamped_file and table.num_rows:
+    if scan.stamped and table.num_rows:
         clock = ClockModel(
             offset_ns=0,
             drift_ppm=0.0,
@@ -219,7 +233,7 @@ def read(
             confidence=0.9,
             note="stamps of the NTP-disciplined logging computer",
         )
-    elif stamped_file:
+    elif scan.stamped:
         report.warnings.append(
             "no valid sample, so nothing to place in time; set a clock override for this station in campaign.toml"
         )
@@ -231,31 +245,147 @@ def read(
     return ReadResult(streams={"wind_ref": table}, report=report, clock=clock)
 
 
-def _stamp_error(path: Path, lines: list[str], line: int) -> FormatError:
+# Why a line is dropped, as one byte per line: 0 kept, then the reasons in report order.
+_REASONS = ("", "malformed", "checksum", "truncated")
+_MALFORMED, _CHECKSUM, _TRUNCATED = 1, 2, 3
+_BAD_STAMP = 4  # a malformed line whose sentence holds but whose stamp is not one (only its message differs)
+_WIND_COLUMNS = ("wind_e", "wind_n", "wind_u", "speed", "direction", "status", "speed_of_sound", "sonic_temperature")
+
+
+@dataclass(frozen=True)
+class _Line:
+    """A line named in a message: its number, the byte offset of its start, and what is wrong with it."""
+
+    line: int
+    start: int
+    kind: int
+
+
+def _earliest(first: _Line | None, other: _Line) -> _Line:
+    """The earlier of two damaged lines; on the same line the later finding (the more specific one) wins."""
+    return other if first is None or other.line <= first.line else first
+
+
+@dataclass(frozen=True)
+class _Sentences:
+    """The lines of one block whose sentence checksum holds: what judging them needs once the file is known."""
+
+    lines: npt.NDArray[np.int64]
+    starts: npt.NDArray[np.int64]
+    sample_index: npt.NDArray[np.int64]  # the line's place among the lines with content (unstamped logs' time)
+    has_stamp: npt.NDArray[np.bool_]
+    stamp_ok: npt.NDArray[np.bool_]
+    stamp_ns: npt.NDArray[np.int64]
+    bodies: pa.Array
+    layouts: npt.NDArray[np.uint8]  # bit k: the body matches the k-th of LAYOUTS
+
+
+@dataclass
+class _Scan:
+    """What the first pass over the lines found: the file-wide facts and the sentences to judge by them."""
+
+    sentences: list[_Sentences] = field(default_factory=list)
+    codes: list[int] = field(default_factory=lambda: [0] * len(_REASONS))
+    layout_counts: dict[str, int] = field(default_factory=lambda: dict.fromkeys(LAYOUTS, 0))
+    stamped: bool = False
+    line_count: int = 0
+    content_lines: int = 0
+    first_content: int | None = None
+    first_damage: _Line | None = None
+    first_bad_stamp: _Line | None = None  # the first sentence whose stamp is not one
+    cut_line: _Line | None = None  # the last line, cut off, when it is no sentence or fails its checksum
+
+
+def _scan(data: bytes, timezone: str) -> _Scan:
+    """One pass over the lines, a block at a time: count the damage that needs no file-wide fact, keep the rest."""
+    scan = _Scan()
+    cut = not ends_with_newline(data)
+    for block in line_blocks(data):
+        scan.line_count = block.first_line + len(block.text) - 1
+        content = pc.not_equal(pc.utf8_trim_whitespace(block.text), "").to_numpy(zero_copy_only=False)
+        rows = np.flatnonzero(content)
+        if not rows.size:
+            continue
+        raw = block.text.take(pa.array(rows))
+        lines, starts = block.first_line + rows, block.starts[rows]
+        sample_index = scan.content_lines + np.arange(rows.size)
+        scan.content_lines += int(rows.size)
+        if scan.first_content is None:
+            scan.first_content = int(lines[0])
+
+        parts = pc.extract_regex(raw, _LINE)
+        framed_ok = parts.is_valid().to_numpy(zero_copy_only=False)
+        parts = parts.fill_null({"stamp": "", "body": "", "cs": "", "nbody": "", "ncs": ""})
+        framed = pa.array(pc.not_equal(parts.field("cs"), "").to_numpy(zero_copy_only=False))
+        body = pc.if_else(framed, parts.field("body"), parts.field("nbody"))
+        stated = _hex_value(pc.if_else(framed, parts.field("cs"), parts.field("ncs")))
+        checksum_ok = framed_ok & (sentence_checksums(body) == stated)
+        stamp = parts.field("stamp")
+        has_stamp = pc.not_equal(stamp, "").to_numpy(zero_copy_only=False)
+        stamp_ns, stamp_ok = parse_stamps(stamp, timezone=timezone)
+        stamp_ok &= has_stamp
+        scan.stamped |= bool(np.any(stamp_ok & framed_ok))
+
+        good = np.flatnonzero(checksum_ok)
+        bodies = body.take(pa.array(good))
+        layouts = np.zeros(good.size, dtype=np.uint8)
+        for bit, (name, regex) in enumerate(LAYOUTS.items()):
+            matches = np.asarray(pc.match_substring_regex(bodies, regex).to_numpy(zero_copy_only=False), dtype=bool)
+            layouts |= matches.astype(np.uint8) << np.uint8(bit)
+            scan.layout_counts[name] += int(np.count_nonzero(matches))
+        # A sentence of no layout at all is malformed whatever the file's layout: judged now, not kept.
+        codes = np.where(framed_ok, np.where(checksum_ok, 0, _CHECKSUM), _MALFORMED).astype(np.uint8)
+        codes[good[layouts == 0]] = _MALFORMED
+        for code in (_MALFORMED, _CHECKSUM):
+            scan.codes[code] += int(np.count_nonzero(codes == code))
+        damaged = np.flatnonzero(codes)
+        if damaged.size:
+            k = int(damaged[0])
+            sentence_with_bad_stamp = checksum_ok[k] and has_stamp[k] and not stamp_ok[k]
+            kind = _BAD_STAMP if sentence_with_bad_stamp else int(codes[k])
+            scan.first_damage = _earliest(scan.first_damage, _Line(int(lines[k]), int(starts[k]), kind))
+            if cut and lines[-1] == scan.line_count and codes[-1]:
+                scan.cut_line = _Line(int(lines[-1]), int(starts[-1]), int(codes[-1]))
+        bad_stamps = np.flatnonzero(checksum_ok & has_stamp & ~stamp_ok)
+        if bad_stamps.size and scan.first_bad_stamp is None:
+            k = int(bad_stamps[0])
+            scan.first_bad_stamp = _Line(int(lines[k]), int(starts[k]), _BAD_STAMP)
+        fits = layouts != 0
+        good, bodies, layouts = good[fits], bodies.filter(pa.array(fits)), layouts[fits]
+        scan.sentences.append(
+            _Sentences(
+                lines=lines[good],
+                starts=starts[good],
+                sample_index=sample_index[good],
+                has_stamp=has_stamp[good],
+                stamp_ok=stamp_ok[good],
+                stamp_ns=stamp_ns[good],
+                bodies=bodies,
+                layouts=layouts,
+            )
+        )
+    return scan
+
+
+def _stamp_error(path: Path, data: bytes, line: _Line) -> FormatError:
     return FormatError(
         path,
-        f"the time stamp is not in a form windscope reads: {quote(lines[line - 1])}",
-        line=line,
+        f"the time stamp is not in a form windscope reads: {quote(line_at(data, line.start))}",
+        line=line.line,
         hint=f"accepted: {ACCEPTED_FORMS}",
     )
 
 
-def _raise_first(
-    path: Path,
-    reasons: npt.NDArray[np.object_],
-    line_numbers: npt.NDArray[np.int64],
-    bad_stamp: npt.NDArray[np.bool_],
-    lines: list[str],
-) -> None:
-    first = int(np.flatnonzero(reasons != "")[0])
-    line = int(line_numbers[first])
-    if reasons[first] == "checksum":
-        raise CorruptFileError(path, "the sentence checksum does not match its contents", line=line, hint=_STRICT_HINT)
-    if reasons[first] == "truncated":
-        raise last_line_cut(path, line)
-    if bad_stamp[first]:
-        raise _stamp_error(path, lines, line)
-    raise FormatError(path, "the line is not a Gill sentence of this file's layout", line=line, hint=_STRICT_HINT)
+def _raise_first(path: Path, data: bytes, first: _Line) -> None:
+    if first.kind == _CHECKSUM:
+        raise CorruptFileError(
+            path, "the sentence checksum does not match its contents", line=first.line, hint=_STRICT_HINT
+        )
+    if first.kind == _TRUNCATED:
+        raise last_line_cut(path, first.line)
+    if first.kind == _BAD_STAMP:
+        raise _stamp_error(path, data, first)
+    raise FormatError(path, "the line is not a Gill sentence of this file's layout", line=first.line, hint=_STRICT_HINT)
 
 
 def sentence_checksums(bodies: pa.Array) -> npt.NDArray[np.int64]:
@@ -277,14 +407,8 @@ def _hex_value(pairs: pa.Array) -> npt.NDArray[np.int64]:
     return np.where(result < 0, -2, result)
 
 
-def _detect_layout(bodies: pa.Array) -> tuple[str, str]:
-    """The layout most checksum-valid bodies match (the first layout when there are none)."""
-    counts = {name: pc.sum(pc.match_substring_regex(bodies, regex)).as_py() or 0 for name, regex in LAYOUTS.items()}
-    name = max(counts, key=lambda key: counts[key])
-    return name, LAYOUTS[name]
-
-
-def _wind_table(fields: pa.StructArray, device_ns: npt.NDArray[np.int64], layout: str, north_offset: float) -> pa.Table:
+def _wind_columns(fields: pa.StructArray, layout: str, north_offset: float) -> dict[str, npt.NDArray[Any]]:
+    """The ``wind_ref`` columns of sentences of one layout, in m/s and degrees, turned to true north."""
     n = len(fields)
     names = {fields.type.field(i).name for i in range(fields.type.num_fields)}
 
@@ -327,4 +451,4 @@ def _wind_table(fields: pa.StructArray, device_ns: npt.NDArray[np.int64], layout
         "speed_of_sound": column("sos") * to_mps if three_axis else nulls,
         "sonic_temperature": column("temp") if three_axis else nulls,
     }
-    return stream_table("wind_ref", device_ns, None, columns)
+    return columns

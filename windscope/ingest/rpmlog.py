@@ -41,7 +41,7 @@ import pyarrow.compute as pc
 
 from windscope.errors import FormatError
 from windscope.ingest.clock import ClockModel
-from windscope.ingest.common import drop_by_reason, last_line_cut, read_source, split_lines
+from windscope.ingest.common import ends_with_newline, last_line_cut, line_blocks, read_source
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
 from windscope.schemas.streams import MAX_ROTORS
@@ -78,69 +78,116 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
     """
     path, data = read_source(path)
     report = IngestReport(path=str(path), format="rpmlog", size_bytes=len(data))
-    lines, ends_with_newline = split_lines(data)
-
-    meta: dict[str, tuple[str, int]] = {}
-    header_index = -1
-    for index, line in enumerate(lines):
-        stripped = line.strip()
-        if stripped.startswith("#"):
-            key, sep, value = stripped.lstrip("#").partition(":")
-            if sep:
-                meta[key.strip().lower()] = (value.strip(), index + 1)
-        elif stripped:
-            header_index = index
-            break
-    if header_index < 0:
+    # The logger ends every line with a newline; without it the last number may be cut ("1920" -> "19").
+    cut_line_start = data.rfind(b"\n") + 1 if not ends_with_newline(data) else -1
+    rtc_start: tuple[str, int] | None = None
+    rows: _Rows | None = None
+    for block in line_blocks(data):
+        text, first_line, starts = block.text, block.first_line, block.starts
+        if rows is None:
+            trimmed = pc.utf8_trim_whitespace(text)
+            comment = pc.starts_with(trimmed, "#").to_numpy(zero_copy_only=False)
+            blank = pc.equal(trimmed, "").to_numpy(zero_copy_only=False)
+            header = np.flatnonzero(~comment & ~blank)
+            before = len(text) if not header.size else int(header[0])
+            rtc_start = _last_rtc_start(text.slice(0, before), first_line) or rtc_start
+            if not header.size:
+                continue
+            line = first_line + before
+            rows = _Rows(_rotor_numbers(path, str(text[before]), line))
+            text, first_line, starts = text.slice(before + 1), line + 1, starts[before + 1 :]
+        rows.add(text, first_line, starts, cut_line_start)
+    if rows is None:
         raise FormatError(path, "no header line (millis,rpm_1,...)", hint="is this a rotor-speed logger CSV?")
-    rotors = _rotor_numbers(path, lines[header_index], header_index + 1)
 
-    body = pa.array(lines[header_index + 1 :], type=pa.large_string())
-    line_numbers = np.arange(header_index + 2, header_index + 2 + len(body))
-    trimmed = pc.utf8_trim_whitespace(body)
-    content = pc.and_(pc.not_equal(trimmed, ""), pc.invert(pc.starts_with(trimmed, "#")))
-    body = body.filter(content)
-    line_numbers = line_numbers[content.to_numpy(zero_copy_only=False)]
+    if strict and rows.first_problem is not None:
+        problem, line, found = rows.first_problem
+        _raise(path, problem, line, found, len(rows.rotors) + 1)
+    for code, count in enumerate(rows.codes):
+        if code and count:
+            report.drop(_PROBLEMS[code], count)
+    report.truncated = rows.codes[_TRUNCATED] > 0
+    report.count("row", sum(len(part) for part in rows.millis))
 
-    columns = len(rotors) + 1
-    found_columns = pc.add(pc.count_substring(body, ","), 1).to_numpy(zero_copy_only=False)
-    numeric = pc.match_substring_regex(body, rf"^{_NUMBER}(?:,{_NUMBER}){{{columns - 1}}}$")
-    numeric_np = numeric.to_numpy(zero_copy_only=False)
-    problems = np.full(len(body), "", dtype=object)
-    problems[~numeric_np] = "non-numeric"
-    problems[found_columns != columns] = "wrong column count"
-
-    cells = pc.list_flatten(pc.split_pattern(body.filter(numeric), ","))
-    values = np.asarray(pc.cast(pc.utf8_trim_whitespace(cells), pa.float64()).to_numpy(), dtype=np.float64)
-    values = values.reshape(-1, columns)
-    table_values = np.zeros((len(body), columns))
-    table_values[numeric_np] = values
-    millis = table_values[:, 0].astype(np.int64)
-    rpm = table_values[:, 1:]
-    problems[numeric_np & np.any(rpm < 0, axis=1)] = "negative rpm"
-    usable = problems == ""
-    reach = np.maximum.accumulate(np.where(usable, millis, np.iinfo(np.int64).min))
-    earlier = np.concatenate([[np.iinfo(np.int64).min], reach[:-1]])
-    problems[usable & (millis < earlier)] = "millis backwards"
-    if not ends_with_newline and line_numbers.size and line_numbers[-1] == len(lines):
-        # The logger ends every line with a newline; without it the last number may be cut ("1920" -> "19").
-        problems[-1] = "truncated"
-
-    if strict and np.any(problems != ""):
-        first = int(np.flatnonzero(problems != "")[0])
-        _raise(path, str(problems[first]), int(line_numbers[first]), int(found_columns[first]), columns)
-    drop_by_reason(report, problems)
-    report.truncated = "truncated" in report.dropped
-    keep = problems == ""
-    report.count("row", int(np.count_nonzero(keep)))
-
-    device_ns = millis[keep] * 1_000_000
+    device_ns = np.concatenate([np.zeros(0, dtype=np.int64), *rows.millis]) * 1_000_000
+    rpm = np.concatenate([np.zeros((0, len(rows.rotors))), *rows.rpm])
     order = np.argsort(device_ns, kind="stable")
-    device_ns, rpm = device_ns[order], rpm[keep][order]
-    clock = _clock(path, meta, device_ns, report)
-    speeds = {f"rpm_{rotor}": rpm[:, position] for position, rotor in enumerate(rotors)}
+    device_ns, rpm = device_ns[order], rpm[order]
+    clock = _clock(path, rtc_start, device_ns, report)
+    speeds = {f"rpm_{rotor}": rpm[:, position] for position, rotor in enumerate(rows.rotors)}
     streams = drop_out_of_range({"rotors": stream_table("rotors", device_ns, clock, speeds)}, report)
     return ReadResult(streams=streams, report=report, clock=clock)
+
+
+# Why a line is dropped, one byte per line (0 keeps it).
+_PROBLEMS = ("", "wrong column count", "non-numeric", "negative rpm", "millis backwards", "truncated")
+_WRONG_COUNT, _NON_NUMERIC, _NEGATIVE, _BACKWARDS, _TRUNCATED = 1, 2, 3, 4, 5
+_COMMENT_KEY = r"^\s*#*\s*(?P<key>[^:]*?)\s*:\s*(?P<value>.*?)\s*$"
+
+
+def _last_rtc_start(comments: pa.Array, first_line: int) -> tuple[str, int] | None:
+    """The value and line number of the last ``rtc_start`` comment among lines before the header."""
+    fields = pc.extract_regex(comments, _COMMENT_KEY)
+    keys = pc.utf8_lower(fields.field("key").fill_null(""))
+    found = np.flatnonzero(pc.equal(keys, RTC_START).to_numpy(zero_copy_only=False))
+    if not found.size:
+        return None
+    last = int(found[-1])
+    return str(fields.field("value")[last]), first_line + last
+
+
+class _Rows:
+    """The data lines after the header, judged a block at a time; only the rows kept are held."""
+
+    def __init__(self, rotors: list[int]) -> None:
+        self.rotors = rotors
+        self.columns = len(rotors) + 1
+        self.pattern = rf"^{_NUMBER}(?:,{_NUMBER}){{{self.columns - 1}}}$"
+        self.codes = [0] * len(_PROBLEMS)
+        self.first_problem: tuple[str, int, int] | None = None  # reason, line, columns found
+        self.millis: list[npt.NDArray[np.int64]] = []
+        self.rpm: list[npt.NDArray[np.float64]] = []
+        self.reach = np.iinfo(np.int64).min  # the largest millis of a usable line so far
+
+    def add(self, text: pa.Array, first_line: int, starts: npt.NDArray[np.int64], cut_line_start: int) -> None:
+        """Judge the lines ``text`` (the first is line ``first_line``, starting at the byte ``starts[0]``)."""
+        trimmed = pc.utf8_trim_whitespace(text)
+        content = pc.and_(pc.not_equal(trimmed, ""), pc.invert(pc.starts_with(trimmed, "#")))
+        kept = np.flatnonzero(content.to_numpy(zero_copy_only=False))
+        if not kept.size:
+            return
+        body = text.take(pa.array(kept))
+        found_columns = pc.add(pc.count_substring(body, ","), 1).to_numpy(zero_copy_only=False)
+        numeric = np.asarray(pc.match_substring_regex(body, self.pattern).to_numpy(zero_copy_only=False), dtype=bool)
+        problems = np.where(numeric, 0, _NON_NUMERIC).astype(np.uint8)
+        problems[found_columns != self.columns] = _WRONG_COUNT
+
+        cells = pc.list_flatten(pc.split_pattern(body.filter(pa.array(numeric)), ","))
+        values = np.asarray(pc.cast(pc.utf8_trim_whitespace(cells), pa.float64()).to_numpy(), dtype=np.float64)
+        values = values.reshape(-1, self.columns)
+        millis = np.zeros(len(body), dtype=np.int64)
+        millis[numeric] = values[:, 0].astype(np.int64)
+        negative = np.zeros(len(body), dtype=bool)
+        negative[numeric] = np.any(values[:, 1:] < 0, axis=1)
+        problems[negative] = _NEGATIVE
+        usable = problems == 0
+        reach = np.maximum.accumulate(np.where(usable, millis, np.iinfo(np.int64).min))
+        np.maximum(reach, self.reach, out=reach)
+        earlier = np.concatenate([[self.reach], reach[:-1]])
+        problems[usable & (millis < earlier)] = _BACKWARDS
+        self.reach = int(reach[-1])
+        if cut_line_start >= 0 and starts[kept[-1]] == cut_line_start:
+            problems[-1] = _TRUNCATED
+
+        for code, count in enumerate(np.bincount(problems, minlength=len(_PROBLEMS))):
+            self.codes[code] += int(count)
+        bad = np.flatnonzero(problems)
+        if bad.size and self.first_problem is None:
+            k = int(bad[0])
+            self.first_problem = (_PROBLEMS[problems[k]], first_line + int(kept[k]), int(found_columns[k]))
+        good = problems == 0
+        self.millis.append(millis[good])
+        self.rpm.append(values[good[numeric], 1:])
 
 
 def _rotor_numbers(path: Path, header: str, line: int) -> list[int]:
@@ -177,14 +224,14 @@ def _raise(path: Path, problem: str, line: int, found: int, columns: int) -> Non
 
 
 def _clock(
-    path: Path, meta: dict[str, tuple[str, int]], device_ns: npt.NDArray[np.int64], report: IngestReport
+    path: Path, rtc_start: tuple[str, int] | None, device_ns: npt.NDArray[np.int64], report: IngestReport
 ) -> ClockModel | None:
-    if RTC_START not in meta:
+    if rtc_start is None:
         report.warnings.append(
             "no rtc_start line: the log has no absolute time; set a clock override for this device in campaign.toml"
         )
         return None
-    value, line = meta[RTC_START]
+    value, line = rtc_start
     match = _RTC_START.match(value)
     try:
         start = np.datetime64(f"{match.group(1)}T{match.group(2)}", "s") if match else None
