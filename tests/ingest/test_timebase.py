@@ -149,7 +149,12 @@ Motion = Callable[[np.ndarray], np.ndarray]
 
 
 def _synthetic_flight(
-    rng: np.random.Generator, vertical_speed: Motion, acceleration: Motion, latency_s: float, imu_hz: float = 25.0
+    rng: np.random.Generator,
+    vertical_speed: Motion,
+    acceleration: Motion,
+    latency_s: float,
+    imu_hz: float = 25.0,
+    imu_noise: float = 0.1,
 ) -> dict[str, DeviceData]:
     """A level flight controller (IMU, 10 Hz attitude) and a 5 Hz GNSS receiver, moving only vertically.
 
@@ -160,7 +165,7 @@ def _synthetic_flight(
     t_att = np.arange(0.0, 300.0, 0.1)
     t_gnss = np.arange(1.0, 299.0, 0.2)
     specific = np.zeros((len(t_imu), 3))
-    specific[:, 2] = GRAVITY + acceleration(t_imu) + rng.normal(0.0, 0.1, len(t_imu))
+    specific[:, 2] = GRAVITY + acceleration(t_imu) + rng.normal(0.0, imu_noise, len(t_imu))
     imu = pa.table(
         {
             "device_ns": pa.array(np.rint(t_imu * 1e9).astype(np.int64)),
@@ -201,23 +206,43 @@ VEHICLE = Vehicle(name="test", mass_kg=3.0, thrust_constant=3e-5, rotor_count=4,
 
 def test_rich_motion_is_matched_with_an_honest_sigma() -> None:
     rng = np.random.default_rng(4)
-    # Band-limited random vertical motion: one clear minimum.
-    freqs = rng.uniform(0.05, 1.5, 30)
-    phases = rng.uniform(0, 2 * np.pi, 30)
-
-    def speed(t: np.ndarray) -> np.ndarray:
-        return 0.3 * np.sin(2 * np.pi * freqs[None, :] * t[:, None] + phases).sum(1) / np.sqrt(30)
-
-    def acceleration(t: np.ndarray) -> np.ndarray:
-        waves = 2 * np.pi * freqs[None, :] * np.cos(2 * np.pi * freqs[None, :] * t[:, None] + phases)
-        return 0.3 * waves.sum(1) / np.sqrt(30)
-
+    speed, acceleration = _band_limited(rng, 0.3, 1.5)  # band-limited random vertical motion: one clear minimum
     devices = _synthetic_flight(rng, speed, acceleration, 0.12)
     model = sync_flight(devices, VEHICLE)["fc"].model
     assert model.verdict == "ok" and model.method == "imu-vs-gnss-velocity"
     error = model.offset_s - (1_650_000_000.0)
     assert abs(error) < 0.005 and abs(error) <= 3 * model.uncertainty_s
     assert 0 < model.uncertainty_s < 0.005
+
+
+def _band_limited(rng: np.random.Generator, amplitude: float, top_hz: float) -> tuple[Motion, Motion]:
+    """Random vertical speed (m/s) of 30 waves up to ``top_hz`` and its acceleration."""
+    freqs = rng.uniform(0.05, top_hz, 30)
+    phases = rng.uniform(0, 2 * np.pi, 30)
+
+    def speed(t: np.ndarray) -> np.ndarray:
+        return amplitude * np.sin(2 * np.pi * freqs[None, :] * t[:, None] + phases).sum(1) / np.sqrt(30)
+
+    def acceleration(t: np.ndarray) -> np.ndarray:
+        waves = 2 * np.pi * freqs[None, :] * np.cos(2 * np.pi * freqs[None, :] * t[:, None] + phases)
+        return amplitude * waves.sum(1) / np.sqrt(30)
+
+    return speed, acceleration
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_a_noisy_imu_whose_samples_fall_on_the_gnss_epochs_is_matched_without_bias(seed: int) -> None:
+    # Weak motion, a noisy IMU, and IMU samples exactly on the GNSS epochs: interpolated linearly, the noise's
+    # share of the cost is largest at the true lag and least half a sample (20 ms) either side, so the match
+    # before the smoothing landed up to 60 ms off (or lost the signal) and claimed 4 ms where it was 9 ms off.
+    rng = np.random.default_rng(100 + seed)
+    speed, acceleration = _band_limited(rng, 0.2, 1.0)
+    model = sync_flight(_synthetic_flight(rng, speed, acceleration, 0.12, imu_noise=0.5), VEHICLE)["fc"].model
+    error = model.offset_s - 1_650_000_000.0
+    assert model.verdict == "ok"
+    assert abs(error) < 0.007 and abs(error) <= 2 * model.uncertainty_s, (
+        f"{error * 1000:+.1f} ms off, claims {model.uncertainty_s * 1000:.1f} ms"
+    )
 
 
 def test_periodic_motion_with_rival_minima_keeps_the_prior_and_warns() -> None:

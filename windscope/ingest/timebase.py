@@ -85,7 +85,7 @@ GPS_ROW_LATENCY_S = (0.0, 0.35)  # GPS rows are logged this much after their epo
 PRIOR_EDGE_S = 0.01  # how softly a bounded prior ends (row jitter, millisecond stamps)
 PRIOR_SPAN_SIGMAS = 4.0  # a Gaussian prior is searched this many sigmas either side
 WHOLE_SECOND_METHODS = ("rtc-start",)  # stamps truncated to whole seconds: the truth is 0.5 s later on average
-GNSS_LAG_STEP_S = 0.005
+GNSS_LAG_STEP_S = 0.01  # coarse scan; refined to a fifth
 GNSS_WINDOW_EPOCHS = 4
 SLOW_KNOT_S = 20.0  # slowly varying errors (bias, attitude error, drag) are removed on knots this far apart
 DRIFT_MIN_AIRBORNE_S = 120.0  # a shorter flight keeps its prior drift: it cannot tell
@@ -109,6 +109,11 @@ JACKKNIFE_BLOCKS = 8
 CHI2_1_MEDIAN = 0.4549  # the median of a chi-square variable with one degree of freedom
 SEGMENTS = 4  # stretches of time whose sub-estimates are checked against each other
 POOLED_METHODS = ("thrust-vs-specific-force",)
+EDGE_SIGMA_SAMPLES = 0.75  # the IMU's samples are seen through a Gaussian this many sample periods wide
+TRIALS_AT_ONCE = 32  # trials of a scan evaluated in one array pass
+REFINE = 5  # a scan's levels, coarse to fine, each this many times finer than the one before
+TABLE_STEPS = 8  # and tabulated this many points a sample period
+TABLE_STEP_MIN_S = 0.0005  # ... but no finer (a 400 Hz IMU's own ripple is 250 times smaller than a 25 Hz one's)
 
 
 @dataclass(frozen=True)
@@ -228,28 +233,82 @@ def _first_instance(imu: pa.Table) -> pa.Table:
     return imu.filter(pa.array(instances == instances.min())) if len(instances) else imu
 
 
-def _cumulative(t_s: Array, values: Array) -> Array:
-    """Trapezoidal running integral of ``values`` (n, k) over ``t_s``."""
-    steps = 0.5 * (values[1:] + values[:-1]) * np.diff(t_s)[:, None]
-    return np.concatenate([np.zeros((1, values.shape[1])), np.cumsum(steps, axis=0)])
+@dataclass(frozen=True)
+class _Smoothed:
+    """A sampled signal seen through a Gaussian ``EDGE_SIGMA_SAMPLES`` sample periods wide, tabulated finely.
+
+    A match slides one device's samples against another's by fractions of a sample period. Interpolated
+    linearly, the samples' noise weighs differently at each fraction: its share of the cost ripples with the
+    sub-sample phase (least half-way between samples), and where the signal is weak (a long hover) that ripple,
+    not the signal, places the minimum, up to a quarter of a sample period off, with a curvature that does not
+    show it. Through the Gaussian the noise's share no longer depends on the phase (the ripple falls by
+    ``exp(-2 pi^2 sigma^2 / period^2)``, 1.5e-5), and a symmetric kernel delays nothing. The smoothed function
+    is tabulated once, ``TABLE_STEPS`` points a sample period, so that each trial of a scan is a linear
+    interpolation of a function that is smooth at that scale.
+    """
+
+    start_s: float
+    step_s: float
+    table: Array  # (m, k): the running integral (or the value) of the smoothed signal at start + i * step
+
+    @staticmethod
+    def of(t_s: Array, values: Array, *, cumulative: bool) -> _Smoothed:
+        """The running integral of ``values`` (n, k) sampled at ``t_s`` (``cumulative``), or its smoothed value."""
+        period = float(np.median(np.diff(t_s)))
+        step = max(period / TABLE_STEPS, TABLE_STEP_MIN_S)
+        grid = np.arange(t_s[0], t_s[-1] + step, step)
+        if cumulative:  # trapezoids: the running integral of the samples' piecewise-linear interpolant
+            steps = 0.5 * (values[1:] + values[:-1]) * np.diff(t_s)[:, None]
+            values = np.concatenate([np.zeros((1, values.shape[1])), np.cumsum(steps, axis=0)])
+        sigma = EDGE_SIGMA_SAMPLES * period / step
+        half = int(np.ceil(4.0 * sigma))
+        kernel = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma) ** 2)
+        kernel /= kernel.sum()
+        table = np.stack(
+            [
+                np.convolve(np.pad(np.interp(grid, t_s, column), half, mode="edge"), kernel, "valid")
+                for column in values.T
+            ],
+            -1,
+        )
+        return _Smoothed(float(grid[0]), step, table)
+
+    def at(self, x: Array) -> Array:
+        """The tabulated function at each time of ``x`` (held at the ends), (len(x), k)."""
+        position = np.clip((x - self.start_s) / self.step_s, 0.0, len(self.table) - 1.0)
+        index = np.minimum(position.astype(np.int64), len(self.table) - 2)
+        frac = (position - index)[:, None]
+        return np.asarray(self.table[index] * (1.0 - frac) + self.table[index + 1] * frac, dtype=np.float64)
+
+    def interval(self, start_s: Array, end_s: Array) -> Array:
+        """The integral over each interval [start, end] (of a cumulative table)."""
+        return self.at(end_s) - self.at(start_s)
+
+    def beside(self, other: _Smoothed) -> _Smoothed:
+        """One table with this one's columns and then ``other``'s (tabulated on the same grid), read at once."""
+        return _Smoothed(self.start_s, self.step_s, np.concatenate([self.table, other.table], axis=1))
 
 
 @dataclass
 class _Inertial:
-    """The flight controller's IMU on its provisional UTC: ENU acceleration and body specific force, integrated."""
+    """The flight controller's IMU: ENU acceleration, body specific force and rates, smoothed and tabulated.
 
-    t_s: Array  # seconds since the flight's reference epoch
-    velocity: Array  # running integral of ENU acceleration (gravity removed)
-    body_z: Array  # running integral of body-z specific force
-    gyro: Array  # body angular rate (FLU)
+    Times are seconds since the controller's first stamp, as its clock model maps them: the same for any offset
+    of that model, so one table serves the match against GNSS and, after it, the RPM logger's.
+    """
 
-    def interval(self, integral: Array, start_s: Array, end_s: Array) -> Array:
-        ends = np.stack([np.interp(end_s, self.t_s, integral[:, j]) for j in range(integral.shape[1])], -1)
-        starts = np.stack([np.interp(start_s, self.t_s, integral[:, j]) for j in range(integral.shape[1])], -1)
-        return np.asarray(ends - starts, dtype=np.float64)
+    t_s: Array
+    acc_enu: _Smoothed  # running integral of ENU acceleration (gravity removed)
+    rotor: _Smoothed  # running integral of body-z specific force, then the body angular rates (FLU)
 
 
-def _inertial(fc: DeviceData, clock: ClockModel, epoch_ns: int) -> _Inertial:
+def _epoch_ns(fc: DeviceData, clock: ClockModel) -> int:
+    """The UTC of the controller's first stamp: where the times of its :class:`_Inertial` start."""
+    return int(clock.to_utc(np.array([_first_stamp(fc)]))[0])
+
+
+def _inertial(fc: DeviceData, clock: ClockModel) -> _Inertial:
+    epoch_ns = _epoch_ns(fc, clock)
     imu = _first_instance(fc.streams["imu"])
     att = fc.streams["attitude"]
     t_imu = (clock.to_utc(_stamps(imu)) - epoch_ns) / 1e9
@@ -261,10 +320,24 @@ def _inertial(fc: DeviceData, clock: ClockModel, epoch_ns: int) -> _Inertial:
     rot = rotation_matrix(roll, pitch, yaw)
     acc_enu = np.einsum("nij,nj->ni", rot, specific) - np.array([0.0, 0.0, GRAVITY])
     gyro = np.stack([_column(imu, "gyr_x"), _column(imu, "gyr_y"), _column(imu, "gyr_z")], -1)
-    return _Inertial(t_imu, _cumulative(t_imu, acc_enu), _cumulative(t_imu, specific[:, 2:3]), gyro)
+    force = _Smoothed.of(t_imu, specific[:, 2:3], cumulative=True)
+    return _Inertial(
+        t_imu, _Smoothed.of(t_imu, acc_enu, cumulative=True), force.beside(_Smoothed.of(t_imu, gyro, cumulative=False))
+    )
 
 
 Residuals = Callable[[Array], Array]
+# Residuals of many trials at once: (L,) trial corrections (or (L, p) parameters) -> (L, samples, columns).
+ManyResiduals = Callable[[Array], Array]
+
+
+def _trial_costs(many: ManyResiduals, trials: Array) -> Array:
+    """The total cost of each trial, evaluated ``TRIALS_AT_ONCE`` at a time (one array pass each, bounded memory)."""
+    costs = []
+    for first in range(0, len(trials), TRIALS_AT_ONCE):
+        r = many(trials[first : first + TRIALS_AT_ONCE])
+        costs.append((r * r).reshape(r.shape[0], -1).sum(axis=1))
+    return np.asarray(np.concatenate(costs), dtype=np.float64)
 
 
 def _row_costs(residuals: Residuals, theta: Array) -> Array:
@@ -400,11 +473,11 @@ class _Match:
     detail: str
 
 
-def _scan(residuals: Callable[[float], Array], prior: _Prior, coarse_s: float, fine_s: float) -> _Match:
+def _scan(many: ManyResiduals, prior: _Prior, coarse_s: float, fine_s: float) -> _Match:
     """Scan a one-parameter match over the prior's range and weigh every separated minimum against the best."""
     low, high = prior.search_range()
     grid = np.arange(low, high + coarse_s / 2, coarse_s)
-    coarse = np.array([float(np.sum(residuals(float(g)) ** 2)) for g in grid])
+    coarse = _trial_costs(many, grid)
     interior = np.flatnonzero(
         (coarse <= np.concatenate([[np.inf], coarse[:-1]])) & (coarse <= np.concatenate([coarse[1:], [np.inf]]))
     )
@@ -414,12 +487,16 @@ def _scan(residuals: Callable[[float], Array], prior: _Prior, coarse_s: float, f
         order.append(nearest)
 
     def wrapped(theta: Array) -> Array:
-        return residuals(float(theta[0]))
+        return np.asarray(many(theta[:1])[0], dtype=np.float64)
 
     fits: list[_Fit] = []
     for index in order:
-        fine = grid[index] + np.arange(-coarse_s, coarse_s + fine_s / 2, fine_s)
-        start = fine[int(np.argmin([float(np.sum(residuals(float(f)) ** 2)) for f in fine]))]
+        # Coarse to fine: each level searches one step of the level before at a REFINE-times finer step.
+        start, step = float(grid[index]), coarse_s
+        while step > fine_s * (1 + 1e-9):
+            finer = max(step / REFINE, fine_s)
+            trials = start + np.arange(-step, step + finer / 2, finer)
+            start, step = float(trials[int(np.argmin(_trial_costs(many, trials)))]), finer
         fit = _curvature_fit(wrapped, np.array([start]), np.array([fine_s]))
         if fit is not None and abs(fit.theta[0] - start) <= coarse_s:
             fits.append(fit)
@@ -483,11 +560,10 @@ def _slow_basis(t_s: Array, knot_s: float) -> Array:
     return np.clip(1.0 - np.abs(t_s[:, None] - knots[None, :]) / knot_s, 0.0, None)
 
 
-def _lag_vs_gnss(fc: DeviceData, clock: ClockModel, gnss: pa.Table, prior: _Prior) -> _Match:
+def _lag_vs_gnss(fc: DeviceData, clock: ClockModel, inertial: _Inertial, gnss: pa.Table, prior: _Prior) -> _Match:
     """Correction (s) of the flight controller's clock from IMU vs GNSS velocity, scanned over the prior."""
     fixed = gnss.filter(pc.greater_equal(gnss.column("fix_type"), 3))
-    epoch_ns = int(clock.to_utc(np.array([_first_stamp(fc)]))[0])
-    inertial = _inertial(fc, clock, epoch_ns)
+    epoch_ns = _epoch_ns(fc, clock)
     t_gnss = (np.asarray(fixed.column("utc_ns").to_numpy(), dtype=np.int64) - epoch_ns) / 1e9
     vel = np.stack([_column(fixed, f"vel_{a}") for a in "enu"], -1)
     inside = (t_gnss > inertial.t_s[0] + 1.0) & (t_gnss < inertial.t_s[-1] - 1.0) & np.all(np.isfinite(vel), axis=1)
@@ -504,16 +580,18 @@ def _lag_vs_gnss(fc: DeviceData, clock: ClockModel, gnss: pa.Table, prior: _Prio
     slow = _slow_basis(0.5 * (start + end), SLOW_KNOT_S) * dt[:, None]
     slow_pinv = np.linalg.pinv(slow)
 
-    def unweighted(lag: float) -> Array:
+    def unweighted(lags: Array) -> Array:
         # An IMU sample stamped t is truly at t + lag: GNSS interval [s, e] is [s - lag, e - lag] on its clock.
-        residual = dv - inertial.interval(inertial.velocity, start - lag, end - lag)
+        shift = lags[:, None]
+        moved = inertial.acc_enu.interval((start - shift).ravel(), (end - shift).ravel())
+        residual = dv - moved.reshape(len(lags), len(dv), -1)
         return np.asarray(residual - slow @ (slow_pinv @ residual), dtype=np.float64)
 
     # Vertical GNSS velocity is noisier than horizontal: weight each axis by its own residual noise, measured
     # at the prior's centre so that every trial lag is judged on the same scale.
-    scale = unweighted(prior.centre_s).std(axis=0)
-    match = _scan(lambda lag: unweighted(lag) / scale, prior, GNSS_LAG_STEP_S, GNSS_LAG_STEP_S / 5)
-    rms = float(np.sqrt(np.mean(unweighted(match.correction_s) ** 2)))
+    scale = unweighted(np.array([prior.centre_s]))[0].std(axis=0)
+    match = _scan(lambda lags: unweighted(lags) / scale, prior, GNSS_LAG_STEP_S, GNSS_LAG_STEP_S / 5)
+    rms = float(np.sqrt(np.mean(unweighted(np.array([match.correction_s]))[0] ** 2)))
     detail = f"IMU vs GNSS velocity over {len(dv)} intervals of {k} epochs; residual {rms:.3f} m/s; {match.detail}"
     return _Match(
         match.correction_s, match.sigma_s, match.verdict, match.rival_nll, match.rival_s, match.n_eff, match.fit, detail
@@ -522,10 +600,8 @@ def _lag_vs_gnss(fc: DeviceData, clock: ClockModel, gnss: pa.Table, prior: _Prio
 
 def _rotor_response(inertial: _Inertial, t_end: Array, window_s: float) -> Array:
     """What the IMU saw over each counting window: mean body-z specific force and mean angular acceleration."""
-    force = inertial.interval(inertial.body_z, t_end - window_s, t_end) / window_s
-    rates_end = np.stack([np.interp(t_end, inertial.t_s, inertial.gyro[:, j]) for j in range(3)], -1)
-    rates_start = np.stack([np.interp(t_end - window_s, inertial.t_s, inertial.gyro[:, j]) for j in range(3)], -1)
-    return np.concatenate([force, (rates_end - rates_start) / window_s], axis=1)
+    # Column 0: the window's integral of body-z force; columns 1-3: the change of the rates over the window.
+    return (inertial.rotor.at(t_end) - inertial.rotor.at(t_end - window_s)) / window_s
 
 
 def _drift_ppm_range(clock: ClockModel) -> Array:
@@ -537,6 +613,7 @@ def _drift_ppm_range(clock: ClockModel) -> Array:
 def _rpm_fit(
     fc: DeviceData,
     fc_clock: ClockModel,
+    inertial: _Inertial,
     logger: DeviceData,
     clock: ClockModel,
     vehicle: Vehicle,
@@ -550,9 +627,7 @@ def _rpm_fit(
     thrusts = vehicle.thrust_constant * (np.nan_to_num(rpm) * RPM_TO_RAD_S) ** 2
     thrust_acc = thrusts.sum(axis=1) / vehicle.mass_kg
     window_s = float(np.median(np.diff(stamps))) / 1e9
-    epoch_ns = int(fc_clock.to_utc(np.array([_first_stamp(fc)]))[0])
-    inertial = _inertial(fc, fc_clock, epoch_ns)
-    t_end = (clock.to_utc(stamps) - epoch_ns) / 1e9
+    t_end = (clock.to_utc(stamps) - _epoch_ns(fc, fc_clock)) / 1e9
     flying = thrust_acc > 0.7 * GRAVITY
     if flying.sum() < 40:
         raise ClockSyncError("the rotors never carried the vehicle: no thrust signal to align the RPM logger")
@@ -566,14 +641,17 @@ def _rpm_fit(
     pseudo_inverse = np.linalg.pinv(design)
     t_fly, d_fly = t_end[flying], d_s[flying] - d_mid
 
-    def raw_residuals(lag: Array | float) -> Array:
-        response = _rotor_response(inertial, t_fly + lag, window_s)
+    def raw_residuals(lags: Array) -> Array:
+        # lags: (L,) one correction per trial, or (L, samples) one per sample (a drift).
+        moved = t_fly + np.reshape(lags, (len(lags), -1))
+        response = _rotor_response(inertial, moved.ravel(), window_s).reshape(moved.shape[0], moved.shape[1], -1)
         return np.asarray(response - design @ (pseudo_inverse @ response), dtype=np.float64)
 
     prior = _offset_prior(clock)
     # Judge every trial lag on one scale: each response weighted by its own spread as the IMU saw it.
     scale = _rotor_response(inertial, t_fly + prior.centre_s, window_s).std(axis=0)
-    match = _scan(lambda lag: raw_residuals(lag) / scale, prior, window_s / 5, window_s / 50)
+    # Rotor windows and IMU intervals are both window-long boxes: the cost's basin is about two windows wide.
+    match = _scan(lambda lags: raw_residuals(lags) / scale, prior, window_s / 2, window_s / 50)
     fc_sigma = fc_clock.uncertainty_s  # the logger is placed against the controller's IMU: its error carries over
     if match.verdict != "ok":
         rival = f" (rival at {match.rival_s:+.3f} s)" if match.rival_s is not None else ""
@@ -595,26 +673,27 @@ def _rpm_fit(
         return model, warnings
     verdict = "ok"
     lag0 = match.correction_s
-    scale = raw_residuals(lag0).std(axis=0)
+    scale = raw_residuals(np.array([lag0]))[0].std(axis=0)
     fit_drift = span >= DRIFT_MIN_AIRBORNE_S
     fit: _Fit | None = match.fit
     slope, slope_var = 0.0, 0.0
     offset_var = match.sigma_s**2
     if fit_drift:
 
-        def joint(theta: Array) -> Array:
-            return np.asarray(raw_residuals(theta[0] + theta[1] * d_fly) / scale, dtype=np.float64)
+        def joint(thetas: Array) -> Array:  # (L, 2): correction at mid-flight, drift
+            return np.asarray(raw_residuals(thetas[:, :1] + thetas[:, 1:] * d_fly) / scale, dtype=np.float64)
 
         theta = np.array([lag0, 0.0])
-        for grid_index, grid in ((1, _drift_ppm_range(clock)), (0, lag0 + np.arange(-0.01, 0.0101, 0.001))):
-            trial = np.repeat(theta[None], len(grid), 0)
-            trial[:, grid_index] = grid
-            theta = trial[int(np.argmin([float(_row_costs(joint, t).sum()) for t in trial]))]
         fine = np.arange(-6e-6, 6.1e-6, 1e-6)
-        theta[1] = (
-            theta[1] + fine[int(np.argmin([float(_row_costs(joint, theta + np.array([0.0, f])).sum()) for f in fine]))]
+        grids = ((1, _drift_ppm_range(clock)), (0, lag0 + np.arange(-0.01, 0.0101, 0.001)), (1, None))
+        for grid_index, grid in grids:
+            values = theta[1] + fine if grid is None else grid
+            trial = np.repeat(theta[None], len(values), 0)
+            trial[:, grid_index] = values
+            theta = trial[int(np.argmin(_trial_costs(joint, trial)))]
+        joint_fit = _curvature_fit(
+            lambda t: np.asarray(joint(t[None])[0], dtype=np.float64), theta, np.array([0.002, 2e-6])
         )
-        joint_fit = _curvature_fit(joint, theta, np.array([0.002, 2e-6]))
         drift_ppm = clock.drift_ppm + (joint_fit.theta[1] * 1e6 if joint_fit is not None else np.inf)
         if joint_fit is None or abs(drift_ppm) > DRIFT_LIMIT_PPM:
             shown = (
@@ -688,7 +767,12 @@ def _bounded_drift(data: DeviceData, clock: ClockModel, notes: list[str]) -> Clo
 
 
 def _align_controller(
-    device: str, data: DeviceData, clock: ClockModel, reference: DeviceData | None, notes: list[str]
+    device: str,
+    data: DeviceData,
+    clock: ClockModel,
+    inertial: _Inertial,
+    reference: DeviceData | None,
+    notes: list[str],
 ) -> ClockModel:
     prior = _offset_prior(clock)
     if reference is None:
@@ -698,7 +782,7 @@ def _align_controller(
         )
         return _kept_prior(clock, prior, "prior", "no GNSS receiver to match")
     try:
-        match = _lag_vs_gnss(data, clock, reference.streams["gnss"], prior)
+        match = _lag_vs_gnss(data, clock, inertial, reference.streams["gnss"], prior)
     except ClockSyncError as err:
         notes.append(f"IMU vs GNSS velocity not possible: {err}; kept the prior ({prior.source})")
         return _kept_prior(clock, prior, "prior", str(err))
@@ -748,11 +832,16 @@ def sync_flight(
         elif data.clock is not None:
             chosen[device] = _bounded_drift(data, data.clock, notes[device])
     references = [d for d, r in roles.items() if r == "gnss_reference"]
+    # The controllers' IMU tables, built once: the alignment moves only a model's offset, which they do not see.
+    inertials: dict[str, _Inertial] = {}
     for device in (d for d, r in roles.items() if r == "flight_controller"):
         if device in overrides or device not in chosen:
             continue
         reference = devices[references[0]] if references else None
-        chosen[device] = _align_controller(device, devices[device], chosen[device], reference, notes[device])
+        inertials[device] = _inertial(devices[device], chosen[device])
+        chosen[device] = _align_controller(
+            device, devices[device], chosen[device], inertials[device], reference, notes[device]
+        )
     controllers = [d for d, r in roles.items() if r == "flight_controller" and d in chosen]
     for device in (d for d, r in roles.items() if r == "rotor_logger"):
         if device in overrides:
@@ -764,7 +853,8 @@ def sync_flight(
                 "(offset_s, drift_ppm) to this flight in campaign.toml"
             )
         fc = controllers[0]
-        chosen[device], extra = _rpm_fit(devices[fc], chosen[fc], devices[device], chosen[device], vehicle)
+        inertial = inertials[fc] if fc in inertials else _inertial(devices[fc], chosen[fc])
+        chosen[device], extra = _rpm_fit(devices[fc], chosen[fc], inertial, devices[device], chosen[device], vehicle)
         notes[device] += extra
         if chosen[device].verdict == "ok" and chosen[device].uncertainty_s > WEAK_SIGNAL_S:
             notes[device].append(f"weak signal: offset uncertain by {chosen[device].uncertainty_s * 1000:.0f} ms")
