@@ -461,6 +461,8 @@ def _read_chunk(csv: Path, chunk: bytes, delimiter: str, skip_rows: int) -> pl.D
 
 
 def _convert(column: _Column, values: _Float, target_unit: str) -> _Float:
+    if column.unit == target_unit and column.scale == 1.0 and column.offset == 0.0:
+        return values  # exactly as written (a round trip through the base unit may change the last bit)
     _, scale_from, offset_from = UNITS[column.unit]
     _, scale_to, offset_to = UNITS.get(target_unit, ("none", 1.0, 0.0))
     base = (values * column.scale + column.offset) * scale_from + offset_from
