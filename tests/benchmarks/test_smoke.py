@@ -128,3 +128,12 @@ def test_runner_rejects_an_unknown_script(tmp_path: Path) -> None:
 @pytest.mark.parametrize("script", sorted(p.name for p in BENCHMARKS.glob("bench_*.py")))
 def test_every_script_starts(script: str) -> None:
     assert "usage:" in _run(script, "--help").stdout
+
+
+def test_rosbag_compares_both_readers_on_both_storages(tmp_path: Path) -> None:
+    _run("bench_rosbag.py", "--quick", "--minutes", "0.2", "--repeats", "1", "--json", tmp_path / "f.json")
+    figures = _figures(tmp_path / "f.json")
+    for storage in ("mcap", "sqlite3"):
+        ratio = next(f for name, f in figures.items() if f"({storage}," in name and "over rosbags" in name)
+        assert ratio["target"] == ">= 0.5 x" and ratio["verdict"] == "not judged (--quick input)"
+        assert ratio["value"] > 0  # type: ignore[operator]
