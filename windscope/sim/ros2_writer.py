@@ -1,8 +1,9 @@
 """Write a simulated flight's flight-controller data as a rosbag2 bag, as a companion computer records it.
 
 The bag is written with ``rosbags``' own writer (a genuine rosbag2 implementation), in MCAP storage by default or
-SQLite3, format version 9. Frames follow REP 103: the world frame ``map`` is East-North-Up with its origin at the
-campaign's site, the body frame ``base_link`` is Forward-Left-Up.
+SQLite3, format version 9, messages typed from the ROS 2 Humble type store (these types are the same in later
+releases) and mavros' ``RCOut``, whose definition every bag embeds. Frames follow REP 103: the world frame ``map``
+is East-North-Up with its origin at the campaign's site, the body frame ``base_link`` is Forward-Left-Up.
 
 =========  ==============================  ==========================================================================
 topic      type                            holds
@@ -202,7 +203,7 @@ def _typestore() -> Typestore:
 
 
 class _Messages:
-    """Builds one topic's messages with the type store's classes and serialises them to CDR."""
+    """Builds messages with the type store's own classes and serialises them to CDR (little-endian, as rosbag2)."""
 
     def __init__(self, store: Typestore) -> None:
         self.store = store
