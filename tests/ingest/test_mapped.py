@@ -211,3 +211,19 @@ def test_time_stamps_in_a_form_not_understood_quote_the_line(tmp_path: Path) -> 
     assert mapped.read(mapping).report.dropped == {"bad value in t": 1}
     with pytest.raises(FormatError, match=r"mast\.csv line 3: the time stamp in column 't' .*: 'noon,2\.0,90'"):
         mapped.read(mapping, strict=True)
+
+
+def test_text_fields_keep_their_text_across_chunks(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # Small chunks, so that the kept text of several chunks is joined.
+    monkeypatch.setattr(mapped, "block_end", lambda data, start: data.find(b"\n", start) + 1 or len(data))
+    (tmp_path / "ev.csv").write_text("t,kind,msg\n1714557600,mode,LOITER\n1714557601,arm,\n1714557600.5,message,hi\n")
+    (tmp_path / "ev.toml").write_text(
+        'file = "ev.csv"\nstream = "events"\n[time]\ncolumn = "t"\nformat = "unix_s"\n'
+        '[columns]\nkind = "kind"\ntext = "msg"\ncode = { value = 3 }\n'
+    )
+    result = mapped.read(tmp_path / "ev.toml")
+    rows = result.streams["events"].to_pylist()
+    assert [(r["kind"], r["text"], r["code"]) for r in rows] == [("mode", "LOITER", 3), ("message", "hi", 3)]
+    assert result.report.dropped == {"bad value in msg": 1} and result.report.records == {"csv row": 3}
+    with pytest.raises(FormatError, match=r"ev\.csv line 3: bad value in column 'msg'"):
+        mapped.read(tmp_path / "ev.toml", strict=True)

@@ -558,7 +558,9 @@ class _Kept:
     def joined(self) -> tuple[npt.NDArray[np.int64], dict[str, Any]]:
         device_ns = np.concatenate(self.device_ns) if self.device_ns else np.zeros(0, dtype=np.int64)
         values = {
-            name: np.concatenate(parts) if isinstance(parts[0], np.ndarray) else pa.chunked_array(parts)
+            name: np.concatenate(parts)
+            if isinstance(parts[0], np.ndarray)
+            else pa.concat_arrays([part.cast(pa.large_string()) for part in parts])
             for name, parts in self.values.items()
         }
         return device_ns, values
