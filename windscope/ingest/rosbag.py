@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import io
 import json
+import mmap
 import re
 import sqlite3
 import struct
@@ -315,51 +316,159 @@ def _fail(bag: _Bag, where: Path, start: int, size: int, problem: str, *, trunca
     bag.report.warnings.append(f"{where.name}: {problem} at byte {start}; {kept}")
 
 
-def _read_mcap(bag: _Bag, path: Path) -> None:
-    from mcap.exceptions import EndOfFile, McapError
-    from mcap.records import Channel, Header, Message, Schema
-    from mcap.stream_reader import CRCValidationError, StreamReader
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_CHUNK_HEAD = struct.Struct("<QQQI")  # message start and end time, uncompressed size, uncompressed crc
+_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
+_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
 
-    size = path.stat().st_size
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, _Topic] = {}
-    with open(path, "rb") as handle:
-        good_end = 0
-        reader = StreamReader(handle, record_size_limit=_RECORD_SIZE_LIMIT)
-        try:
-            for record in reader.records:
-                if isinstance(record, Message):
-                    topic = channels.get(record.channel_id)
+
+class _McapScan:
+    """MCAP records read straight from the file's bytes (or a chunk's), one ``struct`` unpack per message.
+
+    The ``mcap`` library builds a record object per message and reads field by field from a stream, which made it
+    the slowest part of reading a bag; here a record is its opcode, its length and a few fixed-width fields, and a
+    record whose body does not parse is skipped by its length (counted as damage) instead of ending the read.
+    """
+
+    def __init__(self, bag: _Bag, path: Path) -> None:
+        self.bag = bag
+        self.path = path
+        self.schemas: dict[int, tuple[str, str, bytes]] = {}
+        self.channels: dict[int, _Topic] = {}
+        self.damaged = 0
+        self.first_damage: tuple[int, str] | None = None
+
+    def string(self, data: bytes | memoryview, position: int) -> tuple[str, int]:
+        (length,) = _U32.unpack_from(data, position)
+        end = position + 4 + length
+        if end > len(data):
+            raise struct.error("string beyond its record")
+        return bytes(data[position + 4 : end]).decode("utf-8"), end
+
+    def damage(self, start: int, end: int, problem: str) -> None:
+        if self.bag.strict:
+            raise CorruptFileError(self.path, f"damaged MCAP record ({problem})", offset=start, hint=_STRICT_HINT)
+        self.damaged += 1
+        self.first_damage = self.first_damage or (start, problem)
+        self.bag.report.add_corrupt_range(start, end)
+
+    def records(self, data: bytes | memoryview, start: int, end: int, file_offset: int | None) -> int | None:
+        """Read the records of ``data[start:end]``; the offset of a record cut off by ``end``, else None.
+
+        ``file_offset`` is None inside a chunk (offsets of damage are then the chunk's own, in the file).
+        """
+        position = start
+        while position < end:
+            if position + 9 > end:
+                return position
+            opcode, length = _RECORD_HEAD.unpack_from(data, position)
+            body, record_end = position + 9, position + 9 + length
+            if record_end > end:
+                return position
+            where = position if file_offset is None else file_offset
+            try:
+                if opcode == _OP_MESSAGE:
+                    channel, _, log_time, _ = _MESSAGE_HEAD.unpack_from(data, body)
+                    topic = self.channels.get(channel)
                     if topic is None:
-                        bag.report.drop("message of an unknown channel")
-                        continue
-                    topic.log_ns.append(record.log_time)
-                    topic.payloads.append(record.data)
-                elif isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    schema = schemas.get(record.schema_id)
-                    definition = (schema.encoding, schema.data) if schema is not None and schema.data else None
-                    name = schema.name if schema is not None else ""
-                    channels[record.id] = bag.topic(record.topic, name, record.message_encoding, definition)
-                elif isinstance(record, Header) and record.library == "windscope":
-                    raise FormatError(
-                        path,
-                        "a windscope archive, not a raw recording",
-                        offset=0,
-                        hint="ingest the raw files it was made from (they are its attachments)",
-                    )
-                good_end = handle.tell()
-        except (EndOfFile, struct.error) as err:
-            if handle.tell() < size and not isinstance(err, EndOfFile):
-                _fail(bag, path, good_end, size, f"damaged MCAP record ({err})", truncated=False)
-            else:
-                _fail(bag, path, good_end, size, "the file ends inside a record", truncated=True)
-        except (McapError, CRCValidationError, ValueError, KeyError, OverflowError, UnicodeDecodeError) as err:
-            problem = f"damaged MCAP record ({type(err).__name__}: {err})".splitlines()[0]
-            _fail(bag, path, good_end, size, problem, truncated=False)
-        except MemoryError:
-            _fail(bag, path, good_end, size, "a record claims more memory than there is", truncated=False)
+                        self.bag.report.drop("message of an unknown channel")
+                    else:
+                        topic.log_ns.append(log_time)
+                        topic.payloads.append(bytes(data[body + 22 : record_end]))
+                elif opcode == _OP_CHUNK and file_offset is None:
+                    self.chunk(data, body, record_end, position)
+                elif opcode == _OP_SCHEMA:
+                    self.schema(bytes(data[body:record_end]))
+                elif opcode == _OP_CHANNEL:
+                    self.channel(bytes(data[body:record_end]))
+                elif opcode == _OP_HEADER:
+                    _, after = self.string(data, body)  # the profile: any profile is read alike
+                    library, _ = self.string(data, after)
+                    if library == "windscope":
+                        raise FormatError(
+                            self.path,
+                            "a windscope archive, not a raw recording",
+                            offset=0,
+                            hint="ingest the raw files it was made from (they are its attachments)",
+                        )
+                elif opcode == _OP_FOOTER:
+                    return None
+            except (struct.error, UnicodeDecodeError, ValueError) as err:
+                self.damage(where, record_end if file_offset is None else where + 1, f"{type(err).__name__}: {err}")
+            position = record_end
+        return None
+
+    def schema(self, record: bytes) -> None:
+        (schema_id,) = _U16.unpack_from(record, 0)
+        name, after = self.string(record, 2)
+        encoding, after = self.string(record, after)
+        (length,) = _U32.unpack_from(record, after)
+        if after + 4 + length > len(record):
+            raise struct.error("schema data beyond its record")
+        self.schemas[schema_id] = (name, encoding, bytes(record[after + 4 : after + 4 + length]))
+
+    def channel(self, record: bytes) -> None:
+        channel_id, schema_id = struct.unpack_from("<HH", record, 0)
+        topic, after = self.string(record, 4)
+        encoding, _ = self.string(record, after)
+        name, schema_encoding, data = self.schemas.get(schema_id, ("", "", b""))
+        definition = (schema_encoding, data) if data else None
+        self.channels[channel_id] = self.bag.topic(topic, name, encoding, definition)
+
+    def chunk(self, data: bytes | memoryview, body: int, end: int, offset: int) -> None:
+        _, _, size, _ = _CHUNK_HEAD.unpack_from(data, body)
+        compression, after = self.string(data, body + 28)
+        (length,) = _U64.unpack_from(data, after)
+        if after + 8 + length > end or size > _RECORD_SIZE_LIMIT:
+            raise struct.error("chunk records beyond the chunk, or a chunk larger than any recorder writes")
+        # Copied out of the mapped file: no view of it may outlive the read (an error's traceback could hold one).
+        compressed = bytes(data[after + 8 : after + 8 + length])
+        try:
+            records = _decompress(compression, compressed, size)
+        except Exception as err:  # zstd and lz4 raise their own kinds: all mean a damaged chunk
+            raise ValueError(f"chunk does not decompress ({type(err).__name__})") from err
+        if len(records) != size:
+            raise ValueError(f"chunk decompresses to {len(records)} bytes, not {size}")
+        if self.records(records, 0, len(records), offset) is not None:
+            raise ValueError("a record inside a chunk runs past its end")
+
+
+_STRICT_HINT = "read without strict to keep every complete message"
+
+
+def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    if compression == "":
+        return data
+    if compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    if compression == "lz4":
+        import lz4.frame  # type: ignore[import-untyped]
+
+        decompressed: bytes = lz4.frame.decompress(data)
+        return decompressed
+    raise ValueError(f"unknown chunk compression {compression!r}")
+
+
+def _read_mcap(bag: _Bag, path: Path) -> None:
+    size = path.stat().st_size
+    scan = _McapScan(bag, path)
+    with (
+        open(path, "rb") as handle,
+        mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) as mapped,
+        memoryview(mapped) as data,
+    ):
+        cut = scan.records(data, len(MCAP_MAGIC), size, None)
+    if scan.damaged:
+        start, problem = scan.first_damage or (0, "")
+        bag.report.drop("damaged MCAP record", scan.damaged)
+        bag.report.warnings.append(
+            f"{path.name}: {scan.damaged} damaged MCAP records skipped, the first at byte {start} ({problem})"
+        )
+    if cut is not None:
+        _fail(bag, path, cut, size, "the file ends inside a record", truncated=True)
 
 
 def _read_db3(bag: _Bag, path: Path) -> None:
@@ -535,7 +644,8 @@ class _Decoders:
             break
         else:
             store = stores[0]
-        return partial(store.deserialize_cdr, typename=msgtype)
+        deserialize = store.deserialize_cdr
+        return lambda payload: deserialize(payload, msgtype)
 
 
 @lru_cache(maxsize=1)
@@ -905,6 +1015,12 @@ def _decode(bag: _Bag, decoders: _Decoders, topic: _Topic) -> tuple[list[Any], l
     if decode is None:
         _undecoded(topic, report)
         return None
+    try:
+        # Every message at once first: a clean topic (nearly all) pays no per-message bookkeeping.
+        every = [decode(payload) for payload in topic.payloads]
+        return every, list(range(len(every)))
+    except Exception:  # the loop below finds which messages fail, and says so
+        pass
     messages: list[Any] = []
     kept: list[int] = []
     for index, payload in enumerate(topic.payloads):
