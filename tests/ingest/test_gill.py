@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from windscope.errors import CorruptFileError, FormatError, ReaderOptionError, TruncatedFileError
-from windscope.ingest import gill
+from windscope.ingest import common, gill
 from windscope.schemas.streams import reader_schema
 from windscope.sim.gill_writer import write_windmaster, write_windsonic
 
@@ -271,3 +271,41 @@ def test_a_long_file_keeps_every_line(tmp_path: Path) -> None:
     write_windsonic(path, stamps(n), rng.uniform(0, 20, n), rng.uniform(0, 359, n), np.zeros(n, int))
     table = gill.read(path, strict=True).streams["wind_ref"]
     assert table.num_rows == n and np.array_equal(table["device_ns"].to_numpy(), stamps(n))
+
+
+def _read_in_blocks(path: Path, block_bytes: int, monkeypatch: pytest.MonkeyPatch, **options: object) -> object:
+    with monkeypatch.context() as patch:
+        patch.setattr(gill, "line_blocks", functools.partial(common.line_blocks, block_bytes=block_bytes))
+        try:
+            result = gill.read(path, **options)  # type: ignore[arg-type]
+        except FormatError as err:
+            return str(err)
+    return result.streams["wind_ref"], result.report.to_dict(), result.clock
+
+
+@pytest.mark.parametrize("cut", [False, True])
+def test_blocks_of_any_size_read_the_same(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, cut: bool) -> None:
+    # Damage of every kind spread over many blocks: the file-wide facts (stamped, the layout) and the first damaged
+    # line must come out as from one block.
+    path = tmp_path / "sonic.txt"
+    speed, direction = sonic()
+    status = np.where(np.arange(N) % 17 == 5, 1, 0)
+    write_windsonic(path, stamps(), speed, direction, status, bad_checksum=np.arange(N) % 13 == 7)
+    lines = path.read_bytes().split(b"\n")
+    lines[3] = b"2021-07-21T18:02:11.999Z garbage"
+    lines[40] = b"   "
+    lines[41] = b"\xff\xfe not ascii"
+    lines[77] = b"2021-13-21T18:02:11Z " + lines[77].split(b" ", 1)[1]  # a sentence behind an impossible stamp
+    data = b"\n".join(lines)
+    path.write_bytes(data[:-12] if cut else data)
+    for options in ({}, {"strict": True}):
+        expected = _read_in_blocks(path, 1 << 20, monkeypatch, **options)
+        for block_bytes in (1, 7, 64, 1000):
+            got = _read_in_blocks(path, block_bytes, monkeypatch, **options)
+            if isinstance(expected, str):
+                assert got == expected, block_bytes
+            else:
+                assert isinstance(got, tuple) and got[0].equals(expected[0]) and got[1:] == expected[1:], block_bytes
+    table, report, _ = _read_in_blocks(path, 1 << 20, monkeypatch)  # type: ignore[misc]
+    assert report["dropped"]["malformed"] == 3 and report["truncated"] == cut
+    assert table.num_rows == N - 1 - sum(report["dropped"].values())  # the blank line holds no record

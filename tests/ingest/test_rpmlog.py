@@ -1,12 +1,13 @@
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from windscope.errors import FormatError, TruncatedFileError
-from windscope.ingest import rpmlog
+from windscope.ingest import common, rpmlog
 from windscope.schemas.streams import reader_schema
 from windscope.sim.rpm_writer import write_rpm_log
 
@@ -125,3 +126,42 @@ def test_bad_rtc_start(tmp_path: Path) -> None:
 def test_missing_file(tmp_path: Path) -> None:
     with pytest.raises(FormatError, match="cannot read the file"):
         rpmlog.read(tmp_path / "absent.csv")
+
+
+@pytest.mark.parametrize("cut", [False, True])
+def test_blocks_of_any_size_read_the_same(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, cut: bool) -> None:
+    # Comments before the header and bad lines spread over many blocks; "millis backwards" looks at every earlier line.
+    path = tmp_path / "rpm.csv"
+    log(path)
+    lines = path.read_text().splitlines()
+    lines[0:0] = ["# a comment", "# rtc_start: 2021-07-21 18:02:10"]  # the later rtc_start line is the one kept
+    lines[20] = "1503,100.00,200.00"
+    lines[30] = "2003,100.00,abc,0.00,0.00"
+    lines[40] = "100,0.00,0.00,0.00,0.00"
+    lines[50] = "# a comment among the rows"
+    data = "\n".join(lines) + "\n"
+    path.write_text(data[:-3] if cut else data)
+
+    def read(block_bytes: int, strict: bool) -> object:
+        with monkeypatch.context() as patch:
+            patch.setattr(rpmlog, "line_blocks", functools.partial(common.line_blocks, block_bytes=block_bytes))
+            try:
+                result = rpmlog.read(path, strict=strict)
+            except FormatError as err:
+                return str(err)
+        return result.streams["rotors"], result.report.to_dict(), result.clock
+
+    for strict in (False, True):
+        expected = read(1 << 20, strict)
+        for block_bytes in (1, 9, 100, 1000):
+            got = read(block_bytes, strict)
+            if isinstance(expected, str):
+                assert got == expected, block_bytes
+            else:
+                assert isinstance(got, tuple) and got[0].equals(expected[0]) and got[1:] == expected[1:], block_bytes
+    table, report, clock = read(1 << 20, False)  # type: ignore[misc]
+    assert report["dropped"] == {"wrong column count": 1, "non-numeric": 1, "millis backwards": 1} | (
+        {"truncated": 1} if cut else {}
+    )
+    assert clock.offset_ns == RTC * 1_000_000_000
+    assert table.num_rows == N - 4 - cut  # three bad rows and one turned into a comment
