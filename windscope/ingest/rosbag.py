@@ -116,6 +116,7 @@ _MAX_SEQUENCE_LENGTH = 1 << 24
 # The recording computer's system clock, usually NTP- or chrony-disciplined over the companion computer's link.
 _ROS_CLOCK_UNCERTAINTY_S = 0.05
 _MIN_UTC_NS = MIN_UTC_US * 1000
+_MAX_NS = 2**63
 
 #: message type -> what it holds (the mapping table of the module docstring).
 DEFAULT_KINDS: dict[str, str] = {
@@ -760,25 +761,39 @@ class _Streams:
 
 
 def _stamp_ns(stamp: Any) -> int:
-    # ROS builtin_interfaces/Time (sec, nanosec), protobuf Timestamp (seconds, nanos), Foxglove JSON (sec, nsec).
+    """Nanoseconds of a ROS ``builtin_interfaces/Time`` (sec, nanosec), a protobuf ``Timestamp`` (seconds, nanos) or
+    a Foxglove JSON time (sec, nsec); -1 (not a date) for one beyond int64 nanoseconds."""
     if hasattr(stamp, "nanosec"):
-        return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-    if hasattr(stamp, "seconds"):
-        return int(stamp.seconds) * 1_000_000_000 + int(stamp.nanos)
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nsec)
+        ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    elif hasattr(stamp, "seconds"):
+        ns = int(stamp.seconds) * 1_000_000_000 + int(stamp.nanos)
+    else:
+        ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nsec)
+    return ns if 0 <= ns < _MAX_NS else -1
 
 
 def _device_ns(decoded: _Decoded, stamps: Callable[[Any], Any] | None, streams: _Streams, report: IngestReport) -> _Int:
-    """Header stamps when every one of the topic's is a date; the bag's receive times otherwise (said in the report)."""
-    if stamps is not None and decoded.messages:
-        header = np.array([_stamp_ns(stamps(m)) for m in decoded.messages], dtype=np.int64)
-        if int(header.min()) >= _MIN_UTC_NS:
-            streams.header_topics.append(decoded.name)
-            return header
-        if int(decoded.log_ns.min()) >= _MIN_UTC_NS:
-            report.warnings.append(
-                f"{decoded.name}: header stamps are not dates (zero or simulated time): the bag's receive time is used"
-            )
+    """Each message's header stamp where it is a date; the bag's receive time where it is not (zero: an unstamped
+    publisher; simulated time; damage) or where the type has no header, said in the report."""
+    if stamps is None or not decoded.messages:
+        streams.receive_topics.append(decoded.name)
+        return decoded.log_ns
+    header = np.array([_stamp_ns(stamps(m)) for m in decoded.messages], dtype=np.int64)
+    dated = header >= _MIN_UTC_NS
+    if dated.all():
+        streams.header_topics.append(decoded.name)
+        return header
+    if dated.any():
+        streams.header_topics.append(decoded.name)
+        report.warnings.append(
+            f"{decoded.name}: {int(np.count_nonzero(~dated))} header stamps are not dates: "
+            "those messages take the bag's receive time"
+        )
+        return np.where(dated, header, decoded.log_ns)
+    if int(decoded.log_ns.min()) >= _MIN_UTC_NS:
+        report.warnings.append(
+            f"{decoded.name}: header stamps are not dates (zero or simulated time): the bag's receive time is used"
+        )
     streams.receive_topics.append(decoded.name)
     return decoded.log_ns
 
@@ -1043,7 +1058,7 @@ def _extract(decoded: _Decoded, kind: str, report: IngestReport, run: Callable[[
     """Run a stream builder; a message missing a field its type should have drops the topic, with a count."""
     try:
         return run()
-    except (AttributeError, TypeError, ValueError, IndexError) as err:
+    except (AttributeError, TypeError, ValueError, IndexError, OverflowError) as err:
         report.warnings.append(f"{decoded.name}: not a usable {kind} topic ({type(err).__name__}: {err}); skipped")
         report.drop(f"{decoded.name} without usable fields", len(decoded.messages))
         return None
