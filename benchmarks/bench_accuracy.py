@@ -48,8 +48,77 @@ RUNS: tuple[tuple[str, dict[str, Any]], ...] = (
 )
 
 
+# The rotor-speed study (--rpm-study): with and without rotor speeds, in the hybrid scope (rotor drag with its
+# vertical axis and the four rotor speeds, against the quasi-static drag) and in drag->windspeed (the drag's source
+# alone: no rotor-speed inputs), each over the network seeds 1-3.
+RPM_STUDY: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("hybrid, rotor speeds", {"kind": "gru", "scope": "hybrid"}),
+    ("hybrid, no rotor speeds", {"kind": "gru", "scope": "hybrid", "rpm": False}),
+    ("drag->windspeed, rotor drag", {"kind": "gru", "scope": "drag_windspeed"}),
+    ("drag->windspeed, quasi-static drag", {"kind": "gru", "scope": "drag_windspeed", "rpm": False}),
+)
+RPM_STUDY_SEEDS = (1, 2, 3)
+
+
 def _rmse(metrics: dict[str, Any], split: str, against: str) -> float:
     return float(metrics["splits"][split][against]["rmse"])
+
+
+def _rpm_study(args: argparse.Namespace, warehouse: Path, scratch: Path, epochs: int) -> None:
+    """Train and score every RPM_STUDY config for every seed; publish one row per model and the ratios."""
+    load_at_start = load_average()
+    scores: dict[tuple[str, int], dict[str, Any]] = {}
+    for seed in RPM_STUDY_SEEDS:
+        for label, values in RPM_STUDY:
+            config = ModelConfig(**values, epochs=epochs, seed=seed)
+            print(f"seed {seed}: training and evaluating {config.id} ({label})...", flush=True)
+            model = train_model(warehouse, config, out=scratch / "models" / f"{config.id}_seed{seed}")
+            assert model.directory is not None  # saved
+            scores[label, seed] = evaluate(warehouse, model.directory, report=False, predictions=False).metrics
+    rows = [
+        "| model | seed | validation vs station | validation vs truth | test vs station | test vs truth | per test "
+        "flight vs truth |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for (label, seed), metrics in scores.items():
+        flights = ", ".join(
+            f"{split[5:]} {by['truth']['rmse']:.3f}" for split, by in metrics["splits"].items() if "/" in split
+        )
+        rows.append(
+            f"| {label} | {seed} | {_rmse(metrics, 'validation', 'reference'):.3f} | "
+            f"{_rmse(metrics, 'validation', 'truth'):.3f} | {_rmse(metrics, 'test', 'reference'):.3f} | "
+            f"{_rmse(metrics, 'test', 'truth'):.3f} | {flights} |"
+        )
+    figures: list[Figure] = []
+    for with_rpm, without in ((RPM_STUDY[0][0], RPM_STUDY[1][0]), (RPM_STUDY[2][0], RPM_STUDY[3][0])):
+        for split, against in (("test", "truth"), ("validation", "reference"), ("validation", "truth")):
+            ratios = [
+                _rmse(scores[with_rpm, s], split, against) / _rmse(scores[without, s], split, against)
+                for s in RPM_STUDY_SEEDS
+            ]
+            figures.append(
+                judged(
+                    f"{with_rpm} / {without}, {split} vs {against}, mean of seeds {RPM_STUDY_SEEDS}",
+                    sum(ratios) / len(ratios),
+                    "x",
+                )
+            )
+            rows.append(
+                f"\n{with_rpm} / {without}, {split} vs {against} per seed: " + ", ".join(f"{r:.3f}" for r in ratios)
+            )
+    details = "\n".join(
+        [
+            f"Epochs {epochs}, network seeds {RPM_STUDY_SEEDS}, rotated+reduced training set of the views.",
+            "",
+            *rows,
+            "",
+            "Command: `.venv/bin/python benchmarks/bench_accuracy.py --rpm-study"
+            + (f" --epochs {epochs}" if args.epochs else "")
+            + (f" --warehouse {args.warehouse}" if args.warehouse else "")
+            + "`",
+        ]
+    )
+    publish(args, "With and without rotor speeds over seeds", figures, details, load_at_start)
 
 
 def _warehouse(args: argparse.Namespace, scratch: Path) -> Path:
@@ -70,8 +139,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--warehouse", type=Path, help="a warehouse with views (with truth) of the default campaign")
     parser.add_argument("--epochs", type=int, help="network training epochs (default 50; --quick 2)")
+    parser.add_argument(
+        "--rpm-study",
+        action="store_true",
+        help="only the rotor-speed study: with/without rotor speeds, hybrid and drag->windspeed, seeds 1-3",
+    )
     args = parse_arguments(parser, repeats=1, quick_repeats=1)
     epochs = args.epochs or (2 if args.quick else 50)
+    if args.rpm_study:
+        with tempfile.TemporaryDirectory() as scratch_name:
+            _rpm_study(args, _warehouse(args, Path(scratch_name)), Path(scratch_name), epochs)
+        return
     results: dict[str, dict[str, Any]] = {}
     seconds: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as scratch_name:

@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import polars as pl
 import torch
 from common import judged, load_average, parse_arguments, publish, timed
 
@@ -48,6 +49,61 @@ def _config(kind: str, epochs: int) -> ModelConfig:
     if kind in ("constant_drag", "polynomial"):
         return ModelConfig(kind=kind, scope="drag_airspeed")
     return ModelConfig(kind=kind, epochs=epochs)
+
+
+def _flight_rows(model: TrainedModel, state: pl.DataFrame, features: pl.DataFrame) -> np.ndarray:
+    """The model's columns at every state row (NaN where missing or on the ground), as ``predict`` sees them."""
+    joined = state.sort("utc_ns").join(features.drop("campaign", "flight"), on="utc_ns", how="left")
+    values = np.column_stack([joined[c].cast(pl.Float64).fill_null(np.nan).to_numpy() for c in model.columns])
+    values[(~joined["airborne"].fill_null(True)).to_numpy()] = np.nan
+    return values
+
+
+def _segments(values: np.ndarray) -> list[tuple[int, int]]:
+    """[start, end) of each run of complete rows."""
+    ok = np.isfinite(values).all(axis=1)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def _stateful(model: TrainedModel, flights: list[tuple[np.ndarray, np.ndarray]]) -> tuple[float, float, float, int]:
+    """The recurrent network run once over each complete stretch of each flight (one step per estimate, carrying
+    its state), all stretches as one batch; against the windowed estimates of the same rows after the first window.
+
+    Returns seconds per estimate (encoding and network), the RMS and largest difference to the windowed estimates
+    (m/s) and the number of estimates compared.
+    """
+    from windscope.models.encoding import encode_rows
+    from windscope.models.networks import NetworkEstimator
+
+    estimator = model.estimator
+    assert isinstance(estimator, NetworkEstimator)
+    net = estimator.net
+    stretches = [(values[a:b], windowed[a:b]) for values, windowed in flights for a, b in _segments(values)]
+    stretches = [(v, w) for v, w in stretches if v.shape[0] > model.window]
+    longest = max(v.shape[0] for v, _ in stretches)
+
+    def run() -> list[np.ndarray]:
+        batch = np.zeros((len(stretches), longest, len(estimator.normaliser.names)), dtype=np.float32)
+        for i, (values, _) in enumerate(stretches):
+            encoded = encode_rows(values, model.config)
+            batch[i, : values.shape[0]] = (encoded - estimator.normaliser.input_mean) / estimator.normaliser.input_std
+        with torch.inference_mode():
+            first, _ = net.first(torch.from_numpy(batch))
+            second, _ = net.second(first)
+            scaled = net.head(second).double().numpy()
+        # The output after row r + 1 is the estimate at row r (T-1), as in the windows.
+        return [estimator.normaliser.restore(scaled[i, 1 : v.shape[0]]) for i, (v, _) in enumerate(stretches)]
+
+    run()  # warm-up
+    timing = timed(run, 3)
+    estimates = run()
+    estimated = sum(v.shape[0] - 1 for v, _ in stretches)
+    gaps = np.concatenate(
+        [(est - w[:-1])[model.window - 2 :] for est, (_, w) in zip(estimates, stretches, strict=True)]
+    )
+    gaps = gaps[np.isfinite(gaps).all(axis=1)]
+    return timing.median / estimated, float(np.sqrt(np.mean(gaps**2))), float(np.abs(gaps).max()), gaps.shape[0]
 
 
 def main() -> None:
@@ -105,6 +161,16 @@ def main() -> None:
                 inference[name] = timing.median / examples
                 print(f"{name}: {inference[name]:.3g} s per example")
 
+        sequences = []
+        for name in data["test_flights"]:
+            c, f = name.split("/", 1)
+            flight_state, flight_features = read_flight(str(warehouse), c, f)
+            windowed = gru.predict(flight_state, flight_features).select("wind_e", "wind_n").to_numpy()
+            sequences.append((_flight_rows(gru, flight_state, flight_features), windowed.astype(np.float64)))
+        torch.set_num_threads(1)
+        stateful_s, stateful_rms, stateful_max, stateful_n = _stateful(gru, sequences)
+        print(f"stateful GRU: {stateful_s:.3g} s per estimate; {stateful_rms:.3f} m/s RMS from the windowed ones")
+
         test_flight = data["test_flights"][0].split("/", 1)
         state, features = read_flight(str(warehouse), test_flight[0], test_flight[1])
         rows = state.join(features.drop("campaign", "flight"), on="utc_ns").sort("utc_ns").to_dicts()
@@ -149,6 +215,15 @@ def main() -> None:
             )
             for kind, seconds in inference.items()
         ),
+        judged(
+            "stateful GRU over whole flights, per estimate (one step each; not the windowed estimator, see below)",
+            stateful_s * 1e6,
+            "µs",
+            op="<=",
+            target=INFERENCE_TARGET_US,
+            quick=quick,
+        ),
+        judged("stateful GRU vs windowed GRU estimates, RMS difference", stateful_rms, "m/s"),
         judged("streaming step latency p50 (GRU)", p50, "ms"),
         judged("streaming step latency p99 (GRU)", p99, "ms", op="<", target=STREAM_P99_TARGET_MS, quick=quick),
         judged("streaming step CPU time p99 (GRU; no waiting for a core)", cpu_p99, "ms"),
@@ -161,11 +236,19 @@ def main() -> None:
             f"training runs {', '.join(f'{r:.1f}' for r in runs)} s wall, "
             f"{', '.join(f'{r:.1f}' for r in cpu_runs)} s CPU (one torch thread, fused Adam). On a machine shared "
             "by other jobs the wall time includes waiting for a core; the CPU time does not.",
-            "- Thesis table 5.3 (MATLAB): LSTM 1.29e-4 s, ANN 1.75e-5 s, GPR 8.17e-4 s per example. A GRU or LSTM "
-            "of 90 and 48 units over 10 steps is about 1 MFLOP per example, so 1.3e-6 s would need ~770 GFLOP/s: "
-            "more than two CPU cores give; the ANN (~40 kFLOP) can meet it.",
-            f"- Streaming: {STREAM_STEPS} updates of a StreamingEstimator (TorchScript-traced GRU, one thread), "
-            "first 50 left out; each update is one window of 10 samples through the network.",
+            "- Thesis table 5.3 (MATLAB): LSTM 1.29e-4 s, ANN 1.75e-5 s, GPR 8.17e-4 s per example. A GRU "
+            "of 90 and 48 units over a 10-step window is ~0.9 MFLOP per example (the LSTM ~1.2), so 1.3e-6 s would "
+            "need ~700 GFLOP/s; one core of this machine does 50-70 GFLOP/s in float32 products of these shapes, "
+            "so ~15 µs is the GRU's floor. The GPR's mean is 2,000 kernel values (two transcendentals each) and a "
+            "2,000 x 2 product per example: a few µs at best.",
+            f"- Stateful GRU: the network run once over every complete stretch of the {len(sequences)} test flights "
+            f"({stateful_n:,} estimates compared), all stretches in one batch, state carried from the stretch's start: "
+            f"RMS {stateful_rms:.3f} m/s, largest {stateful_max:.3f} m/s from the windowed estimates of the same rows. "
+            "The network learned from 10-row windows started from a zero state; carried over a whole flight its state "
+            "is not what it was trained on, so this is a different estimator, not a faster way to the same numbers.",
+            f"- Streaming: {STREAM_STEPS} updates of a StreamingEstimator (TorchScript-traced GRU, one thread, a "
+            "preallocated ring buffer), first 50 left out; each update is one window of 10 samples through the "
+            "network.",
             "- Command: `.venv/bin/python benchmarks/bench_models.py" + (" --quick`" if quick else "`"),
         ]
     )

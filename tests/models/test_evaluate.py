@@ -191,3 +191,21 @@ def test_the_command_names_the_missing_truth_column_in_one_line(
     )
     assert done.returncode == 1 and done.stderr.count("\n") == 1, done.stderr
     assert "truth file lacks column 'wind_e'" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_evaluate_predicts_each_test_flight_once_and_writes_what_predict_writes(
+    writable_warehouse: Path, tmp_path: Path
+) -> None:
+    from windscope.models.predict import predict_flights
+
+    model = train_model(writable_warehouse, ModelConfig(kind="polynomial", scope="drag_airspeed"), out=tmp_path / "p")
+    assert model.directory is not None
+    lines: list[str] = []
+    evaluate(writable_warehouse, model.directory, report=False, progress=lines.append)
+    assert f"predicting quick-sim/{TEST_FLIGHT}" not in lines  # its estimate came from the evaluation
+    assert "predicting quick-sim/2022-01-28_f1" in lines
+    written = pl.from_arrow(read_predictions(writable_warehouse, "quick-sim", TEST_FLIGHT, "polynomial"))
+    predict_flights(writable_warehouse, model.directory, flights=[TEST_FLIGHT])
+    again = pl.from_arrow(read_predictions(writable_warehouse, "quick-sim", TEST_FLIGHT, "polynomial"))
+    assert isinstance(written, pl.DataFrame) and isinstance(again, pl.DataFrame) and written.height > 100
+    assert written.sort("utc_ns").equals(again.sort("utc_ns"))

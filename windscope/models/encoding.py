@@ -17,7 +17,7 @@ import numpy.typing as npt
 
 from windscope.models.config import ModelConfig, ModelConfigError
 
-__all__ = ["Normaliser", "encode_inputs", "encoded_names"]
+__all__ = ["Normaliser", "encode_inputs", "encode_rows", "encoded_names"]
 
 Array = npt.NDArray[np.float64]
 # A column whose training spread is below this is constant; it is centred but not scaled (no division by ~0).
@@ -40,9 +40,17 @@ def encode_inputs(windows: npt.ArrayLike, config: ModelConfig) -> Array:
             f"windows of shape {raw.shape} given; this model takes (examples, {config.window}, "
             f"{len(config.columns)}) with columns {', '.join(config.columns)}"
         )
-    # One gather of the input columns (yaw twice), then cos and sin in place: a single pass over the windows.
+    return encode_rows(raw, config)
+
+
+def encode_rows(rows: npt.NDArray[np.float64], config: ModelConfig) -> Array:
+    """The input features of arrays whose last axis is ``config.columns`` (any leading shape), before scaling.
+
+    A fresh array: callers may scale it in place.
+    """
+    # One gather of the input columns (yaw twice), then cos and sin in place: a single pass over the rows.
     source = [j for j, name in enumerate(config.inputs) for _ in range(2 if name == "yaw" else 1)]
-    out = raw[..., source]
+    out = rows[..., source]
     if "yaw" in config.inputs:
         at = source.index(config.inputs.index("yaw"))
         out[..., at] = np.cos(out[..., at])

@@ -671,7 +671,14 @@ def evaluate(
         )
     written = None
     if predictions:
-        written = predict_flights(os.fspath(warehouse), model, progress=say).to_dict()
+        # The test flights were estimated whole above: write those estimates rather than predicting them again.
+        known = {
+            (s.campaign, s.flight): pl.DataFrame(
+                {"utc_ns": s.utc_ns, "wind_e": s.estimate[:, 0], "wind_n": s.estimate[:, 1]}
+            ).fill_nan(None)
+            for s in evaluation.test_series
+        }
+        written = predict_flights(os.fspath(warehouse), model, progress=say, known=known).to_dict()
     return EvaluateSummary(
         model=model.id,
         model_dir=str(folder),

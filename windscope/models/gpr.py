@@ -23,14 +23,14 @@ import numpy.typing as npt
 import torch
 
 from windscope.models.config import ModelConfig
-from windscope.models.encoding import Normaliser, encode_inputs, encoded_names
+from windscope.models.encoding import Normaliser, encode_inputs, encode_rows, encoded_names
 from windscope.models.networks import WEIGHTS, deterministic
 
 __all__ = ["GPREstimator", "fit_gpr"]
 
 Array = npt.NDArray[np.float64]
 _JITTER = 1e-6
-_PREDICT_BATCH = 8192
+_PREDICT_BATCH = 256
 
 
 def _rq(x: torch.Tensor, z: torch.Tensor, params: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -46,22 +46,60 @@ class GPREstimator:
         self.config = config
         self.normaliser = normaliser
         self.state = state
+        self._mean_terms: dict[str, torch.Tensor] | None = None
 
     def _features(self, windows: npt.ArrayLike) -> torch.Tensor:
-        encoded = self.normaliser.inputs(encode_inputs(windows, self.config))
-        return torch.from_numpy(encoded[:, self.config.window - 2, :])
+        raw = np.asarray(windows, dtype=np.float64)
+        if raw.ndim != 3 or raw.shape[1:] != (self.config.window, len(self.config.columns)):
+            encode_inputs(raw, self.config)  # raises the shape error
+        # Only the target row T-1 is regressed: encode that row alone, not the whole window.
+        encoded = encode_rows(raw[:, self.config.window - 2, :], self.config)
+        encoded -= self.normaliser.input_mean
+        encoded /= self.normaliser.input_std
+        return torch.from_numpy(encoded)
+
+    def _predictor(self) -> dict[str, torch.Tensor]:
+        """The predictive mean's constants, once: the active set (transposed), its squared norms, the weights
+        scaled by the signal variance and the kernel's scalars."""
+        if self._mean_terms is None:
+            s = self.state
+            active = s["active"]
+            self._mean_terms = {
+                "active_t": active.t().contiguous(),
+                "active_sq": (active * active).sum(dim=1),
+                "weights": s["weights"] * s["log_scale"].exp() ** 2,
+                "mean": s["mean"],
+                "inv_two_alpha_l2": 1.0 / (2.0 * s["log_alpha"].exp() * s["log_length"].exp() ** 2),
+                "alpha": s["log_alpha"].exp(),
+            }
+        return self._mean_terms
 
     def outputs(self, windows: npt.ArrayLike) -> Array:
-        """(examples, 2) outputs in m/s; NaN where an input is missing."""
+        """(examples, 2) outputs in m/s; NaN where an input is missing.
+
+        The predictive mean ``m + k(x, active) @ weights`` for blocks of :data:`_PREDICT_BATCH` examples (a 256 x
+        2,000 block stays in the cache): squared distances as one matrix product (``|x|^2 + |a|^2 - 2 x a^T``) and
+        the kernel as ``exp(-alpha log1p(d^2 / (2 alpha l^2)))``, both in place, instead of ``cdist`` and a
+        tensor power. Float64 throughout: the weights ``K^-1 (y - m)`` sum to ~1e4 in magnitude, so a float32
+        product would be off by ~1e-3 m/s. Equal to the training kernel's mean to ~1e-12
+        (tests/models/test_inference.py).
+        """
         x = self._features(windows)
         finite = torch.isfinite(x).all(dim=1)
         result = np.full((x.shape[0], 2), np.nan)
         rows = torch.nonzero(finite).flatten()
+        terms = self._predictor()
         with torch.inference_mode():
-            for start in range(0, rows.numel(), _PREDICT_BATCH):
-                chosen = rows[start : start + _PREDICT_BATCH]
-                k = _rq(x[chosen], self.state["active"], self.state)
-                result[chosen.numpy()] = (k @ self.state["weights"] + self.state["mean"]).numpy()
+            complete = x[rows] if rows.numel() != x.shape[0] else x
+            parts = []
+            for start in range(0, complete.shape[0], _PREDICT_BATCH):
+                block = complete[start : start + _PREDICT_BATCH]
+                squared = torch.addmm(terms["active_sq"], block, terms["active_t"], alpha=-2.0)
+                squared.add_((block * block).sum(dim=1, keepdim=True)).clamp_(min=0.0)
+                kernel = squared.mul_(terms["inv_two_alpha_l2"]).log1p_().mul_(-terms["alpha"]).exp_()
+                parts.append(torch.addmm(terms["mean"], kernel, terms["weights"]))
+            if parts:
+                result[rows.numpy()] = torch.cat(parts).numpy()
         ok = finite.numpy()
         result[ok] = self.normaliser.restore(result[ok])
         return result

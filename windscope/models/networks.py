@@ -33,6 +33,9 @@ __all__ = ["WEIGHTS", "DenseNet", "EpochRecord", "NetworkEstimator", "RecurrentN
 Array = npt.NDArray[np.float64]
 WEIGHTS = "weights.pt"
 _PREDICT_BATCH = 16384
+# The per-epoch validation pass (16k windows) is large enough to split over two cores; a fixed count keeps runs
+# reproducible, and its outputs were bitwise those of one thread on the default campaign (benchmarks/RESULTS.md).
+_VALIDATION_THREADS = 2
 
 
 @dataclass(frozen=True)
@@ -74,6 +77,16 @@ class RecurrentNet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(batch, window, features) -> (batch, 2)."""
+        if (
+            self.training
+            and isinstance(self.first, nn.GRU)
+            and isinstance(self.second, nn.GRU)
+            and torch.is_grad_enabled()
+        ):
+            # Training steps of the GRU: the same arithmetic with a hand-written backward (models/recurrent.py).
+            from windscope.models.recurrent import gru_layer
+
+            return self.head(gru_layer(self.second, gru_layer(self.first, x))[:, -1])  # type: ignore[no-any-return]
         y, _ = self.first(x)
         y, _ = self.second(y)
         return self.head(y[:, -1])  # type: ignore[no-any-return]
@@ -123,13 +136,17 @@ class NetworkEstimator:
 
     def scaled_inputs(self, windows: npt.ArrayLike) -> torch.Tensor:
         """The network's float32 input tensor of window arrays."""
-        encoded = self.normaliser.inputs(encode_inputs(windows, self.config))
-        return torch.from_numpy(encoded.astype(np.float32, copy=False))
+        encoded = encode_inputs(windows, self.config)
+        # In place on the fresh encoded array: the same arithmetic as Normaliser.inputs without two temporaries.
+        encoded -= self.normaliser.input_mean
+        encoded /= self.normaliser.input_std
+        return torch.from_numpy(encoded.astype(np.float32))
 
     def outputs(self, windows: npt.ArrayLike) -> Array:
         """(examples, 2) outputs in m/s; NaN where a window has a missing input."""
         x = self.scaled_inputs(windows)
-        finite = torch.isfinite(x).flatten(1).all(dim=1)
+        # A window's sum is finite exactly when all its (z-scored, small) inputs are: one reduction, no mask array.
+        finite = torch.isfinite(x.sum(dim=(1, 2)))
         result = np.full((x.shape[0], 2), np.nan)
         if not bool(finite.all()):
             x = x[finite]  # only windows with every input: a gap in one must not touch the others
@@ -152,13 +169,17 @@ class NetworkEstimator:
         return cls(config, net, Normaliser.load(folder / "normaliser.json"))
 
 
-def _rmse(net: nn.Module, x: torch.Tensor, y: Array, normaliser: Normaliser) -> float | None:
+def _rmse(net: nn.Module, x: torch.Tensor, y: Array, normaliser: Normaliser, threads: int) -> float | None:
     if x.shape[0] == 0:
         return None
-    with torch.inference_mode():
-        scaled = np.concatenate(
-            [net(x[i : i + _PREDICT_BATCH]).double().numpy() for i in range(0, x.shape[0], _PREDICT_BATCH)]
-        )
+    torch.set_num_threads(max(threads, _VALIDATION_THREADS))
+    try:
+        with torch.inference_mode():
+            scaled = np.concatenate(
+                [net(x[i : i + _PREDICT_BATCH]).double().numpy() for i in range(0, x.shape[0], _PREDICT_BATCH)]
+            )
+    finally:
+        torch.set_num_threads(threads)
     return float(np.sqrt(np.mean((normaliser.restore(scaled) - y) ** 2)))
 
 
@@ -203,20 +224,20 @@ def fit_network(
         for epoch in range(1, config.epochs + 1):
             net.train()
             permutation = torch.randperm(x.shape[0], generator=order)
-            total, batches = 0.0, 0
+            # The epoch's order gathered once: every mini-batch is then a contiguous slice, not a gather per step.
+            x_epoch, y_epoch = x[permutation], y[permutation]
+            losses: list[torch.Tensor] = []
             rate = optimiser.param_groups[0]["lr"]
             for start in range(0, x.shape[0], config.batch):
-                chosen = permutation[start : start + config.batch]
                 optimiser.zero_grad()
-                loss = loss_fn(net(x[chosen]), y[chosen])
+                loss = loss_fn(net(x_epoch[start : start + config.batch]), y_epoch[start : start + config.batch])
                 loss.backward()
                 optimiser.step()
-                total += float(loss.detach())
-                batches += 1
+                losses.append(loss.detach())
             schedule.step()
             net.eval()
-            rmse = _rmse(net, xv, validation_outputs, normaliser)
-            train_loss = total / max(batches, 1)
+            rmse = _rmse(net, xv, validation_outputs, normaliser, config.threads)
+            train_loss = float(torch.stack(losses).double().mean()) if losses else 0.0
             score = rmse if rmse is not None else train_loss
             best = score < best_score
             if best:

@@ -10,7 +10,7 @@ drawn from); ``test`` on its test flights; ``none`` on every other flight.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -101,6 +101,7 @@ def predict_flights(
     campaign: str | None = None,
     flights: Sequence[str] | None = None,
     progress: Callable[[str], None] | None = None,
+    known: Mapping[tuple[str, str], pl.DataFrame] | None = None,
 ) -> PredictSummary:
     """Estimate the wind of flights with a trained model and write them to the ``predictions`` table.
 
@@ -112,6 +113,9 @@ def predict_flights(
         campaign: only this campaign's flights (None: every campaign).
         flights: only these flights (``flight`` or ``campaign/flight``; None: all).
         progress: called with a line per flight.
+        known: estimates this model already made (``utc_ns, wind_e, wind_n`` per state row, as
+            :meth:`TrainedModel.predict` returns them), by ``(campaign, flight)``: written as they are instead of
+            predicting those flights again (``evaluate`` passes its test flights).
 
     Raises:
         WarehouseError: no views, or an unknown campaign or flight.
@@ -124,10 +128,14 @@ def predict_flights(
     where = os.fspath(warehouse)
     chosen = _select(flights_with_views(where), campaign, flights, where)
     frames = []
+    made = known or {}
     for c, f in chosen:
-        say(f"predicting {c}/{f}")
-        state, features = read_flight(where, c, f)
-        frames.append(prediction_frame(model, c, f, model.predict(state, features)))
+        estimate = made.get((c, f))
+        if estimate is None:
+            say(f"predicting {c}/{f}")
+            state, features = read_flight(where, c, f)
+            estimate = model.predict(state, features)
+        frames.append(prediction_frame(model, c, f, estimate))
     table = pl.concat(frames) if frames else None
     version = -1
     splits: dict[str, int] = {}

@@ -59,7 +59,12 @@ class StreamingEstimator:
         self.mass_kg = mass_kg
         self.thrust_constant = thrust_constant
         self._columns = model.columns
-        self._buffer = np.full((model.window, len(self._columns)), np.nan)
+        window = model.window
+        # A ring of twice the window: each sample is written at p and p + window, so the last ``window`` samples are
+        # always one contiguous slice (no shifting, no allocation per update).
+        self._ring = torch.full((1, 2 * window, len(self._columns)), float("nan"), dtype=torch.float32)
+        self._ring_values = self._ring.numpy()[0]
+        self._position = 0
         self._filled = 0
         # One thread: a single window is too small to share, and a second thread only adds wake-up jitter.
         torch.set_num_threads(1)
@@ -101,26 +106,31 @@ class StreamingEstimator:
                     f"sample lacks {err.args[0]!r}; model {self.model.id} needs {', '.join(self._columns)} "
                     "(or the raw state and mass_kg/thrust_constant to compute the drag)"
                 ) from None
-        row = np.asarray(values, dtype=np.float64)
+        row = np.asarray(values, dtype=np.float64)  # None (a null of the views) becomes NaN
         if not np.isfinite(row).all():
             self.reset()
             return None
-        self._buffer = np.roll(self._buffer, -1, axis=0)
-        self._buffer[-1] = row
-        self._filled = min(self._filled + 1, self.model.window)
-        if self._filled < self.model.window:
+        window = self.model.window
+        at = self._position
+        self._ring_values[at] = row
+        self._ring_values[at + window] = row
+        self._position = (at + 1) % window
+        self._filled = min(self._filled + 1, window)
+        if self._filled < window:
             return None
+        latest = self._ring[:, at + 1 : at + 1 + window]
         if self._network is not None:
             with torch.inference_mode():
-                out = self._network(torch.from_numpy(self._buffer[None].astype(np.float32)))[0]
-            return float(out[0]), float(out[1])
-        wind = self.model.predict_windows(self._buffer[None])[0]
+                out = self._network(latest)[0].tolist()
+            return out[0], out[1]
+        wind = self.model.predict_windows(latest.double().numpy())[0]
         return float(wind[0]), float(wind[1])
 
 
 class _Exported(nn.Module):
     """Raw windows -> wind: yaw as cos/sin, z-score, the network, outputs scaled back, the triangle if needed."""
 
+    source: torch.Tensor
     input_mean: torch.Tensor
     input_std: torch.Tensor
     output_mean: torch.Tensor
@@ -136,10 +146,11 @@ class _Exported(nn.Module):
         self.net = estimator.net
         n = estimator.normaliser
         inputs = config.inputs
-        self.input_index = [config.columns.index(c) for c in inputs if c != "yaw"]
+        # The encoded features as one gather of view columns (yaw twice, then cos and sin of its two copies).
+        source = [config.columns.index(c) for c in inputs for _ in range(2 if c == "yaw" else 1)]
+        self.register_buffer("source", torch.tensor(source, dtype=torch.long))
         self.has_yaw = "yaw" in inputs
-        self.yaw_index = config.columns.index("yaw") if self.has_yaw else 0
-        self.yaw_position = list(inputs).index("yaw") if self.has_yaw else 0
+        self.yaw_at = source.index(config.columns.index("yaw")) if self.has_yaw else 0
         self.register_buffer("input_mean", torch.tensor(n.input_mean, dtype=torch.float32))
         self.register_buffer("input_std", torch.tensor(n.input_std, dtype=torch.float32))
         self.register_buffer("output_mean", torch.tensor(n.output_mean, dtype=torch.float32))
@@ -150,17 +161,13 @@ class _Exported(nn.Module):
 
     def forward(self, windows: torch.Tensor) -> torch.Tensor:
         """(n, window, columns) float32 -> (n, 2) wind east, north in m/s."""
-        parts = []
-        plain = 0
-        for position in range(len(self.input_index) + (1 if self.has_yaw else 0)):
-            if self.has_yaw and position == self.yaw_position:
-                yaw = windows[:, :, self.yaw_index]
-                parts.append(torch.cos(yaw))
-                parts.append(torch.sin(yaw))
-            else:
-                parts.append(windows[:, :, self.input_index[plain]])
-                plain += 1
-        x = (torch.stack(parts, dim=-1) - self.input_mean) / self.input_std
+        x = windows.index_select(2, self.source)
+        if self.has_yaw:
+            y = self.yaw_at
+            x = torch.cat(
+                [x[..., :y], torch.cos(x[..., y : y + 1]), torch.sin(x[..., y + 1 : y + 2]), x[..., y + 2 :]], -1
+            )
+        x = (x - self.input_mean) / self.input_std
         out = self.net(x) * self.output_std + self.output_mean
         if self.airspeed:
             at = windows[:, self.target_row, :]
