@@ -409,6 +409,12 @@ def _time_error(csv: Path, data: bytes, mapping: Path, time: dict[str, Any], lin
     )
 
 
+# How far a chunk may grow to pair its quotes before a stray quote is assumed.
+_MAX_QUOTED_BYTES = 2 * BLOCK_BYTES
+# How much of polars' message an error quotes (it may hold a whole run-away quoted cell).
+_MESSAGE_CHARS = 200
+
+
 def _chunks(csv: Path, data: bytes, delimiter: str, skip_rows: int) -> Iterator[tuple[bool, pl.DataFrame]]:
     """The CSV's rows as all-text frames of about :data:`BLOCK_BYTES` each, and whether a frame is the last one.
 
@@ -433,16 +439,15 @@ def _chunks(csv: Path, data: bytes, delimiter: str, skip_rows: int) -> Iterator[
             end = cut
             if quotes % 2 == 0 or end - start > _MAX_QUOTED_BYTES:
                 break
-        yield end >= len(data), _read_chunk(csv, header + data[start:end], delimiter, skip_rows)
+        line = skip_rows + 1 if start == header_end else data.count(b"\n", 0, start) + 1
+        yield end >= len(data), _read_chunk(csv, header + data[start:end], delimiter, line)
         if end >= len(data):
             return
         start = end
 
 
-_MAX_QUOTED_BYTES = 2 * BLOCK_BYTES
-
-
-def _read_chunk(csv: Path, chunk: bytes, delimiter: str, skip_rows: int) -> pl.DataFrame:
+def _read_chunk(csv: Path, chunk: bytes, delimiter: str, line: int) -> pl.DataFrame:
+    """One chunk (the header line, then the lines from ``line`` on) as an all-text frame."""
     options: dict[str, Any] = {
         "separator": delimiter,
         "infer_schema": False,
@@ -457,7 +462,8 @@ def _read_chunk(csv: Path, chunk: bytes, delimiter: str, skip_rows: int) -> pl.D
         # A stray quote character swallows the rest of the file; without quoting every other row still parses.
         return pl.read_csv(chunk, quote_char=None, **options)
     except (pl.exceptions.PolarsError, UnicodeDecodeError):
-        raise FormatError(csv, f"not a readable CSV file ({first_error})", line=skip_rows + 1) from first_error
+        problem = str(first_error).replace("\n", " ")[:_MESSAGE_CHARS]
+        raise FormatError(csv, f"not a readable CSV file ({problem})", line=line) from first_error
 
 
 def _convert(column: _Column, values: _Float, target_unit: str) -> _Float:
