@@ -65,6 +65,7 @@ import tarfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache, partial
+from operator import attrgetter
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
@@ -158,6 +159,9 @@ _KIND_STREAMS: dict[str, tuple[str, ...]] = {
     "array": ("rotors",),
 }
 _PX4_PREFIX = "px4_msgs/"
+# The kinds whose numbers are read as columns straight from CDR bytes where the layout allows (text and
+# variable-length arrays are decoded message by message).
+_COLUMNAR_KINDS = frozenset({"imu", "pose", "twist", "fix", "motors", "vector"})
 
 
 def _foxglove(msgtype: str) -> bool:
@@ -169,8 +173,9 @@ def _foxglove(msgtype: str) -> bool:
 # syslog severities the events stream uses for every format (7 debug ... 2 critical).
 _ROS_LEVELS = {10: 7, 20: 6, 30: 4, 40: 3, 50: 2}
 _FOXGLOVE_LEVELS = {1: 7, 2: 6, 3: 4, 4: 3, 5: 2}
-# sensor_msgs/NavSatStatus: -1 no fix, 0 unaugmented fix, 1 SBAS, 2 GBAS; NavSatFix does not say 2-D or 3-D.
-_NAVSAT_FIX_TYPES = {-1: 0, 0: 3, 1: 4, 2: 4}
+# sensor_msgs/NavSatStatus: -1 no fix (fix type 0), 0 unaugmented fix (3: NavSatFix does not say 2-D or 3-D),
+# 1 SBAS and 2 GBAS (4: augmented); a status above 2 is not defined and read as a plain fix.
+_NAVSAT_GBAS = 2
 # px4_msgs VehicleOdometry frames: POSE_FRAME_NED = 1, VELOCITY_FRAME_NED = 1, VELOCITY_FRAME_BODY_FRD = 3.
 _PX4_NED, _PX4_BODY_FRD = 1, 3
 # PX4's default motor output range (PWM_MAIN_MIN / PWM_MAIN_MAX) for the normalised ActuatorMotors controls.
@@ -625,6 +630,14 @@ class _Decoders:
         return None
 
     def _cdr(self, topic: _Topic) -> Callable[[bytes], Any] | None:
+        store = self.cdr_store(topic)
+        if store is None:
+            return None
+        deserialize, msgtype = store.deserialize_cdr, topic.msgtype
+        return lambda payload: deserialize(payload, msgtype)
+
+    def cdr_store(self, topic: _Topic) -> Typestore | None:
+        """The type store that decodes ``topic``'s CDR messages (the bag's own definitions first)."""
         from rosbags.serde import SerdeError
 
         msgtype = topic.msgtype
@@ -642,11 +655,8 @@ class _Decoders:
                     f"{topic.name}: the bag's embedded {msgtype} definition does not decode its messages; "
                     "the ROS 2 standard definition does and is used"
                 )
-            break
-        else:
-            store = stores[0]
-        deserialize = store.deserialize_cdr
-        return lambda payload: deserialize(payload, msgtype)
+            return store
+        return stores[0]
 
 
 @lru_cache(maxsize=1)
@@ -729,17 +739,199 @@ def _protobuf_decoder(topic: _Topic) -> Callable[[bytes], Any] | None:
     return parse
 
 
+# -- fields: one way to read a topic's numbers, whether decoded message by message or a whole column at once -------
+
+# CDR primitive types as numpy little-endian codes (ROS 2 ``char`` is an unsigned byte); their size is their alignment.
+_CDR_PRIMITIVES = {
+    "bool": "u1",
+    "byte": "u1",
+    "char": "u1",
+    "int8": "i1",
+    "uint8": "u1",
+    "int16": "i2",
+    "uint16": "u2",
+    "int32": "i4",
+    "uint32": "u4",
+    "int64": "i8",
+    "uint64": "u8",
+    "float32": "f4",
+    "float64": "f8",
+}
+_NODE_BASE, _NODE_NAME, _NODE_ARRAY = 1, 2, 3  # rosbags' Nodetype values (4, a sequence, has no fixed layout)
+
+
+class _ObjectFields:
+    """Numbers of decoded messages (rosbags, protobuf or JSON objects), by dotted path, one column at a time."""
+
+    def __init__(self, messages: list[Any]) -> None:
+        self.messages = messages
+        self.n = len(messages)
+
+    def scalar(self, path: str) -> _Float:
+        get = attrgetter(path)
+        return np.array([get(m) for m in self.messages], dtype=np.float64).reshape(self.n)
+
+    def array(self, path: str, count: int) -> _Float:
+        get = attrgetter(path)
+        return np.array([list(get(m))[:count] for m in self.messages], dtype=np.float64).reshape(self.n, -1)
+
+    def vector(self, path: str) -> _Float:
+        """``(n, 3)`` of a vector (x, y, z) or of a 3-element array."""
+        values = [attrgetter(path)(m) for m in self.messages]
+        if values and hasattr(values[0], "x"):
+            return np.array([(v.x, v.y, v.z) for v in values], dtype=np.float64).reshape(-1, 3)
+        return np.array([list(v)[:3] for v in values], dtype=np.float64).reshape(-1, 3)
+
+    def stamps(self, path: str) -> _Int:
+        get = attrgetter(path)
+        return np.array([_stamp_ns(get(m)) for m in self.messages], dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class _Group:
+    rows: _Int  # message indices
+    matrix: npt.NDArray[np.uint8]  # one row of payload bytes per message
+    layout: dict[str, tuple[int, str, int]]  # path -> (offset in the payload, numpy code, element count)
+
+
+class _CdrFields:
+    """Numbers of CDR messages read as whole columns from their bytes, never as message objects.
+
+    A topic's messages of one length whose strings (frame ids) have the lengths of the first one's share its layout:
+    every number sits at the same offset, so one ``numpy`` view of their stacked bytes gives a column. Built only when
+    every message of the topic fits such a layout (:func:`_cdr_fields`); rosbags decodes the others.
+    """
+
+    def __init__(self, n: int, groups: list[_Group]) -> None:
+        self.n = n
+        self.groups = groups
+
+    def array(self, path: str, count: int) -> _Float:
+        out = np.full((self.n, count), np.nan)
+        for group in self.groups:
+            if path not in group.layout:
+                raise AttributeError(path)
+            offset, code, elements = group.layout[path]
+            width = np.dtype(code).itemsize * elements
+            values = group.matrix[:, offset : offset + width].copy().view(np.dtype("<" + code))
+            out[group.rows, : min(count, elements)] = values[:, :count]
+        return out
+
+    def scalar(self, path: str) -> _Float:
+        return self.array(path, 1)[:, 0]
+
+    def vector(self, path: str) -> _Float:
+        if self.groups and path in self.groups[0].layout:
+            return self.array(path, 3)
+        return np.column_stack([self.scalar(f"{path}.{axis}") for axis in "xyz"])
+
+    def stamps(self, path: str) -> _Int:
+        seconds = self.scalar(f"{path}.sec").astype(np.int64)
+        return seconds * 1_000_000_000 + self.scalar(f"{path}.nanosec").astype(np.int64)
+
+
+_Fields = _ObjectFields | _CdrFields
+
+
+def _cdr_layout(
+    fielddefs: Mapping[str, Any], msgtype: str, payload: bytes
+) -> tuple[dict[str, tuple[int, str, int]], list[tuple[int, int]], int] | None:
+    """Where each number of ``payload`` (one CDR message of ``msgtype``) sits, the (offset, length) of each string's
+    length field, and where the message ends; None for a type holding a sequence (its layout varies) or bytes that do
+    not fit the type. Offsets count from the payload's start (4-byte encapsulation header included); CDR aligns each
+    primitive to its size, from the end of that header."""
+    layout: dict[str, tuple[int, str, int]] = {}
+    strings: list[tuple[int, int]] = []
+
+    def walk(typename: str, position: int, prefix: str) -> int:
+        fields = fielddefs[typename][1]
+        if not fields:
+            raise ValueError("an empty message is serialised with a placeholder byte")
+        for name, node in fields:
+            position = one(node, position, f"{prefix}{name}")
+        return position
+
+    def one(node: Any, position: int, path: str) -> int:
+        kind, argument = node
+        if kind == _NODE_BASE and argument[0] == "string":
+            position += -position % 4
+            length = int(_U32.unpack_from(payload, 4 + position)[0])
+            strings.append((4 + position, length))
+            return position + 4 + length
+        if kind == _NODE_BASE:
+            code = _CDR_PRIMITIVES[argument[0]]
+            size = np.dtype(code).itemsize
+            position += -position % size
+            layout[path] = (4 + position, code, 1)
+            return position + size
+        if kind == _NODE_NAME:
+            return walk(argument, position, f"{path}.")
+        if kind == _NODE_ARRAY and argument[0][0] == _NODE_BASE and argument[0][1][0] in _CDR_PRIMITIVES:
+            code = _CDR_PRIMITIVES[argument[0][1][0]]
+            size = np.dtype(code).itemsize
+            position += -position % size
+            layout[path] = (4 + position, code, int(argument[1]))
+            return position + size * int(argument[1])
+        if kind == _NODE_ARRAY:
+            for index in range(int(argument[1])):
+                position = one(argument[0], position, f"{path}[{index}]")
+            return position
+        raise ValueError("a sequence has no fixed layout")
+
+    try:
+        end = 4 + walk(msgtype, 0, "")
+    except (ValueError, KeyError, struct.error):
+        return None
+    # rosbags accepts at most 3 bytes of padding after the last field; so does this.
+    if not end <= len(payload) <= end + 3:
+        return None
+    return layout, strings, end
+
+
+def _cdr_fields(fielddefs: Mapping[str, Any], msgtype: str, payloads: list[bytes]) -> _CdrFields | None:
+    """The topic's numbers as columns (:class:`_CdrFields`), or None when a message does not fit a shared layout."""
+    lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=len(payloads))
+    groups: list[_Group] = []
+    for length in np.unique(lengths):
+        rows = np.flatnonzero(lengths == length)
+        first = payloads[int(rows[0])]
+        if first[:2] != b"\x00\x01":  # little-endian CDR (what every ROS 2 middleware on x86 and ARM writes)
+            return None
+        found = _cdr_layout(fielddefs, msgtype, first)
+        if found is None:
+            return None
+        layout, strings, _ = found
+        matrix = np.frombuffer(b"".join(payloads[int(i)] for i in rows), dtype=np.uint8).reshape(len(rows), -1)
+        same = (matrix[:, 0] == 0) & (matrix[:, 1] == 1)
+        for offset, string_length in strings:
+            same &= matrix[:, offset : offset + 4].copy().view("<u4")[:, 0] == string_length
+            if string_length:
+                same &= matrix[:, offset + 3 + string_length] == 0  # CDR strings end with a NUL
+        if not same.all():
+            return None
+        groups.append(_Group(rows, matrix, layout))
+    return _CdrFields(len(payloads), groups)
+
+
 # -- streams --------------------------------------------------------------------------------------------------------
 
 
 @dataclass
 class _Decoded:
-    """One topic decoded: its messages, receive times, and which frame its numbers are in."""
+    """One topic decoded: its numbers (and message objects, when it was decoded message by message), receive times,
+    and which frame its numbers are in."""
 
     topic: _Topic
-    messages: list[Any]
+    fields: _Fields
     log_ns: _Int
     ned: bool
+
+    @property
+    def messages(self) -> list[Any]:
+        """The message objects (text topics are always decoded message by message)."""
+        if not isinstance(self.fields, _ObjectFields):
+            raise TypeError("decoded as columns")
+        return self.fields.messages
 
     @property
     def name(self) -> str:
@@ -772,13 +964,13 @@ def _stamp_ns(stamp: Any) -> int:
     return ns if 0 <= ns < _MAX_NS else -1
 
 
-def _device_ns(decoded: _Decoded, stamps: Callable[[Any], Any] | None, streams: _Streams, report: IngestReport) -> _Int:
+def _device_ns(decoded: _Decoded, stamps: str | None, streams: _Streams, report: IngestReport) -> _Int:
     """Each message's header stamp where it is a date; the bag's receive time where it is not (zero: an unstamped
     publisher; simulated time; damage) or where the type has no header, said in the report."""
-    if stamps is None or not decoded.messages:
+    if stamps is None or not decoded.fields.n:
         streams.receive_topics.append(decoded.name)
         return decoded.log_ns
-    header = np.array([_stamp_ns(stamps(m)) for m in decoded.messages], dtype=np.int64)
+    header = decoded.fields.stamps(stamps)
     dated = header >= _MIN_UTC_NS
     if dated.all():
         streams.header_topics.append(decoded.name)
@@ -798,20 +990,8 @@ def _device_ns(decoded: _Decoded, stamps: Callable[[Any], Any] | None, streams: 
     return decoded.log_ns
 
 
-def _header(message: Any) -> Any:
-    return message.header.stamp
-
-
-def _timestamp(message: Any) -> Any:
-    return message.timestamp
-
-
-def _vectors(messages: list[Any], get: Callable[[Any], Any]) -> _Float:
-    """``(n, 3)`` float64 from each message's x, y, z (or a 3-element array)."""
-    values = [get(m) for m in messages]
-    if values and hasattr(values[0], "x"):
-        return np.array([(v.x, v.y, v.z) for v in values], dtype=np.float64).reshape(-1, 3)
-    return np.array([list(v)[:3] for v in values], dtype=np.float64).reshape(-1, 3)
+_HEADER = "header.stamp"
+_TIMESTAMP = "timestamp"  # Foxglove's well-known schemas
 
 
 def _world_enu(vectors: _Float, ned: bool) -> _Float:
@@ -825,17 +1005,15 @@ def _body_flu(vectors: _Float, ned: bool) -> _Float:
 
 
 def _imu(decoded: _Decoded, instance: int, streams: _Streams, report: IngestReport) -> None:
-    messages = decoded.messages
+    fields = decoded.fields
     if decoded.topic.msgtype.startswith(_PX4_PREFIX):
-        acc = _vectors(messages, lambda m: m.accelerometer_m_s2)
-        gyr = _vectors(messages, lambda m: m.gyro_rad)
+        acc, gyr = fields.vector("accelerometer_m_s2"), fields.vector("gyro_rad")
         device = _device_ns(decoded, None, streams, report)
     else:
-        acc = _vectors(messages, lambda m: m.linear_acceleration)
-        gyr = _vectors(messages, lambda m: m.angular_velocity)
-        device = _device_ns(decoded, _header, streams, report)
+        acc, gyr = fields.vector("linear_acceleration"), fields.vector("angular_velocity")
+        device = _device_ns(decoded, _HEADER, streams, report)
     acc, gyr = _body_flu(acc, decoded.ned), _body_flu(gyr, decoded.ned)
-    columns: dict[str, Any] = {"instance": np.full(len(messages), instance, dtype=np.uint8)}
+    columns: dict[str, Any] = {"instance": np.full(fields.n, instance, dtype=np.uint8)}
     for axis, k in (("x", 0), ("y", 1), ("z", 2)):
         columns[f"acc_{axis}"] = acc[:, k]
         columns[f"gyr_{axis}"] = gyr[:, k]
@@ -853,14 +1031,14 @@ class _Pose:
 
 
 def _pose(decoded: _Decoded, streams: _Streams, report: IngestReport) -> _Pose:
-    messages, msgtype = decoded.messages, decoded.topic.msgtype
+    fields, msgtype = decoded.fields, decoded.topic.msgtype
     velocity: _Float | None = None
     if msgtype == "px4_msgs/msg/VehicleOdometry":
         device = _device_ns(decoded, None, streams, report)
-        q = np.array([list(m.q)[:4] for m in messages], dtype=np.float64).reshape(-1, 4)
-        position = _vectors(messages, lambda m: m.position)
-        frames = np.array([(int(m.pose_frame), int(m.velocity_frame)) for m in messages], dtype=np.int64).reshape(-1, 2)
-        speeds = _vectors(messages, lambda m: m.velocity)
+        q = fields.array("q", 4)
+        position = fields.vector("position")
+        frames = np.column_stack([fields.scalar("pose_frame"), fields.scalar("velocity_frame")])
+        speeds = fields.vector("velocity")
         if decoded.ned:
             roll, pitch, yaw = enu_flu_euler_from_ned_frd_quaternion(q)
             rotation = matrix_from_quaternion(q)  # FRD body to NED
@@ -871,15 +1049,12 @@ def _pose(decoded: _Decoded, streams: _Streams, report: IngestReport) -> _Pose:
             roll, pitch, yaw = euler_from_matrix(matrix_from_quaternion(q))
             velocity = speeds
         return _Pose(device, roll, pitch, yaw, position, velocity)
-    if msgtype in ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseWithCovarianceStamped"):
-        pose = [m.pose.pose for m in messages]
-    else:  # geometry_msgs/PoseStamped, Foxglove PoseInFrame and Odometry
-        pose = [m.pose for m in messages]
-    stamps = _timestamp if _foxglove(msgtype) else _header
-    device = _device_ns(decoded, stamps, streams, report)
-    xyzw = np.array([(p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w) for p in pose])
-    q = np.asarray(xyzw, dtype=np.float64).reshape(-1, 4)[:, [3, 0, 1, 2]]
-    position = np.array([(p.position.x, p.position.y, p.position.z) for p in pose], dtype=np.float64).reshape(-1, 3)
+    # nav_msgs/Odometry and PoseWithCovarianceStamped nest the pose once more (beside its covariance).
+    nested = msgtype in ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseWithCovarianceStamped")
+    pose = "pose.pose" if nested else "pose"
+    device = _device_ns(decoded, _TIMESTAMP if _foxglove(msgtype) else _HEADER, streams, report)
+    q = np.column_stack([fields.scalar(f"{pose}.orientation.{axis}") for axis in "wxyz"])
+    position = fields.vector(f"{pose}.position")
     if decoded.ned:
         roll, pitch, yaw = enu_flu_euler_from_ned_frd_quaternion(q)
         rotation = matrix_from_quaternion(q)
@@ -888,8 +1063,8 @@ def _pose(decoded: _Decoded, streams: _Streams, report: IngestReport) -> _Pose:
         roll, pitch, yaw = euler_from_matrix(rotation)
     if msgtype == "nav_msgs/msg/Odometry" or (_foxglove(msgtype) and msgtype.endswith("Odometry")):
         # Odometry velocities are in the body (child) frame; the pose's rotation takes them to the world.
-        get = (lambda m: m.twist.twist.linear) if msgtype.startswith("nav_msgs/") else (lambda m: m.linear_velocity)
-        velocity = _world_enu(to_global(rotation, _vectors(messages, get)), decoded.ned)
+        body = fields.vector("twist.twist.linear" if msgtype.startswith("nav_msgs/") else "linear_velocity")
+        velocity = _world_enu(to_global(rotation, body), decoded.ned)
     return _Pose(device, roll, pitch, yaw, _world_enu(position, decoded.ned), velocity)
 
 
@@ -913,31 +1088,34 @@ def _position(pose: _Pose, twist: tuple[_Int, _Float] | None, streams: _Streams)
 
 
 def _twist(decoded: _Decoded, streams: _Streams, report: IngestReport) -> tuple[_Int, _Float]:
-    device = _device_ns(decoded, _header, streams, report)
-    return device, _world_enu(_vectors(decoded.messages, lambda m: m.twist.linear), decoded.ned)
+    device = _device_ns(decoded, _HEADER, streams, report)
+    return device, _world_enu(decoded.fields.vector("twist.linear"), decoded.ned)
 
 
 def _fix(decoded: _Decoded, instance: int, streams: _Streams, report: IngestReport) -> None:
-    messages, msgtype, n = decoded.messages, decoded.topic.msgtype, len(decoded.messages)
+    fields, msgtype, n = decoded.fields, decoded.topic.msgtype, decoded.fields.n
     columns: dict[str, Any] = {"instance": np.full(n, instance, dtype=np.uint8)}
     if msgtype == "px4_msgs/msg/VehicleGlobalPosition":
         device = _device_ns(decoded, None, streams, report)
-        values = np.array([(m.lat, m.lon, m.alt, m.eph, m.epv) for m in messages], dtype=np.float64).reshape(-1, 5)
-        valid = np.array([bool(getattr(m, "lat_lon_valid", True)) for m in messages], dtype=bool)
-        columns.update(lat=values[:, 0], lon=values[:, 1], alt=values[:, 2], h_acc=values[:, 3], v_acc=values[:, 4])
+        columns.update({name: fields.scalar(name) for name in ("lat", "lon", "alt")})
+        columns.update(h_acc=fields.scalar("eph"), v_acc=fields.scalar("epv"))
+        try:
+            valid = fields.scalar("lat_lon_valid") != 0
+        except AttributeError:  # before PX4 1.14 every published global position was valid
+            valid = np.ones(n, dtype=bool)
         columns["fix_type"] = np.where(valid, 3, 0).astype(np.uint8)
     else:
         foxglove = _foxglove(msgtype)
-        device = _device_ns(decoded, _timestamp if foxglove else _header, streams, report)
-        values = np.array([(m.latitude, m.longitude, m.altitude) for m in messages], dtype=np.float64).reshape(-1, 3)
-        covariance = np.array([list(m.position_covariance)[:9] for m in messages], dtype=np.float64).reshape(-1, 9)
-        known = np.array([int(m.position_covariance_type) for m in messages], dtype=np.int64) > 0
+        device = _device_ns(decoded, _TIMESTAMP if foxglove else _HEADER, streams, report)
+        covariance = fields.array("position_covariance", 9)
+        known = fields.scalar("position_covariance_type") > 0
         if foxglove:
             fix_type = np.full(n, 3, dtype=np.uint8)  # a LocationFix is a fix; it carries no status
         else:
-            status = np.array([int(m.status.status) for m in messages], dtype=np.int64)
-            fix_type = np.array([_NAVSAT_FIX_TYPES.get(int(s), 3 if s > 2 else 0) for s in status], dtype=np.uint8)
-        columns.update(lat=values[:, 0], lon=values[:, 1], alt=values[:, 2], fix_type=fix_type)
+            status = fields.scalar("status.status").astype(np.int64)
+            fix_type = np.select([status < 0, status == 0, status <= _NAVSAT_GBAS], [0, 3, 4], 3).astype(np.uint8)
+        columns.update(lat=fields.scalar("latitude"), lon=fields.scalar("longitude"), alt=fields.scalar("altitude"))
+        columns["fix_type"] = fix_type
         # One sigma of the horizontal position (east and north variances together) and of the height.
         columns["h_acc"] = np.where(known, np.sqrt(np.abs(covariance[:, 0] + covariance[:, 4])), np.nan)
         columns["v_acc"] = np.where(known, np.sqrt(np.abs(covariance[:, 8])), np.nan)
@@ -950,7 +1128,7 @@ def _fix(decoded: _Decoded, instance: int, streams: _Streams, report: IngestRepo
 
 def _log(decoded: _Decoded, streams: _Streams, report: IngestReport) -> None:
     foxglove = _foxglove(decoded.topic.msgtype)
-    device = _device_ns(decoded, _timestamp if foxglove else (lambda m: m.stamp), streams, report)
+    device = _device_ns(decoded, _TIMESTAMP if foxglove else "stamp", streams, report)
     levels = _FOXGLOVE_LEVELS if foxglove else _ROS_LEVELS
     for stamp, message in zip(device.tolist(), decoded.messages, strict=True):
         level = int(message.level)
@@ -961,17 +1139,16 @@ def _log(decoded: _Decoded, streams: _Streams, report: IngestReport) -> None:
 
 
 def _rotors(decoded: _Decoded, streams: _Streams, report: IngestReport) -> None:
-    messages = decoded.messages
     if decoded.topic.msgtype == "px4_msgs/msg/ActuatorMotors":
         device = _device_ns(decoded, None, streams, report)
-        controls = np.array([list(m.control)[:MAX_ROTORS] for m in messages], dtype=np.float64)
-        values = _PWM_MIN_US + (_PWM_MAX_US - _PWM_MIN_US) * controls.reshape(len(messages), -1)
+        values = _PWM_MIN_US + (_PWM_MAX_US - _PWM_MIN_US) * decoded.fields.array("control", MAX_ROTORS)
         prefix = "pwm"
         report.warnings.append(
             f"{decoded.name}: normalised motor controls are written as pwm_i = {_PWM_MIN_US:g} + "
             f"{_PWM_MAX_US - _PWM_MIN_US:g} * control (PX4's default output range); unused motors (NaN) are null"
         )
-    else:  # std_msgs Float32MultiArray / Float64MultiArray mapped to rotor speeds
+    else:  # std_msgs Float32MultiArray / Float64MultiArray mapped to rotor speeds (a sequence: decoded as messages)
+        messages = decoded.messages
         device = _device_ns(decoded, None, streams, report)
         width = max((len(m.data) for m in messages), default=0)
         values = np.full((len(messages), min(width, MAX_ROTORS)), np.nan)
@@ -983,8 +1160,8 @@ def _rotors(decoded: _Decoded, streams: _Streams, report: IngestReport) -> None:
 
 
 def _wind(decoded: _Decoded, streams: _Streams, report: IngestReport) -> None:
-    device = _device_ns(decoded, _header, streams, report)
-    wind = _world_enu(_vectors(decoded.messages, lambda m: m.vector), decoded.ned)
+    device = _device_ns(decoded, _HEADER, streams, report)
+    wind = _world_enu(decoded.fields.vector("vector"), decoded.ned)
     east, north = wind[:, 0], wind[:, 1]
     columns = {
         "wind_e": east,
@@ -1060,7 +1237,7 @@ def _extract(decoded: _Decoded, kind: str, report: IngestReport, run: Callable[[
         return run()
     except (AttributeError, TypeError, ValueError, IndexError, OverflowError) as err:
         report.warnings.append(f"{decoded.name}: not a usable {kind} topic ({type(err).__name__}: {err}); skipped")
-        report.drop(f"{decoded.name} without usable fields", len(decoded.messages))
+        report.drop(f"{decoded.name} without usable fields", decoded.fields.n)
         return None
 
 
@@ -1143,15 +1320,22 @@ def read(path: str | Path, *, strict: bool = False, topics: Mapping[str, TopicMa
             if not decoders.knows(topic):
                 _undecoded(topic, report)
             continue
+        default_ned = topic.msgtype.startswith(_PX4_PREFIX)
+        ned = default_ned if mapping is None or not mapping.frame else mapping.frame == "ned"
+        log_ns = np.array(topic.log_ns, dtype=np.int64)
+        store = decoders.cdr_store(topic) if topic.encoding == "cdr" and kind in _COLUMNAR_KINDS else None
+        columns = _cdr_fields(store.fielddefs, topic.msgtype, topic.payloads) if store is not None else None
+        if columns is not None:
+            by_kind.setdefault(kind, []).append((_Decoded(topic, columns, log_ns, ned), mapping))
+            continue
         decoded_messages = _decode(bag, decoders, topic)
         if decoded_messages is None:
             continue
         messages, kept = decoded_messages
-        default_ned = topic.msgtype.startswith(_PX4_PREFIX)
-        ned = default_ned if mapping is None or not mapping.frame else mapping.frame == "ned"
-        log_ns = np.array(topic.log_ns, dtype=np.int64)[np.array(kept, dtype=np.int64)]
         if messages:
-            by_kind.setdefault(kind, []).append((_Decoded(topic, messages, log_ns, ned), mapping))
+            fields = _ObjectFields(messages)
+            decoded = _Decoded(topic, fields, log_ns[np.array(kept, dtype=np.int64)], ned)
+            by_kind.setdefault(kind, []).append((decoded, mapping))
     _build(by_kind, streams, report)
     return _tables(streams, report)
 
