@@ -16,6 +16,7 @@ from rosbag_support import (
     START_NS,
     Flight,
     split_bag,
+    standard_messages,
     typestore,
     write_bag,
 )
@@ -455,3 +456,24 @@ def test_a_campaign_with_a_bag_folder_ingests_and_its_archive_is_not_taken_for_a
     (archive,) = (tmp_path / "wh" / "archive" / "ros").glob("*.mcap")
     with pytest.raises(UnknownFormatError, match=r"a windscope archive or export .*not a raw log"):
         detect(archive)
+
+
+@pytest.mark.parametrize(
+    "frames",
+    [("a", "abcd"), ("ab", "abc")],
+    ids=["lengths-differ: two layouts", "same length, other string: decoded message by message"],
+)
+def test_numbers_read_as_columns_equal_rosbags_whatever_the_frame_ids(tmp_path: Path, frames: tuple[str, str]) -> None:
+    flight = Flight(n=8)
+    store = typestore()
+    messages = []
+    for i in range(flight.n):
+        imu = standard_messages(store, flight, i)[("/imu", "sensor_msgs/msg/Imu")]
+        imu.header.frame_id = frames[i % 2]
+        messages.append(imu)
+    bag = write_bag(tmp_path / "bag", flight=flight, only=set(), extra={("/imu", "sensor_msgs/msg/Imu"): messages})
+    imu = read(bag).streams["imu"].to_pydict()
+    expected = [m for _, m in _rosbags_messages(bag, "/imu")]
+    assert imu["acc_y"] == [m.linear_acceleration.y for m in expected]
+    assert imu["gyr_z"] == [m.angular_velocity.z for m in expected]
+    assert imu["device_ns"] == [flight.stamp(i) for i in range(flight.n)]
