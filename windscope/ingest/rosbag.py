@@ -4,12 +4,14 @@ What is read:
 
 - a bag folder with its ``metadata.yaml`` (split bags: every storage file it lists, in order), a bag folder without
   one (every ``.mcap`` and ``.db3`` file in it, in natural name order), or a single storage file;
-- MCAP files are read record by record with the ``mcap`` library's stream reader, whatever their profile, so that a
+- MCAP files are read record by record from their bytes, whatever their profile (:class:`_McapScan`), so that a
   recording cut off mid-write (no summary, no footer) still gives every complete record; SQLite3 files through
-  ``rosbags``' own storage reader;
+  ``rosbags``' own storage reader; a bag compressed by rosbag2 itself through ``rosbags``' reader;
 - message definitions embedded in the bag (``ros2msg`` or ``ros2idl``: every rosbag2 MCAP, SQLite3 bags since
-  Iron) take precedence over ``rosbags``' type store of the latest ROS 2 release, which decodes the rest; CDR with
-  ``rosbags``, protobuf with ``mcap_protobuf``, JSON with the standard library.
+  Iron) take precedence over ``rosbags``' type store of the latest ROS 2 release;
+- columnar where it can be: the numbers of a CDR topic whose messages share a layout (fixed-size fields, frame ids
+  of one length) are read as whole ``numpy`` columns from the stacked payloads (:class:`_CdrFields`); other CDR
+  messages are decoded by ``rosbags``, protobuf by its generated classes, JSON by the standard library.
 
 The mapping (type -> streams; :data:`DEFAULT_KINDS`), overridden per topic by ``topics`` (``campaign.toml``'s
 ``[topics]`` table, :class:`~windscope.schemas.manifest.TopicMapping`):
@@ -41,9 +43,9 @@ Frames: ROS types are ENU world and FLU body (REP 103), ``px4_msgs`` types NED w
 ``frame`` (``"enu"`` or ``"ned"``) overrides that. Conversions use :mod:`windscope.physics`. Odometry twists are in
 the body frame (the child frame) and rotated to ENU with the same message's orientation.
 
-Time: ``device_ns`` is the header stamp (``header.stamp``, Foxglove's ``timestamp``) where the type has one and
-every stamp of the topic is a date after 2000; otherwise (PX4 types, unstamped publishers, simulated time) the
-bag's receive time (the MCAP log time, the SQLite3 ``timestamp``). The clock model says which (``method``
+Time: ``device_ns`` is the header stamp (``header.stamp``, Foxglove's ``timestamp``) where the type has one and the
+stamp is a date after 2000; otherwise (PX4 types, unstamped publishers, simulated time) the bag's receive time (the
+MCAP log time, the SQLite3 ``timestamp``). The clock model says which (``method``
 ``"ros-header-stamp"``, ``"bag-receive-time"`` or both joined by ``+``, the topics of each in its note); both are
 the recording computer's system clock, taken as UTC. A bag whose times are not dates gets no clock.
 
