@@ -109,10 +109,11 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
     report.truncated = rows.codes[_TRUNCATED] > 0
     report.count("row", sum(len(part) for part in rows.millis))
 
+    # Already in time order: a row whose millis is below an earlier one's was dropped ("millis backwards").
     device_ns = np.concatenate([np.zeros(0, dtype=np.int64), *rows.millis]) * 1_000_000
     rpm = np.concatenate([np.zeros((0, len(rows.rotors))), *rows.rpm])
-    order = np.argsort(device_ns, kind="stable")
-    device_ns, rpm = device_ns[order], rpm[order]
+    rows.millis.clear()
+    rows.rpm.clear()
     clock = _clock(path, rtc_start, device_ns, report)
     speeds = {f"rpm_{rotor}": rpm[:, position] for position, rotor in enumerate(rows.rotors)}
     streams = drop_out_of_range({"rotors": stream_table("rotors", device_ns, clock, speeds)}, report)
