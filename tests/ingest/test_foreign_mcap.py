@@ -13,7 +13,7 @@ from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.Odometry_pb2 import Odometry
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from google.protobuf.timestamp_pb2 import Timestamp
-from mcap.writer import Writer
+from mcap.writer import CompressionType, Writer
 from mcap_protobuf.writer import Writer as ProtobufWriter
 from rosbag_support import PERIOD_NS, START_NS, Flight, quaternion_wxyz, standard_messages, typestore
 
@@ -89,13 +89,16 @@ def test_a_foxglove_odometry_gives_position_and_body_velocity_in_enu(tmp_path: P
     assert position["vel_e"][0] == pytest.approx(-2.0) and position["vel_n"][0] == pytest.approx(-0.5)
 
 
-def test_ros2_channels_in_an_mcap_of_another_profile_use_its_embedded_definitions(tmp_path: Path) -> None:
+@pytest.mark.parametrize("compression", [CompressionType.ZSTD, CompressionType.LZ4, CompressionType.NONE])
+def test_ros2_channels_in_an_mcap_of_another_profile_use_its_embedded_definitions(
+    tmp_path: Path, compression: CompressionType
+) -> None:
     # As a Foxglove or custom recorder writes ROS 2 data: ros2msg schemas, CDR messages, no rosbag2 profile.
     flight = Flight(n=N)
     store = typestore()
     path = tmp_path / "recorder.mcap"
     with open(path, "wb") as handle:
-        writer = Writer(handle)
+        writer = Writer(handle, compression=compression)
         writer.start(profile="", library="a recorder")
         channels: dict[str, int] = {}
         for i in range(N):

@@ -455,7 +455,8 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
     if compression == "lz4":
         import lz4.frame  # type: ignore[import-untyped]
 
-        decompressed: bytes = lz4.frame.decompress(data)
+        # At most the declared size (plus one byte, to tell a chunk that decompresses to more): no lz4 bomb.
+        decompressed: bytes = lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=size + 1)
         return decompressed
     raise ValueError(f"unknown chunk compression {compression!r}")
 
@@ -851,6 +852,8 @@ def _cdr_layout(
             raise ValueError("an empty message is serialised with a placeholder byte")
         for name, node in fields:
             position = one(node, position, f"{prefix}{name}")
+            if position > len(payload):
+                raise ValueError("the type needs more bytes than the message has")
         return position
 
     def one(node: Any, position: int, path: str) -> int:
@@ -875,6 +878,8 @@ def _cdr_layout(
             layout[path] = (4 + position, code, int(argument[1]))
             return position + size * int(argument[1])
         if kind == _NODE_ARRAY:
+            if int(argument[1]) > len(payload):  # every element takes a byte at least
+                raise ValueError("the type needs more bytes than the message has")
             for index in range(int(argument[1])):
                 position = one(argument[0], position, f"{path}[{index}]")
             return position
@@ -882,7 +887,7 @@ def _cdr_layout(
 
     try:
         end = 4 + walk(msgtype, 0, "")
-    except (ValueError, KeyError, struct.error):
+    except (ValueError, KeyError, struct.error, RecursionError):
         return None
     # rosbags accepts at most 3 bytes of padding after the last field; so does this.
     if not end <= len(payload) <= end + 3:
