@@ -250,6 +250,12 @@ class _Smoothed:
     start_s: float
     step_s: float
     table: Array  # (m, k): the running integral (or the value) of the smoothed signal at start + i * step
+    rises: Array = field(init=False, repr=False)  # (m - 1, 2k): each point's values, then the rise to the next
+
+    def __post_init__(self) -> None:
+        # Each point with its rise to the next in one row: an interpolation gathers one row, not two.
+        rises = np.concatenate([self.table[:-1], np.diff(self.table, axis=0)], axis=1)
+        object.__setattr__(self, "rises", rises)
 
     @staticmethod
     def of(t_s: Array, values: Array, *, cumulative: bool) -> _Smoothed:
@@ -277,8 +283,9 @@ class _Smoothed:
         """The tabulated function at each time of ``x`` (held at the ends), (len(x), k)."""
         position = np.clip((x - self.start_s) / self.step_s, 0.0, len(self.table) - 1.0)
         index = np.minimum(position.astype(np.int64), len(self.table) - 2)
-        frac = (position - index)[:, None]
-        return np.asarray(self.table[index] * (1.0 - frac) + self.table[index + 1] * frac, dtype=np.float64)
+        rows = np.take(self.rises, index, axis=0)
+        k = self.table.shape[1]
+        return np.asarray(rows[:, :k] + rows[:, k:] * (position - index)[:, None], dtype=np.float64)
 
     def interval(self, start_s: Array, end_s: Array) -> Array:
         """The integral over each interval [start, end] (of a cumulative table)."""
@@ -345,18 +352,37 @@ def _row_costs(residuals: Residuals, theta: Array) -> Array:
     return np.asarray((r * r).reshape(r.shape[0], -1).sum(axis=1), dtype=np.float64)
 
 
-def _quadratic(points: Array, costs: Array) -> tuple[Array, Array] | None:
-    """Vertex and Hessian of a quadratic fitted to costs at points (k, p) around a minimum (p = 1 or 2), or None."""
-    if points.shape[1] == 1:
-        c2, c1, _ = np.polyfit(points[:, 0], costs, 2)
-        return (np.array([-c1 / (2 * c2)]), np.array([[2 * c2]])) if c2 > 0 else None
-    x, y = points[:, 0], points[:, 1]
-    design = np.stack([x * x, y * y, x * y, x, y, np.ones_like(x)], -1)
-    a, b, c, d, e, _ = np.linalg.lstsq(design, costs, rcond=None)[0]
-    hessian = np.array([[2 * a, c], [c, 2 * b]])
-    if np.linalg.det(hessian) <= 0 or a <= 0:
+def _stencil(p: int) -> Array:
+    """The 3^p points (in steps) around a minimum where a fit evaluates the cost, (3^p, p)."""
+    return np.array(np.meshgrid(*[[-1.0, 0.0, 1.0]] * p, indexing="ij")).reshape(p, -1).T
+
+
+def _quadratic_terms(unit: Array) -> Array:
+    """The terms of a full quadratic at unit-step points (k, p): x^2, x, 1 (p = 1) or x^2, y^2, xy, x, y, 1."""
+    if unit.shape[1] == 1:
+        x = unit[:, 0]
+        return np.stack([x * x, x, np.ones_like(x)], -1)
+    x, y = unit[:, 0], unit[:, 1]
+    return np.stack([x * x, y * y, x * y, x, y, np.ones_like(x)], -1)
+
+
+# The least-squares fit of a quadratic on each stencil, once: fitting is then one product (no SVD per fit).
+_QUADRATIC_FIT = {p: np.linalg.pinv(_quadratic_terms(_stencil(p))) for p in (1, 2)}
+
+
+def _quadratic(steps: Array, costs: Array) -> tuple[Array, Array] | None:
+    """Vertex (from the centre) and Hessian of a quadratic fitted to costs on the stencil of ``steps``, or None."""
+    if len(steps) == 1:
+        c2, c1, _ = _QUADRATIC_FIT[1] @ costs
+        if c2 <= 0:
+            return None
+        return np.array([-c1 / (2 * c2) * steps[0]]), np.array([[2 * c2 / steps[0] ** 2]])
+    a, b, c, d, e, _ = _QUADRATIC_FIT[2] @ costs
+    unit_hessian = np.array([[2 * a, c], [c, 2 * b]])
+    if np.linalg.det(unit_hessian) <= 0 or a <= 0:
         return None
-    return np.asarray(np.linalg.solve(hessian, [-d, -e]), dtype=np.float64), hessian
+    vertex = np.linalg.solve(unit_hessian, [-d, -e]) * steps
+    return np.asarray(vertex, dtype=np.float64), unit_hessian / np.outer(steps, steps)
 
 
 @dataclass(frozen=True)
@@ -387,7 +413,7 @@ def _curvature_fit(residuals: Residuals, theta: Array, steps: Array) -> _Fit | N
     something the residuals' noise does not show, and the sigma grows by that factor.
     """
     p = len(theta)
-    offsets = np.array(np.meshgrid(*[[-1.0, 0.0, 1.0]] * p, indexing="ij")).reshape(p, -1).T
+    offsets = _stencil(p)
     points = theta + offsets * steps
     squares = []
     for pt in points:
@@ -395,7 +421,7 @@ def _curvature_fit(residuals: Residuals, theta: Array, steps: Array) -> _Fit | N
         squares.append((r * r).reshape(r.shape[0], -1))
     per_entry = np.stack(squares, -1)  # (samples, columns, stencil)
     rows = per_entry.sum(axis=1)  # (samples, stencil)
-    fitted = _quadratic(points - theta, rows.sum(0))
+    fitted = _quadratic(steps, rows.sum(0))
     if fitted is None:
         return None
     vertex, hessian = fitted
@@ -416,7 +442,7 @@ def _curvature_fit(residuals: Residuals, theta: Array, steps: Array) -> _Fit | N
     for block in np.array_split(np.arange(n), JACKKNIFE_BLOCKS):
         keep = np.ones(n, dtype=bool)
         keep[block] = False
-        left = _quadratic(points - theta, rows[keep].sum(0))
+        left = _quadratic(steps, rows[keep].sum(0))
         estimates.append(theta + (left[0] if left is not None else vertex))
     # The jackknife's variance (n - 1) / n sum (x_i - mean)^2, with the spread taken as a median absolute
     # deviation: one block whose own quadratic is nearly flat (its vertex thrown far) must not decide alone.
@@ -441,17 +467,15 @@ def _birge_ratio(per_entry: Array, offsets: Array, step: float, curvature: float
     reduced chi-square of the groups about their median.
     """
     line = [int(np.flatnonzero(np.all(offsets == [d] + [0.0] * (offsets.shape[1] - 1), axis=1))[0]) for d in (-1, 0, 1)]
-    x = np.array([-step, 0.0, step])
-    vertices, weights = [], []
-    for segment in np.array_split(per_entry[:, :, line], SEGMENTS):
-        for column in range(segment.shape[1]):
-            c2, c1, _ = np.polyfit(x, segment[:, column].sum(axis=0), 2)
-            if c2 > 0:
-                vertices.append(-c1 / (2 * c2))
-                weights.append(2 * c2)
-    if len(vertices) < 3 or variance <= 0:
+    # Each group's cost at -step, 0, +step: the parabola through them has curvature w and vertex v.
+    groups = np.stack([segment.sum(axis=0) for segment in np.array_split(per_entry[:, :, line], SEGMENTS)])
+    minus, centre, plus = (groups[..., i].ravel() for i in range(3))
+    bend = minus - 2 * centre + plus
+    curved = bend > 0
+    if curved.sum() < 3 or variance <= 0:
         return 1.0
-    v, w = np.array(vertices), np.array(weights)
+    v = -(plus - minus)[curved] * step / (2 * bend[curved])
+    w = bend[curved] / step**2
     mean = float(np.median(v))
     # Each group's squared z; their median over that of chi-square with one degree of freedom (0.455), so that
     # a group with almost no curvature (a near-flat stretch, its vertex thrown far) cannot decide alone.
@@ -578,7 +602,11 @@ def _lag_vs_gnss(fc: DeviceData, clock: ClockModel, inertial: _Inertial, gnss: p
     # A slowly varying acceleration error (accelerometer bias, the attitude estimate's slow error tilting
     # gravity) adds b(t) dt to each interval; it carries no timing, so it is fitted and removed per axis.
     slow = _slow_basis(0.5 * (start + end), SLOW_KNOT_S) * dt[:, None]
-    slow_pinv = np.linalg.pinv(slow)
+    # Least squares by the normal equations: hat functions are well conditioned, and an SVD of this size costs
+    # a second of wall time where BLAS threads wait for a busy CPU. The ridge only settles a knot no interval
+    # reaches.
+    gram = slow.T @ slow
+    slow_pinv = np.linalg.solve(gram + 1e-9 * np.trace(gram) / len(gram) * np.eye(len(gram)), slow.T)
 
     def unweighted(lags: Array) -> Array:
         # An IMU sample stamped t is truly at t + lag: GNSS interval [s, e] is [s - lag, e - lag] on its clock.
@@ -604,10 +632,22 @@ def _rotor_response(inertial: _Inertial, t_end: Array, window_s: float) -> Array
     return (inertial.rotor.at(t_end) - inertial.rotor.at(t_end - window_s)) / window_s
 
 
-def _drift_ppm_range(clock: ClockModel) -> Array:
-    """Trial drift corrections (1/1) that keep the device's drift inside what a crystal can do, and a bit beyond."""
+def _drift_ppm_range(clock: ClockModel) -> tuple[float, float]:
+    """The drift corrections (1/1) that keep the device's drift inside what a crystal can do, and a bit beyond."""
     reach = 1.25 * DRIFT_LIMIT_PPM
-    return np.arange(-reach - clock.drift_ppm, reach - clock.drift_ppm + 1.0, 5.0) * 1e-6
+    return (-reach - clock.drift_ppm) * 1e-6, (reach - clock.drift_ppm) * 1e-6
+
+
+def _refined(many: ManyResiduals, theta: Array, index: int, values: Array, step: float, finest: float) -> Array:
+    """``theta`` with parameter ``index`` set to the best of ``values`` (``step`` apart), refined down to ``finest``."""
+    while True:
+        trial = np.repeat(theta[None], len(values), 0)
+        trial[:, index] = values
+        theta = trial[int(np.argmin(_trial_costs(many, trial)))]
+        if step <= finest * (1 + 1e-9):
+            return theta
+        finer = max(step / REFINE, finest)
+        values, step = theta[index] + np.arange(-step, step + finer / 2, finer), finer
 
 
 def _rpm_fit(
@@ -684,13 +724,10 @@ def _rpm_fit(
             return np.asarray(raw_residuals(thetas[:, :1] + thetas[:, 1:] * d_fly) / scale, dtype=np.float64)
 
         theta = np.array([lag0, 0.0])
-        fine = np.arange(-6e-6, 6.1e-6, 1e-6)
-        grids = ((1, _drift_ppm_range(clock)), (0, lag0 + np.arange(-0.01, 0.0101, 0.001)), (1, None))
-        for grid_index, grid in grids:
-            values = theta[1] + fine if grid is None else grid
-            trial = np.repeat(theta[None], len(values), 0)
-            trial[:, grid_index] = values
-            theta = trial[int(np.argmin(_trial_costs(joint, trial)))]
+        # Drift over the crystal's range, coarse to fine; then the offset at that drift; then the drift again.
+        theta = _refined(joint, theta, 1, np.arange(*_drift_ppm_range(clock), 25e-6), 25e-6, 1e-6)
+        theta = _refined(joint, theta, 0, lag0 + np.arange(-0.01, 0.0101, 0.005), 0.005, 0.001)
+        theta = _refined(joint, theta, 1, theta[1] + np.arange(-6e-6, 6.1e-6, 2e-6), 2e-6, 1e-6)
         joint_fit = _curvature_fit(
             lambda t: np.asarray(joint(t[None])[0], dtype=np.float64), theta, np.array([0.002, 2e-6])
         )
