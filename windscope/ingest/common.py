@@ -2,7 +2,8 @@
 
 - :func:`read_source` opens every reader that takes the whole file at once: the bytes, or a
   :class:`~windscope.errors.FormatError` naming the file (:func:`unreadable` builds that error for readers
-  that stream the file themselves).
+  that stream the file themselves). Those readers also take a :class:`RawSource`, a file whose bytes were
+  already read (an ingest reads and hashes each raw file once and hands its bytes on), and then read nothing.
 - :data:`FIX_TYPE_TO_CANONICAL`: MAVLink ``GPS_FIX_TYPE`` (tlog, PX4) to the canonical ``fix_type``.
 - Time stamp bounds: :data:`MIN_UTC_US` and :data:`MAX_UTC_US` bracket the stamps a logging computer can
   write (2000-01-01 to 2100-01-01), :data:`MAX_DEVICE_US` is the largest microsecond stamp that still fits int64
@@ -39,6 +40,8 @@ __all__ = [
     "NOT_ASCII",
     "LineBlock",
     "Progress",
+    "RawSource",
+    "Source",
     "block_end",
     "ends_with_newline",
     "last_line_cut",
@@ -75,12 +78,32 @@ def unreadable(path: Path, err: OSError) -> FormatError:
     return FormatError(path, f"cannot read the file: {err.strerror or err}", hint="check the path")
 
 
-def read_source(path: str | Path) -> tuple[Path, bytes]:
-    """The path as a :class:`~pathlib.Path` and the file's bytes.
+@dataclass(frozen=True)
+class RawSource:
+    """A raw file already read: its path (named in messages and reports) and its bytes.
+
+    Shown as its path, so a reader's message names the file whichever form it was given.
+    """
+
+    path: Path
+    data: bytes
+
+    def __str__(self) -> str:
+        return str(self.path)
+
+
+#: What a reader that takes the whole file at once reads: a path, or a file already read.
+Source = str | Path | RawSource
+
+
+def read_source(path: Source) -> tuple[Path, bytes]:
+    """The path as a :class:`~pathlib.Path` and the file's bytes (a :class:`RawSource`'s own, without reading).
 
     Raises:
         FormatError: the file cannot be read.
     """
+    if isinstance(path, RawSource):
+        return path.path, path.data
     source = Path(path)
     try:
         return source, source.read_bytes()

@@ -33,7 +33,7 @@ import pyarrow as pa
 
 from windscope.errors import CorruptFileError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
-from windscope.ingest.common import MAX_DEVICE_US, read_source
+from windscope.ingest.common import MAX_DEVICE_US, RawSource, read_source
 from windscope.ingest.gpstime import SECONDS_PER_WEEK, gps_to_utc_ns
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
@@ -446,11 +446,13 @@ def _keyed_tables(
     return [(f"{fmt.name}[{value}]", _type_table(buf, fmt, offsets[inverse == j])) for j, value in enumerate(shown)]
 
 
-def read_messages_with_report(path: str | Path, *, strict: bool = False) -> tuple[dict[str, pa.Table], IngestReport]:
+def read_messages_with_report(
+    path: str | Path | RawSource, *, strict: bool = False
+) -> tuple[dict[str, pa.Table], IngestReport]:
     """Decode every message of a DataFlash log to columns, with what was read and skipped.
 
     Args:
-        path: the ``.bin`` file.
+        path: the ``.bin`` file, or a :class:`~windscope.ingest.common.RawSource` holding its bytes.
         strict: raise on the first damaged or missing byte instead of skipping and reporting it.
 
     Returns:
@@ -497,11 +499,11 @@ def read_messages_with_report(path: str | Path, *, strict: bool = False) -> tupl
     return tables, report
 
 
-def read_messages(path: str | Path, *, strict: bool = False) -> dict[str, pa.Table]:
+def read_messages(path: str | Path | RawSource, *, strict: bool = False) -> dict[str, pa.Table]:
     """Decode every message of a DataFlash log to one Arrow table per pymavlink message key.
 
     Args:
-        path: the ``.bin`` file.
+        path: the ``.bin`` file, or a :class:`~windscope.ingest.common.RawSource` holding its bytes.
         strict: raise on the first damaged or missing byte instead of skipping it.
 
     Returns:
@@ -841,7 +843,7 @@ def _first_device_ns(tables: dict[str, pa.Table]) -> int:
     return min(firsts) if firsts else 0
 
 
-def read(path: str | Path, *, strict: bool = False) -> ReadResult:
+def read(path: str | Path | RawSource, *, strict: bool = False) -> ReadResult:
     """Read a DataFlash log into the canonical streams with its GPS clock model.
 
     Streams: ``imu``, ``attitude``, ``gnss``, ``rotors``, ``events``, ``params`` (each only when the log has
@@ -850,7 +852,7 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
     against the logging time.
 
     Args:
-        path: the ``.bin`` file.
+        path: the ``.bin`` file, or a :class:`~windscope.ingest.common.RawSource` holding its bytes.
         strict: raise on the first damaged or missing byte instead of skipping it.
 
     Returns:

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from windscope.errors import UnknownFormatError
-from windscope.ingest.common import MAPPING_SUFFIX, MAX_UTC_US, MIN_UTC_US
+from windscope.ingest.common import MAPPING_SUFFIX, MAX_UTC_US, MIN_UTC_US, RawSource
 from windscope.ingest.dataflash import FMT_ID, HEADER
 from windscope.ingest.registry import READERS, call_reader
 from windscope.ingest.report import ReadResult
@@ -89,12 +89,12 @@ def _has_ubx_frame(head: bytes) -> bool:
     return False
 
 
-def _is_mapping(path: Path, head: bytes) -> bool:
+def _is_mapping(head: bytes, size: int) -> bool:
     try:
         config = tomllib.loads(head.decode("utf-8"))
     except (UnicodeDecodeError, tomllib.TOMLDecodeError):
         return False
-    return path.stat().st_size <= _HEAD_BYTES and "file" in config and "stream" in config
+    return size <= _HEAD_BYTES and "file" in config and "stream" in config
 
 
 def _folder_format(folder: Path) -> str:
@@ -131,11 +131,12 @@ def _storage_format(path: Path, head: bytes) -> str:
     )
 
 
-def detect(path: str | Path) -> str:
+def detect(path: str | Path | RawSource) -> str:
     """The format of a raw file, from its first bytes.
 
     Args:
-        path: any raw log file.
+        path: any raw log file, or a :class:`~windscope.ingest.common.RawSource` (its bytes are looked at, not
+            the file; only a sibling mapping file is looked for beside its path).
 
     Returns:
         One of ``"dataflash"``, ``"ulog"``, ``"tlog"``, ``"ubx"``, ``"gill"``, ``"rpm"``, ``"mapped-csv"``,
@@ -144,12 +145,16 @@ def detect(path: str | Path) -> str:
     Raises:
         UnknownFormatError: no rule matches; the message shows the first bytes.
     """
-    if Path(getattr(path, "path", path)).is_dir():
-        return _folder_format(Path(getattr(path, "path", path)))
-    path = Path(path)
-    with open(path, "rb") as handle:
-        head = handle.read(_HEAD_BYTES)
-    size = path.stat().st_size
+    folder = path.path if isinstance(path, RawSource) else Path(path)
+    if folder.is_dir():
+        return _folder_format(folder)
+    if isinstance(path, RawSource):
+        head, size, path = path.data[:_HEAD_BYTES], len(path.data), path.path
+    else:
+        path = Path(path)
+        with open(path, "rb") as handle:
+            head = handle.read(_HEAD_BYTES)
+        size = path.stat().st_size
     if head.startswith((MCAP_MAGIC, SQLITE_MAGIC)):
         return _storage_format(path, head)
     if head.startswith(b"ULog\x01\x12\x35"):
@@ -164,7 +169,7 @@ def detect(path: str | Path) -> str:
         return "rpm"
     if _GILL_LINE.search(head):
         return "gill"
-    if _is_mapping(path, head) or path.with_name(path.name + MAPPING_SUFFIX).is_file():
+    if _is_mapping(head, size) or path.with_name(path.name + MAPPING_SUFFIX).is_file():
         return "mapped-csv"
     shown = head[:16]
     text = shown.decode("ascii", errors="replace").encode("unicode_escape").decode()
@@ -176,11 +181,12 @@ def detect(path: str | Path) -> str:
     )
 
 
-def read_any(path: str | Path, *, strict: bool = False, **options: Any) -> ReadResult:
+def read_any(path: str | Path | RawSource, *, strict: bool = False, **options: Any) -> ReadResult:
     """Detect the format of ``path`` and read it with its reader.
 
     Args:
-        path: any raw log file.
+        path: any raw log file, or a :class:`~windscope.ingest.common.RawSource` holding its bytes (readers that
+            take bytes then read nothing from disk).
         strict: passed to the reader: raise on the first damage.
         **options: options of the chosen reader (``north_offset_deg``, ``rate_hz`` or ``timezone`` for Gill,
             ``timezone`` for a mapped CSV; :data:`~windscope.ingest.registry.READERS` lists them).
@@ -196,7 +202,7 @@ def read_any(path: str | Path, *, strict: bool = False, **options: Any) -> ReadR
 
 
 def read_campaign_file(
-    path: str | Path,
+    path: str | Path | RawSource,
     *,
     strict: bool = False,
     north_offset_deg: float = 0.0,
@@ -211,7 +217,7 @@ def read_campaign_file(
     offset that the file's reader cannot apply is not dropped silently: the report warns.
 
     Args:
-        path: a raw log file of the campaign.
+        path: a raw log file of the campaign, or a :class:`~windscope.ingest.common.RawSource` holding its bytes.
         strict: passed to the reader.
         north_offset_deg: the station's ``north_offset_deg`` when the file is a station's log.
         timezone: the campaign's declared zone (``site.timezone`` in ``campaign.toml``).

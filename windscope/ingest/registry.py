@@ -1,13 +1,20 @@
 """The readers, one entry per raw format, each typed by the Protocol of its signature and imported when first used.
 
 Every reader is ``read(path, *, strict=False, **its own options) -> ReadResult``. Five take no option at all
-(:class:`Reader`); the Gill reader takes the station's ``north_offset_deg``, an unstamped log's ``rate_hz`` and the
-campaign's ``timezone`` (:class:`GillReader`); the mapped CSV reader takes the ``timezone`` (:class:`MappedReader`);
+(:class:`Reader`, or :class:`BytesReader` for those that also take a file already read); the Gill reader takes the
+station's ``north_offset_deg``, an unstamped log's ``rate_hz`` and the campaign's ``timezone``
+(:class:`GillReader`); the mapped CSV reader takes the ``timezone`` (:class:`MappedReader`);
 the ROS 2 bag and MCAP reader takes the campaign's per-topic ``topics`` mapping (:class:`RosbagReader`).
 Each entry names its options, so :func:`windscope.ingest.detect.read_any` can refuse one the reader does not
 take, and the campaign facts its format needs, so :func:`windscope.ingest.detect.read_campaign_file` passes each
 reader just those. A reader module is imported only when a file of its format is read (pymavlink, pyulog and polars
 are slow to load).
+
+**Bytes or path.** A reader that decodes the whole file at once (DataFlash, tlog, UBX, Gill, RPM log:
+``takes_bytes``) also takes a :class:`~windscope.ingest.common.RawSource`, so an ingest that has read and hashed a
+file hands its bytes on instead of the reader reading the file again. The others open the path themselves and
+:func:`call_reader` gives them the source's path: ULog (pyulog reads a file object it seeks in) and the mapped CSV
+(its mapping file names the CSV to read); such a file is read twice by an ingest.
 """
 
 from __future__ import annotations
@@ -15,14 +22,16 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 from windscope.errors import ReaderOptionError
+from windscope.ingest.common import RawSource
 from windscope.ingest.report import ReadResult
 from windscope.schemas.manifest import TopicMapping
 
 __all__ = [
     "READERS",
+    "BytesReader",
     "GillReader",
     "MappedReader",
     "Reader",
@@ -33,9 +42,15 @@ __all__ = [
 
 
 class Reader(Protocol):
-    """The DataFlash, ULog, tlog, UBX and rotor-speed readers: the file's own bytes say everything."""
+    """A reader without options that opens the file itself (ULog): the file's own bytes say everything."""
 
     def __call__(self, path: str | Path, *, strict: bool = False) -> ReadResult: ...
+
+
+class BytesReader(Protocol):
+    """The DataFlash, tlog, UBX and rotor-speed readers: no options, and they also take a file already read."""
+
+    def __call__(self, path: str | Path | RawSource, *, strict: bool = False) -> ReadResult: ...
 
 
 class GillReader(Protocol):
@@ -43,7 +58,7 @@ class GillReader(Protocol):
 
     def __call__(
         self,
-        path: str | Path,
+        path: str | Path | RawSource,
         *,
         strict: bool = False,
         north_offset_deg: float = 0.0,
@@ -66,7 +81,7 @@ class RosbagReader(Protocol):
     ) -> ReadResult: ...
 
 
-AnyReader = Reader | GillReader | MappedReader | RosbagReader
+AnyReader = Reader | BytesReader | GillReader | MappedReader | RosbagReader
 
 
 @dataclass(frozen=True)
@@ -79,15 +94,18 @@ class ReaderEntry:
         options: the keyword options ``read`` takes besides ``strict``.
         campaign_facts: the options that are facts of the campaign (``north_offset_deg`` of a station,
             the campaign's ``timezone``), which :func:`read_campaign_file` passes when reading a campaign.
+        takes_bytes: ``read`` also takes a :class:`~windscope.ingest.common.RawSource` (:class:`BytesReader`,
+            :class:`GillReader`); otherwise it is given the source's path and opens the file itself.
     """
 
     format: str
     load: Callable[[], AnyReader]
     options: frozenset[str] = frozenset()
     campaign_facts: frozenset[str] = frozenset()
+    takes_bytes: bool = False
 
 
-def _dataflash() -> Reader:
+def _dataflash() -> BytesReader:
     from windscope.ingest import dataflash
 
     return dataflash.read
@@ -99,13 +117,13 @@ def _ulog() -> Reader:
     return ulog.read
 
 
-def _tlog() -> Reader:
+def _tlog() -> BytesReader:
     from windscope.ingest import tlog
 
     return tlog.read
 
 
-def _ubx() -> Reader:
+def _ubx() -> BytesReader:
     from windscope.ingest import ubx
 
     return ubx.read
@@ -117,7 +135,7 @@ def _gill() -> GillReader:
     return gill.read
 
 
-def _rpm() -> Reader:
+def _rpm() -> BytesReader:
     from windscope.ingest import rpmlog
 
     return rpmlog.read
@@ -139,17 +157,18 @@ def _rosbag() -> RosbagReader:
 READERS: dict[str, ReaderEntry] = {
     entry.format: entry
     for entry in (
-        ReaderEntry("dataflash", _dataflash),
+        ReaderEntry("dataflash", _dataflash, takes_bytes=True),
         ReaderEntry("ulog", _ulog),
-        ReaderEntry("tlog", _tlog),
-        ReaderEntry("ubx", _ubx),
+        ReaderEntry("tlog", _tlog, takes_bytes=True),
+        ReaderEntry("ubx", _ubx, takes_bytes=True),
         ReaderEntry(
             "gill",
             _gill,
             options=frozenset({"north_offset_deg", "rate_hz", "timezone"}),
             campaign_facts=frozenset({"north_offset_deg", "timezone"}),
+            takes_bytes=True,
         ),
-        ReaderEntry("rpm", _rpm),
+        ReaderEntry("rpm", _rpm, takes_bytes=True),
         ReaderEntry("mapped-csv", _mapped, options=frozenset({"timezone"}), campaign_facts=frozenset({"timezone"})),
         ReaderEntry("rosbag2", _rosbag, options=frozenset({"topics"}), campaign_facts=frozenset({"topics"})),
         ReaderEntry("mcap", _rosbag, options=frozenset({"topics"}), campaign_facts=frozenset({"topics"})),
@@ -157,8 +176,13 @@ READERS: dict[str, ReaderEntry] = {
 }
 
 
-def call_reader(entry: ReaderEntry, path: str | Path, *, strict: bool, options: dict[str, Any]) -> ReadResult:
+def call_reader(
+    entry: ReaderEntry, path: str | Path | RawSource, *, strict: bool, options: dict[str, Any]
+) -> ReadResult:
     """Read ``path`` with ``entry``'s reader and ``options``, refusing an option that reader does not take.
+
+    A :class:`~windscope.ingest.common.RawSource` is handed on whole to a reader that ``takes_bytes``, and as its
+    path to one that opens the file itself.
 
     Raises:
         ReaderOptionError: an option the reader does not take, named with the reader and its options.
@@ -170,4 +194,8 @@ def call_reader(entry: ReaderEntry, path: str | Path, *, strict: bool, options: 
             f"{path}: the {entry.format} reader takes no option {', '.join(repr(name) for name in unknown)} "
             f"(it takes {takes})"
         )
-    return entry.load()(path, strict=strict, **options)
+    reader = entry.load()
+    if entry.takes_bytes:
+        # The entries marked takes_bytes load a BytesReader or a GillReader (the table above pairs them).
+        return cast("BytesReader | GillReader", reader)(path, strict=strict, **options)
+    return reader(path.path if isinstance(path, RawSource) else path, strict=strict, **options)

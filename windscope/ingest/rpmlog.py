@@ -41,7 +41,7 @@ import pyarrow.compute as pc
 
 from windscope.errors import FormatError
 from windscope.ingest.clock import ClockModel
-from windscope.ingest.common import ends_with_newline, last_line_cut, line_blocks, read_source
+from windscope.ingest.common import RawSource, ends_with_newline, last_line_cut, line_blocks, read_source
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
 from windscope.schemas.streams import MAX_ROTORS
@@ -61,7 +61,7 @@ _NUMBER = r"\s*-?\d+(?:\.\d+)?\s*"
 _STRICT_HINT = "read without strict=True to drop such lines and keep the rest"
 
 
-def read(path: str | Path, *, strict: bool = False) -> ReadResult:
+def read(path: str | Path | RawSource, *, strict: bool = False) -> ReadResult:
     """Read a rotor-speed logger CSV into the ``rotors`` stream.
 
     Args:

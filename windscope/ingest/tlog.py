@@ -37,7 +37,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
-from windscope.ingest.common import FIX_TYPE_TO_CANONICAL, MAX_UTC_US, MIN_UTC_US, read_source
+from windscope.ingest.common import FIX_TYPE_TO_CANONICAL, MAX_UTC_US, MIN_UTC_US, RawSource, read_source
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import EventRows, drop_out_of_range, stream_table
 from windscope.physics import GRAVITY, enu_flu_euler_from_ned_frd
@@ -308,11 +308,11 @@ def _note_vehicle_time(messages: dict[str, list[tuple[int, Any]]], report: Inges
         )
 
 
-def read(path: str | Path, *, strict: bool = False) -> ReadResult:
+def read(path: str | Path | RawSource, *, strict: bool = False) -> ReadResult:
     """Read a MAVLink telemetry log into canonical streams.
 
     Args:
-        path: the ``.tlog`` file.
+        path: the ``.tlog`` file, or a :class:`~windscope.ingest.common.RawSource` holding its bytes.
         strict: raise on the first bad CRC, unframed byte or cut-off packet.
 
     Returns:

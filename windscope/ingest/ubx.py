@@ -30,7 +30,7 @@ from pyubx2 import UBX_MSGIDS
 
 from windscope.errors import CorruptFileError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
-from windscope.ingest.common import HEX_DIGITS, read_source
+from windscope.ingest.common import HEX_DIGITS, RawSource, read_source
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
 
@@ -94,11 +94,11 @@ def fletcher8(rows: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.uint8], npt.N
     return (data.sum(axis=1) & 0xFF).astype(np.uint8), ((data @ weights) & 0xFF).astype(np.uint8)
 
 
-def read(path: str | Path, *, strict: bool = False) -> ReadResult:
+def read(path: str | Path | RawSource, *, strict: bool = False) -> ReadResult:
     """Read a u-blox UBX log (optionally mixed with NMEA) into the ``gnss`` stream.
 
     Args:
-        path: the ``.ubx`` file.
+        path: the ``.ubx`` file, or a :class:`~windscope.ingest.common.RawSource` holding its bytes.
         strict: raise on the first damaged or truncated byte instead of skipping and reporting it.
 
     Returns:

@@ -37,6 +37,7 @@ from deltalake import DeltaTable
 from windscope import __version__
 from windscope.errors import ClockSyncError
 from windscope.ingest.clock import ClockModel
+from windscope.ingest.common import RawSource
 from windscope.ingest.detect import read_campaign_file
 from windscope.ingest.report import IngestReport
 from windscope.ingest.timebase import ClockEstimate, DeviceData, pool_drifts, sync_flight
@@ -143,7 +144,9 @@ def read_flight(plan: FlightPlan, say: Progress, warnings: list[str]) -> FlightD
     """Read a flight: decode its raw files and estimate its clocks on its own (nothing is written).
 
     A file already read while planning (its bytes in ``plan.raw``, its decoding in ``plan.decoded``) is not read
-    again. ``estimates`` of the result are the flight's own until they are pooled.
+    again; the others are read and hashed once here, and their bytes handed to the reader (readers that open the
+    path themselves, ULog and mapped CSV, read the file a second time). ``estimates`` of the result are the flight's
+    own until they are pooled.
     """
     devices: dict[str, dict[str, pa.Table]] = {}
     reports: dict[str, IngestReport] = {}
@@ -157,7 +160,7 @@ def read_flight(plan: FlightPlan, say: Progress, warnings: list[str]) -> FlightD
         else:
             site = plan.facts.site
             result = read_campaign_file(
-                path,
+                RawSource(path, content.data),
                 north_offset_deg=plan.stations.get(device, 0.0),
                 timezone=site.timezone if site is not None else "UTC",
                 topics=plan.topics,

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from windscope.errors import UnknownFormatError, WarehouseError
-from windscope.ingest.common import Progress
+from windscope.ingest.common import Progress, RawSource
 from windscope.ingest.detect import read_any
 from windscope.ingest.report import ReadResult
 from windscope.ingest.rosbag import bag_bytes, is_bag_folder
@@ -225,7 +225,7 @@ def loose_plans(
             continue
         say(f"reading {path.name}")
         try:
-            result = read_any(path)
+            result = read_any(RawSource(path, raw.data))
         except UnknownFormatError as err:
             warnings.append(f"not ingested: {err}")
             continue
