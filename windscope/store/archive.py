@@ -11,13 +11,14 @@ One file per flight (``WH/archive/<campaign>/<flight>.mcap``):
   ``/<device>/imu`` (``windscope.Imu``), ``/<device>/rotors`` (``windscope.Rotors``) and
   ``/stations/<station>/wind`` (``windscope.StationWind``).
 
-Messages of all channels are written in log-time order, so players stream the file front to back.
+Messages of all channels are written in log-time order, so players stream the file front to back. The file is
+written as a stream (hashed as it goes): only the writer's current chunk and one raw file at a time are in
+memory beyond the flight's tables.
 """
 
 from __future__ import annotations
 
 import hashlib
-import io
 import struct
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -167,16 +168,38 @@ def _poses(position: pa.Table, attitude: pa.Table) -> tuple[npt.NDArray[np.int64
     return times, poses, transforms
 
 
+class _HashingSink:
+    """An output stream that hashes and counts what is written through it (what the MCAP writer needs of a file)."""
+
+    def __init__(self, out: pa.NativeFile) -> None:
+        self._out = out
+        self._sha256 = hashlib.sha256()
+        self.size = 0
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        self._out.write(data)
+        self._sha256.update(data)
+        self.size += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self.size
+
+    def hexdigest(self) -> str:
+        return self._sha256.hexdigest()
+
+
 def _encode_archive(
+    sink: _HashingSink,
     raw_files: list[RawFile],
     streams: Mapping[str, Mapping[str, pa.Table]],
     position: pa.Table,
     pose_attitude: pa.Table | None,
     facts: Mapping[str, str],
     stations: frozenset[str],
-) -> bytes:
-    buffer = io.BytesIO()
-    writer = Writer(buffer, compression=CompressionType.ZSTD)
+) -> None:
+    # The writer only calls write() and tell() on its output (typed as IO[Any] there).
+    writer = Writer(cast("IO[bytes]", sink), compression=CompressionType.ZSTD)
     writer.start(profile="", library="windscope")
     schema_ids: dict[str, int] = {}
 
@@ -218,7 +241,6 @@ def _encode_archive(
         )
     writer.add_metadata("windscope", dict(facts))
     writer.finish()  # type: ignore[no-untyped-call]
-    return buffer.getvalue()
 
 
 def write_archive(
@@ -232,7 +254,7 @@ def write_archive(
     facts: Mapping[str, str],
     stations: frozenset[str],
 ) -> tuple[str, int]:
-    """Write a flight's MCAP archive atomically (a temporary file moved into place).
+    """Write a flight's MCAP archive atomically, as a stream into a temporary file moved into place.
 
     Args:
         fs: file system of the warehouse.
@@ -247,14 +269,14 @@ def write_archive(
     Returns:
         ``(sha256, size)`` of the written file.
     """
-    data = _encode_archive(raw_files, streams, position, pose_attitude, facts, stations)
     folder = path.rsplit("/", 1)[0]
     fs.create_dir(folder, recursive=True)
     partial = f"{path}.partial"
     with fs.open_output_stream(partial) as out:
-        out.write(data)
+        sink = _HashingSink(out)
+        _encode_archive(sink, raw_files, streams, position, pose_attitude, facts, stations)
     fs.move(partial, path)
-    return hashlib.sha256(data).hexdigest(), len(data)
+    return sink.hexdigest(), sink.size
 
 
 class _ClampedFile:

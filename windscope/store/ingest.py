@@ -4,18 +4,23 @@
 
 1. **plan** (:mod:`windscope.store.plan`): which flights the sources hold, from ``campaign.toml`` or loose files;
 2. **read** (:func:`windscope.store.commit.read_flight`): decode each new flight's raw files with the format
-   readers of the :mod:`windscope.ingest` package and estimate its clocks on its own;
+   readers of the :mod:`windscope.ingest` package and estimate its clocks on its own, then set its tables and raw
+   bytes aside on local disk (:class:`windscope.store.spill.Spill`), keeping only its clock evidence in memory;
 3. **pool** (:func:`windscope.store.commit.pool`): share each device's drift over its campaign, with the
    committed flights taking part through their ``clocks`` rows only;
-4. **commit** (:func:`windscope.store.commit.commit_flight`): write each flight and make it visible in one
-   catalog commit; a committed flight whose pooled drift moved by more than its uncertainty is rewritten the same
-   crash-atomic way.
+4. **commit** (:func:`windscope.store.commit.commit_flight`): take each flight back and write it, making it
+   visible in one catalog commit; a committed flight whose pooled drift moved by more than its uncertainty is
+   rewritten the same crash-atomic way.
+
+Ingest streams: one flight at a time is in memory, so its peak memory is bounded by the largest flight, not by the
+campaign. The order of the writes, and so what a killed ingest leaves, is that of an ingest that held every flight.
 
 Anything a killed writer left is repaired first (:func:`windscope.store.commit.repair`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -44,6 +49,7 @@ from windscope.store.plan import (
     loose_plans,
     manifest_plans,
 )
+from windscope.store.spill import spill_folder
 from windscope.store.tables import open_table, read_table
 
 __all__ = ["IngestSummary", "ingest", "resync"]
@@ -69,17 +75,18 @@ class IngestSummary:
 
 def _stored(
     wh: Warehouse, flights: list[tuple[str, str]], say: Progress
-) -> list[tuple[FlightData, dict[str, ClockModel | None]]]:
-    """Committed flights rebuilt from the warehouse as they were written, each with its devices' initial clocks."""
+) -> Iterator[tuple[FlightData, dict[str, ClockModel | None]]]:
+    """Committed flights rebuilt from the warehouse as they were written, each with its devices' initial clocks.
+
+    One at a time: each flight is loaded when the caller asks for the next.
+    """
     catalog_rows = read_table(wh, CATALOG, flights=flights).to_pylist()
     clock_rows = read_table(wh, CLOCKS, flights=flights).to_pylist()
-    out = []
     for campaign, flight in flights:
         say(f"{campaign}/{flight}: loading the committed flight")
         rows = [r for r in catalog_rows if (r["campaign"], r["flight"]) == (campaign, flight)]
         clocks = {r["device"]: r for r in clock_rows if (r["campaign"], r["flight"]) == (campaign, flight)}
-        out.append(stored_flight(wh, campaign, flight, rows, clocks))
-    return out
+        yield stored_flight(wh, campaign, flight, rows, clocks)
 
 
 def ingest(
@@ -121,7 +128,7 @@ def ingest(
     wh = Warehouse.at(warehouse, storage_options)
     sources_found = collect_sources([Path(s) for s in sources])
     warnings: list[str] = []
-    with writer_lock(wh, wait_s=lock_wait_s, on_wait=say) as locked:
+    with writer_lock(wh, wait_s=lock_wait_s, on_wait=say) as locked, spill_folder() as spill:
         if not locked:
             warnings.append("object-store warehouse: no writer lock; do not run two ingests into it at once")
         if open_table(wh, CATALOG) is not None:
@@ -152,9 +159,12 @@ def ingest(
                     skipped_files += len(plan.raw)
                     plan.raw = {}
                     continue
-            pending.append(read_flight(plan, say, warnings))
+            data = read_flight(plan, say, warnings)
             files_ingested += len(plan.files)
-            known |= {raw.sha256 for raw in plan.raw.values()}
+            known |= {raw.sha256 for raw in data.raw.values()}
+            plan.raw, plan.decoded = {}, {}  # the flight holds them now, until it is set aside
+            pending.append(spill.put(data))
+            del data  # before the next flight is read
         pooling = pool(pending, read_table(wh, CLOCKS, flights=sorted(committed)).to_pylist())
         warnings.extend(
             f"{c}/{f}: its clocks rows predate per-flight clock evidence, so its drifts are not pooled with the new "
@@ -168,13 +178,16 @@ def ingest(
             say(f"{data.plan.label}: rewriting utc_ns (drifts pooled with this run's flights)")
             warnings.append(f"{data.plan.label}: clock drifts re-pooled with the new flights; utc_ns rewritten")
             commit_flight(wh, replace(data, estimates=estimates, own=own), [], committed=True)
-        for data in pooling.flights:
-            for estimate in data.estimates.values():
-                warnings.extend(f"{data.plan.label}/{estimate.device}: {w}" for w in estimate.warnings)
-            say(f"{data.plan.label}: writing")
+            del data  # before the next flight is loaded
+        for pooled in pooling.flights:
+            for estimate in pooled.estimates.values():
+                warnings.extend(f"{pooled.plan.label}/{estimate.device}: {w}" for w in estimate.warnings)
+            say(f"{pooled.plan.label}: writing")
+            data = spill.take(pooled)
             for stream, n in commit_flight(wh, data, warnings, committed=data.plan.key in committed).items():
                 rows[stream] = rows.get(stream, 0) + n
-            ingested.append(data.plan.label)
+            del data  # before the next flight is taken back
+            ingested.append(pooled.plan.label)
     return IngestSummary(
         warehouse=wh.uri,
         flights_ingested=tuple(ingested),
@@ -199,7 +212,8 @@ def resync(
     Flights whose ``clocks`` rows change get them replaced and the ``utc_ns`` of their stream tables (and their
     archive channels) rewritten from ``device_ns``, which is never altered, crash-atomically as in
     :func:`ingest`; flights whose rows are unchanged are not written, so a resync of a synchronised warehouse adds
-    no Delta versions.
+    no Delta versions. Flights are loaded one at a time and set aside until their drifts are pooled, as in
+    :func:`ingest`.
 
     Args:
         warehouse: local path or URL of the warehouse.
@@ -216,7 +230,7 @@ def resync(
     say = progress or (lambda _message: None)
     wh = open_warehouse(warehouse, storage_options)
     out: dict[str, dict[str, dict[str, Any]]] = {}
-    with writer_lock(wh, wait_s=lock_wait_s, on_wait=say) as locked:
+    with writer_lock(wh, wait_s=lock_wait_s, on_wait=say) as locked, spill_folder() as spill:
         committed = committed_flights(wh)
         repair(wh, committed, locked)
         written = {}
@@ -224,11 +238,12 @@ def resync(
         for data, initial in _stored(wh, sorted(committed), say):
             written[data.plan.key] = {d: clock_row(*data.plan.key, e, data.own[d]) for d, e in data.estimates.items()}
             say(f"{data.plan.label}: aligning clocks")
-            fresh.append(reestimate(data, initial))
-        for data in pool(fresh, []).flights:
-            out[data.plan.flight] = {d: e.to_dict() for d, e in sorted(data.estimates.items())}
-            rows = {d: clock_row(*data.plan.key, e, data.own[d]) for d, e in data.estimates.items()}
-            if rows != written[data.plan.key]:
-                say(f"{data.plan.label}: rewriting utc_ns")
-                commit_flight(wh, data, [], committed=True)
+            fresh.append(spill.put(reestimate(data, initial)))
+            del data  # before the next flight is loaded
+        for pooled in pool(fresh, []).flights:
+            out[pooled.plan.flight] = {d: e.to_dict() for d, e in sorted(pooled.estimates.items())}
+            rows = {d: clock_row(*pooled.plan.key, e, pooled.own[d]) for d, e in pooled.estimates.items()}
+            if rows != written[pooled.plan.key]:
+                say(f"{pooled.plan.label}: rewriting utc_ns")
+                commit_flight(wh, spill.take(pooled), [], committed=True)
     return out
