@@ -21,8 +21,14 @@ Where physics links two devices, the match is a **likelihood** for the correctio
   PWM through the ESC and the thrust curve, ``MOT_THST_EXPO``) is needed, so none is assumed. The offset and
   the logger's drift are fitted jointly.
 
+Both matches slide the IMU by fractions of its sample period. Its samples are first seen through a Gaussian
+of ``EDGE_SIGMA_SAMPLES`` periods (:class:`_Smoothed`): interpolated linearly, the IMU noise's share of the
+cost would ripple with the sub-sample phase and, where the signal is weak (long hovers), place the minimum up
+to a quarter of a period off with a curvature that does not show it.
+
 **Combining them.** The match's cost (sum of squared normalised residuals) is scanned over the prior's
-range only (four sigma of a Gaussian prior, the bounds of a bounded one), never over a fixed window. The
+range only (four sigma of a Gaussian prior, the bounds of a bounded one), never over a fixed window, coarse
+to fine (each candidate minimum refined ``REFINE`` times finer per level), many trials in one array pass. The
 cost becomes a negative log-likelihood with the residual variance at the optimum and the effective number
 of independent samples: the curvature of the cost at the optimum gives the naive precision, and the
 spread of the score over contiguous batches of samples (batch means; neighbouring residuals are correlated)
