@@ -477,3 +477,17 @@ def test_numbers_read_as_columns_equal_rosbags_whatever_the_frame_ids(tmp_path: 
     assert imu["acc_y"] == [m.linear_acceleration.y for m in expected]
     assert imu["gyr_z"] == [m.angular_velocity.z for m in expected]
     assert imu["device_ns"] == [flight.stamp(i) for i in range(flight.n)]
+
+
+def test_a_file_that_is_no_storage_is_refused_alone_and_reported_as_a_split(tmp_path: Path) -> None:
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a recording\n")
+    with pytest.raises(FormatError, match=r"notes\.mcap at byte 0: neither MCAP nor SQLite3 content"):
+        read(text)
+    bag = split_bag(tmp_path / "bag", flight=Flight(n=4))
+    (bag / "bag_1.mcap").write_bytes(b"\0" * 64)  # a split zeroed by a failing card
+    result = read(bag)
+    assert result.streams["imu"].num_rows == 4 and result.report.corrupt_ranges == [(0, 64)]
+    assert "bag_1.mcap: neither MCAP nor SQLite3 content at byte 0; none of its messages are read" in (
+        result.report.warnings
+    )

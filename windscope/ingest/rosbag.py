@@ -533,7 +533,8 @@ def _read_compressed(bag: _Bag, folder: Path) -> None:
         _fail(bag, folder, 0, 0, f"compressed bag not readable ({err})".splitlines()[0], truncated=False, whole=True)
 
 
-def _read_file(bag: _Bag, path: Path) -> None:
+def _read_file(bag: _Bag, path: Path, *, split: bool) -> None:
+    """One storage file; one whose content is neither format is damage in a split of a bag, not a bag on its own."""
     try:
         with open(path, "rb") as handle:
             head = handle.read(len(SQLITE_MAGIC))
@@ -543,14 +544,16 @@ def _read_file(bag: _Bag, path: Path) -> None:
         _read_mcap(bag, path)
     elif head.startswith(SQLITE_MAGIC):
         _read_db3(bag, path)
-    else:
+    elif split:
         _fail(bag, path, 0, path.stat().st_size, "neither MCAP nor SQLite3 content", truncated=False, whole=True)
+    else:
+        raise FormatError(path, "neither MCAP nor SQLite3 content", offset=0, hint="not a ROS 2 bag or MCAP file")
 
 
 def _read_storage(path: Path, report: IngestReport, strict: bool) -> _Bag:
     bag = _Bag(path, report, strict)
     if not path.is_dir():
-        _read_file(bag, path)
+        _read_file(bag, path, split=False)
         return bag
     metadata = path / METADATA_NAME
     info = _metadata(metadata) if metadata.is_file() else {}
@@ -567,7 +570,7 @@ def _read_storage(path: Path, report: IngestReport, strict: bool) -> _Bag:
             report.truncated = True
             report.warnings.append(f"{METADATA_NAME} lists {storage.name}, which is missing: its messages are lost")
             continue
-        _read_file(bag, storage)
+        _read_file(bag, storage, split=True)
     return bag
 
 
