@@ -77,9 +77,10 @@ def _quaternions(orientations: list[Any]) -> np.ndarray:
 def test_the_manifest_lists_each_bag_and_rosbags_reads_every_topic(ros2_quick_campaign: Path) -> None:
     campaign = load_campaign(ros2_quick_campaign)
     for flight in campaign.flights:
-        storage = flight.files["pixhawk"]
-        assert storage.suffix == ".mcap" and (storage.parent / "metadata.yaml").is_file()
-        with AnyReader([storage.parent]) as reader:
+        folder = flight.files["pixhawk"]  # the bag: a folder with metadata.yaml and one storage file
+        storage = folder / f"{folder.name}.mcap"
+        assert (folder / "metadata.yaml").is_file() and sorted(folder.iterdir()) == [folder / "metadata.yaml", storage]
+        with AnyReader([folder]) as reader:
             types = {c.topic: c.msgtype for c in reader.connections}
             counts = {c.topic: c.msgcount for c in reader.connections}
             rc_out = next(c for c in reader.connections if c.msgtype == RC_OUT_TYPE)
@@ -99,7 +100,7 @@ def test_the_bag_holds_the_samples_of_the_dataflash_log(ros2_quick_campaign: Pat
     """Same seed, same flights: the bag carries the DataFlash log's very samples, in REP 103 frames."""
     undulation = quick_config().geoid_undulation_m
     for ours, theirs in _pairs(ros2_quick_campaign, quick_campaign):
-        bag = _messages(ours.files["pixhawk"].parent)
+        bag = _messages(ours.files["pixhawk"])
         log = read_messages(theirs.files["pixhawk"])
         imu, att, gps, rcou = log["IMU[0]"], log["ATT"], log["GPS[0]"], log["RCOU"]
 
@@ -151,7 +152,7 @@ def test_odometry_velocity_is_in_the_body_frame_and_the_pose_is_the_truth(ros2_q
     truth = pq.read_table(ros2_quick_campaign / "truth" / "state.parquet").to_pandas()
     clocks = json.loads((ros2_quick_campaign / "truth" / "clocks.json").read_text(encoding="utf-8"))
     for flight in load_campaign(ros2_quick_campaign).flights:
-        odom = _messages(flight.files["pixhawk"].parent)["/odom"]
+        odom = _messages(flight.files["pixhawk"])["/odom"]
         entry = clocks[flight.id]["pixhawk"]
         stamps = _header_ns(odom)
         model = ClockModel(
@@ -188,7 +189,7 @@ def test_header_stamps_are_the_fc_clock_and_bag_times_the_recorders(
     df_clocks = json.loads((quick_campaign / "truth" / "clocks.json").read_text(encoding="utf-8"))
     clocks = load_config(None, quick=True).clocks
     for ours, theirs in _pairs(ros2_quick_campaign, quick_campaign):
-        bag = _messages(ours.files["pixhawk"].parent)
+        bag = _messages(ours.files["pixhawk"])
         log = read_messages(theirs.files["pixhawk"])
         first_header = min(int(_header_ns(bag[t])[0]) for t in TOPICS if t != "/rosout")
         first_header = min(first_header, _ns(bag["/rosout"][0][1].stamp))

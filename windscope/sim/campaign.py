@@ -5,7 +5,7 @@ Layout written under ``DIR``::
     campaign.toml                         the manifest (windscope.schemas.manifest)
     raw/<date>/<flight>/00000NNN.BIN      Pixhawk DataFlash log (boot clock, drifting)
     raw/<date>/<flight>/rosbag2_<...>/    instead, with fc_format "ros2": the flight controller as a ROS 2 bag
-                                          (windscope.sim.ros2_writer); campaign.toml lists its storage file
+                                          (windscope.sim.ros2_writer): metadata.yaml and a .mcap or .db3 file
     raw/<date>/<flight>/rover_HHMMSS.ubx  u-blox rover, NAV-PVT 5 Hz with NMEA GGA interleaved (GPS time)
     raw/<date>/<flight>/RPMNNNNN.CSV      rotor-speed logger (Arduino millis + RTC start, drifting)
     raw/<date>/<flight>/<station>.txt     Gill anemometer ASCII, stamped by an NTP-disciplined computer
@@ -252,7 +252,7 @@ def _write_fc_bag(
 ) -> tuple[Path, ClockModel]:
     """The flight controller's samples (the very ones its DataFlash log would hold) as a ROS 2 bag.
 
-    Returns the bag's storage file and the clock of its header stamps (the RTC, see :func:`_rtc_shift_ns`).
+    Returns the bag's folder and the clock of its header stamps (the RTC, see :func:`_rtc_shift_ns`).
     """
     shift_ns = _rtc_shift_ns(logs)
     rtc = clock.shifted(-shift_ns, d0_ns=clock.d0_ns + shift_ns)
@@ -312,8 +312,8 @@ def _write_fc_bag(
     log = LogLines(
         stamps([t for t, _ in messages]), [text for _, text in messages], np.full(len(messages), 20, dtype=np.uint8)
     )
-    bag = FlightControllerBag(imu, pose, fix, motors, log)
-    return write_flight_bag(folder, bag, storage=config.ros2_storage), rtc
+    write_flight_bag(folder, FlightControllerBag(imu, pose, fix, motors, log), storage=config.ros2_storage)
+    return folder, rtc
 
 
 def _truth_frames(
@@ -371,7 +371,8 @@ def _truth_frames(
 
 
 def _file_size(paths: list[Path]) -> int:
-    return sum(p.stat().st_size for p in paths)
+    """Bytes written: files, and every file of a bag folder."""
+    return sum(sum(f.stat().st_size for f in p.iterdir()) if p.is_dir() else p.stat().st_size for p in paths)
 
 
 def simulate_campaign(root: str | Path, config: SimConfig, progress: Progress | None = None) -> CampaignSummary:
