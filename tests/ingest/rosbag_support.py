@@ -84,9 +84,16 @@ float32[12] control
 }
 
 
+# mavros' servo outputs (mavros_msgs/msg/RCOut.msg): not a ROS 2 core type, so a bag must embed it.
+RC_OUT_DEFINITION = """std_msgs/Header header
+uint16[] channels
+"""
+
+
 def typestore(px4: bool = False) -> Typestore:
-    """The latest ROS 2 types, and PX4's when asked."""
+    """The latest ROS 2 types and mavros' RCOut, and PX4's when asked."""
     store = get_typestore(Stores.LATEST)
+    store.register(get_types_from_msg(RC_OUT_DEFINITION, "mavros_msgs/msg/RCOut"))
     if px4:
         for name, text in PX4_DEFINITIONS.items():
             store.register(get_types_from_msg(text, name))

@@ -21,6 +21,7 @@ from rosbag_support import (
     write_bag,
 )
 from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
 
 from windscope.errors import (
     CorruptFileError,
@@ -206,8 +207,8 @@ def test_px4_topics_are_converted_from_ned_frd_and_put_on_the_receive_time(tmp_p
 
 
 def test_px4_definitions_are_read_from_the_bag_itself(tmp_path: Path) -> None:
-    # The reader's own type store has no px4_msgs: only the bag's embedded definitions can decode them.
-    assert not any(name.startswith("px4_msgs/") for name in typestore().fielddefs)
+    # ROS 2's own type store has no px4_msgs: only the bag's embedded definitions can decode them.
+    assert not any(name.startswith("px4_msgs/") for name in get_typestore(Stores.LATEST).fielddefs)
     result = read(write_bag(tmp_path / "bag", px4=True, standard=False))
     assert result.streams["imu"].num_rows == Flight().n
     assert {f"/fmu/out/{t}" for t in ("sensor_combined", "vehicle_odometry", "actuator_motors")} <= set(
@@ -491,3 +492,25 @@ def test_a_file_that_is_no_storage_is_refused_alone_and_reported_as_a_split(tmp_
     assert "bag_1.mcap: neither MCAP nor SQLite3 content at byte 0; none of its messages are read" in (
         result.report.warnings
     )
+
+
+def test_mavros_servo_outputs_are_rotor_pwm_from_the_embedded_definition(tmp_path: Path) -> None:
+    n = 5
+    t = typestore().types
+    outputs = [
+        t["mavros_msgs/msg/RCOut"](
+            header=t["std_msgs/msg/Header"](
+                stamp=t["builtin_interfaces/msg/Time"](sec=(START_NS + i * PERIOD_NS) // 10**9, nanosec=i),
+                frame_id="",
+            ),
+            channels=np.array([1100 + i, 1200, 1300, 1400, 0, 0], dtype=np.uint16),
+        )
+        for i in range(n)
+    ]
+    bag = write_bag(
+        tmp_path / "bag", flight=Flight(n=n), only=set(), extra={("/rc/out", "mavros_msgs/msg/RCOut"): outputs}
+    )
+    rotors = read(bag).streams["rotors"].to_pydict()
+    assert rotors["pwm_1"] == [1100.0 + i for i in range(n)] and rotors["pwm_4"] == [1400.0] * n
+    assert rotors["pwm_5"] == [0.0] * n and rotors["pwm_7"] == [None] * n
+    assert rotors["device_ns"] == [(START_NS + i * PERIOD_NS) // 10**9 * 10**9 + i for i in range(n)]

@@ -27,7 +27,7 @@ type                                                                        stre
 ``sensor_msgs/msg/NavSatFix``, ``px4_msgs/msg/VehicleGlobalPosition``,      ``gnss``
 Foxglove ``LocationFix``
 ``rcl_interfaces/msg/Log`` (``/rosout``), Foxglove ``Log``                  ``events`` (``kind="message"``)
-``px4_msgs/msg/ActuatorMotors``                                             ``rotors`` (``pwm_i``)
+``px4_msgs/msg/ActuatorMotors``, ``mavros_msgs/msg/RCOut``                  ``rotors`` (``pwm_i``)
 ``geometry_msgs/msg/Vector3Stamped`` (only when mapped)                     ``wind_ref``
 ``std_msgs/msg/Float32MultiArray``, ``Float64MultiArray`` (only when        ``rotors`` (``rpm_i``)
 mapped)
@@ -142,6 +142,7 @@ DEFAULT_KINDS: dict[str, str] = {
     "foxglove.Log": "log",
     "foxglove_msgs/msg/Log": "log",
     "px4_msgs/msg/ActuatorMotors": "motors",
+    "mavros_msgs/msg/RCOut": "motors",
 }
 # Types decoded only when a mapping names a stream for them.
 _MAPPABLE_KINDS = {
@@ -1157,16 +1158,24 @@ def _rotors(decoded: _Decoded, streams: _Streams, report: IngestReport) -> None:
             f"{decoded.name}: normalised motor controls are written as pwm_i = {_PWM_MIN_US:g} + "
             f"{_PWM_MAX_US - _PWM_MIN_US:g} * control (PX4's default output range); unused motors (NaN) are null"
         )
+    elif decoded.topic.msgtype == "mavros_msgs/msg/RCOut":
+        # The autopilot's servo outputs in microseconds, channel i as motor i (as DataFlash's RCOU Ci).
+        device = _device_ns(decoded, _HEADER, streams, report)
+        values, prefix = _padded([m.channels for m in decoded.messages]), "pwm"
     else:  # std_msgs Float32MultiArray / Float64MultiArray mapped to rotor speeds (a sequence: decoded as messages)
-        messages = decoded.messages
         device = _device_ns(decoded, None, streams, report)
-        width = max((len(m.data) for m in messages), default=0)
-        values = np.full((len(messages), min(width, MAX_ROTORS)), np.nan)
-        for row, message in enumerate(messages):
-            data = np.asarray(message.data, dtype=np.float64)[:MAX_ROTORS]
-            values[row, : len(data)] = data
-        prefix = "rpm"
+        values, prefix = _padded([m.data for m in decoded.messages]), "rpm"
     streams.add("rotors", device, {f"{prefix}_{i + 1}": values[:, i] for i in range(values.shape[1])})
+
+
+def _padded(sequences: list[Any]) -> _Float:
+    """The first :data:`MAX_ROTORS` values of each sequence as rows, NaN where a sequence is shorter."""
+    width = min(max((len(values) for values in sequences), default=0), MAX_ROTORS)
+    out = np.full((len(sequences), width), np.nan)
+    for row, values in enumerate(sequences):
+        kept = np.asarray(values, dtype=np.float64)[:MAX_ROTORS]
+        out[row, : len(kept)] = kept
+    return out
 
 
 def _wind(decoded: _Decoded, streams: _Streams, report: IngestReport) -> None:
