@@ -226,11 +226,16 @@ def _natural_key(path: Path) -> list[Any]:
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
 
 
-def storage_files(folder: Path) -> list[Path]:
-    """The storage files of a bag folder, in recording order (``metadata.yaml``'s list when it has one)."""
+def storage_files(folder: Path, info: Mapping[str, Any] | None = None) -> list[Path]:
+    """The storage files of a bag folder, in recording order (``metadata.yaml``'s list when it has one).
+
+    ``info`` is the bag's ``metadata.yaml`` already parsed (parsing it takes a tenth of a second).
+    """
     metadata = folder / METADATA_NAME
-    if metadata.is_file():
-        listed = _metadata(metadata).get("relative_file_paths")
+    if info is None and metadata.is_file():
+        info = _metadata(metadata)
+    if info is not None:
+        listed = info.get("relative_file_paths")
         if isinstance(listed, list) and all(isinstance(name, str) for name in listed):
             return [folder / Path(name).name for name in listed]
     found = [p for p in folder.iterdir() if p.is_file() and p.suffix in (".mcap", ".db3")]
@@ -551,17 +556,19 @@ def _read_file(bag: _Bag, path: Path, *, split: bool) -> None:
         raise FormatError(path, "neither MCAP nor SQLite3 content", offset=0, hint="not a ROS 2 bag or MCAP file")
 
 
-def _read_storage(path: Path, report: IngestReport, strict: bool) -> _Bag:
+def _read_storage(path: Path, report: IngestReport, strict: bool, info: Mapping[str, Any] | None = None) -> _Bag:
+    """Every storage file of the bag at ``path``; ``info`` its parsed ``metadata.yaml``, if it has one."""
     bag = _Bag(path, report, strict)
     if not path.is_dir():
         _read_file(bag, path, split=False)
         return bag
     metadata = path / METADATA_NAME
-    info = _metadata(metadata) if metadata.is_file() else {}
-    if str(info.get("compression_mode") or "none").lower() != "none":
+    if info is None and metadata.is_file():
+        info = _metadata(metadata)
+    if str((info or {}).get("compression_mode") or "none").lower() != "none":
         _read_compressed(bag, path)
         return bag
-    files = storage_files(path)
+    files = storage_files(path, info)
     if not files:
         raise FormatError(path, "a folder with no .mcap or .db3 storage file", hint="give the bag's folder or file")
     for storage in files:
@@ -1313,7 +1320,9 @@ def read(path: str | Path, *, strict: bool = False, topics: Mapping[str, TopicMa
     path = Path(path)
     if not path.exists():
         raise FormatError(path, "no such file or folder", hint="check the path")
-    files = storage_files(path) if path.is_dir() else [path]
+    metadata = path / METADATA_NAME
+    info = _metadata(metadata) if path.is_dir() and metadata.is_file() else None
+    files = storage_files(path, info) if path.is_dir() else [path]
     size = sum(p.stat().st_size for p in files if p.is_file())
     fmt = BAG_FORMAT
     if not path.is_dir():
@@ -1322,7 +1331,7 @@ def read(path: str | Path, *, strict: bool = False, topics: Mapping[str, TopicMa
         if head.startswith(MCAP_MAGIC) and mcap_header(head)[0] != "ros2":
             fmt = MCAP_FORMAT
     report = IngestReport(path=str(path), format=fmt, size_bytes=size)
-    bag = _read_storage(path, report, strict)
+    bag = _read_storage(path, report, strict, info)
     mappings = dict(topics or {})
     for name in sorted(set(mappings) - {t.name for t in bag.topics.values()}):
         report.warnings.append(f"the topics mapping names {name}, which this bag does not hold")
