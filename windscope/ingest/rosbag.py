@@ -1205,6 +1205,12 @@ def _wind(decoded: _Decoded, streams: _Streams, report: IngestReport) -> None:
 
 
 def _kind(topic: _Topic, mapping: TopicMapping | None) -> str | None:
+    """What ``topic`` holds (:data:`DEFAULT_KINDS`; a mapped topic may also be of :data:`_MAPPABLE_KINDS`), or None
+    when it feeds no stream.
+
+    Raises:
+        ReaderOptionError: the mapping sends the topic to a stream its type cannot feed.
+    """
     kind = DEFAULT_KINDS.get(topic.msgtype)
     if mapping is None:
         return kind
@@ -1212,10 +1218,10 @@ def _kind(topic: _Topic, mapping: TopicMapping | None) -> str | None:
     if mapping.stream == "none":
         return None
     if kind is None or mapping.stream not in _KIND_STREAMS[kind]:
-        offered = sorted({s for k, streams in _KIND_STREAMS.items() for s in streams if k == kind})
+        offered = ", ".join(_KIND_STREAMS[kind]) if kind else "no stream"
         raise ReaderOptionError(
             f"topics mapping of {topic.name}: a {topic.msgtype or 'schemaless'} topic cannot be the "
-            f"{mapping.stream!r} stream (it can be {', '.join(offered) or 'none'}, or 'none')"
+            f"{mapping.stream!r} stream (it can be {offered}, or 'none')"
         )
     return kind
 
