@@ -192,7 +192,9 @@ def main() -> None:
         "rosbags: `rosbags.rosbag2.Reader(storage file)` and `Typestore.deserialize_cdr` of every message, the bag's "
         "embedded definitions registered first; nothing is done with the messages.",
         f"Bag: `windscope.sim.ros2_writer.write_flight_bag`, /imu {IMU_HZ} Hz, /pose and /odom {POSE_HZ} Hz, /fix "
-        f"{FIX_HZ} Hz, 2 /rosout lines, seed 7.",
+        f"{FIX_HZ} Hz, 2 /rosout lines, seed 7. Each topic's messages share one byte layout (one frame id, fixed-size "
+        "fields), as a flight controller's topics do: the case the reader decodes column-wise from the CDR bytes; "
+        "other messages go through rosbags' deserialiser.",
     ]
     shortfalls = [m for m in results if m.ratio < RATIO_TARGET]
     for m in shortfalls:
