@@ -216,7 +216,7 @@ def check(
     warehouse: Annotated[str, typer.Option(help="warehouse path or URL")],
     as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
 ) -> None:
-    """Verify every attachment's and table file's checksum; exit 1 with the list when anything is wrong."""
+    """Verify every file of the warehouse against its seals; exit 1 with the list when anything is wrong."""
     from windscope.store.check import check as run_check
 
     result = run_check(warehouse)
@@ -224,6 +224,8 @@ def check(
         _print_json(result.to_dict())
     elif result.ok:
         out.print(f"ok: {result.files} files verified")
+        if result.seal:
+            out.print(f"last seal: sha256 {result.seal} (keep it elsewhere to notice a rewritten warehouse)")
         if result.leftovers:
             out.print(f"{len(result.leftovers)} leftovers of interrupted ingests (the next ingest removes them):")
             for leftover in result.leftovers:

@@ -21,6 +21,7 @@ from windscope.store.check import check
 from windscope.store.commit import NEXT_SUFFIX, clock_evidence, clock_row, pool
 from windscope.store.ingest import IngestSummary, ingest
 from windscope.store.layout import Warehouse
+from windscope.store.seal import seal
 from windscope.store.tables import (
     committed_versions,
     open_table,
@@ -135,6 +136,8 @@ def test_a_rewritten_archive_is_renamed_into_place_only_once_the_catalog_vouches
     # Killed between the catalog commit and the rename: the committed archive waits beside the old one.
     Path(f"{archive}{NEXT_SUFFIX}").write_bytes(original)
     archive.write_bytes(original[:-1] + bytes([original[-1] ^ 1]))
+    # Both versions are sealed, as the old version's ingest and the rewrite's seal before its catalog commit do.
+    seal(wh, "ingest", keys=(wh.archive_key(*_FLIGHT), f"{wh.archive_key(*_FLIGHT)}{NEXT_SUFFIX}"))
     result = check(root)
     assert result.ok, result.problems
     assert any("not yet renamed into place" in leftover for leftover in result.leftovers)

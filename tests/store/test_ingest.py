@@ -135,7 +135,7 @@ def test_attachment_names_are_made_safe() -> None:
     from windscope.store.layout import attachment_name
 
     assert attachment_name("raw/2021-09-12/f1/00000008.BIN") == "raw/2021-09-12/f1/00000008.BIN"
-    assert attachment_name("../../etc/passwd") == "etc/passwd"
-    assert attachment_name("/abs/./x\\y") == "abs/x/y"
-    assert attachment_name("bad\nname\x1b[31m.txt") == "bad_name__31m.txt"
-    assert attachment_name("..") == "unnamed"
+    assert attachment_name("../../etc/passwd") == "%2E%2E/%2E%2E/etc/passwd"
+    assert attachment_name("/abs/./x\\y") == "abs/x%5Cy"
+    assert attachment_name("bad\nname\x1b[31m.txt") == "bad%0Aname%1B%5B31m.txt"
+    assert attachment_name("") == "unnamed"

@@ -49,6 +49,7 @@ from windscope.store.archive import RawFile, read_attachments, write_archive
 from windscope.store.catalog import campaign_facts
 from windscope.store.layout import Warehouse
 from windscope.store.plan import FlightPlan, Progress, load_raw
+from windscope.store.seal import seal
 from windscope.store.tables import (
     committed_versions,
     delete_flights,
@@ -433,6 +434,16 @@ def commit_flight(
     files_rows.append({"campaign": c, "flight": f, "table": "archive", "path": key, "size_bytes": size, "sha256": sha})
     _write_json(warehouse, warehouse.campaign_key(c), campaign_document)
     write_partition(warehouse, FILES, pa.Table.from_pylist(files_rows, schema=BOOK_SCHEMAS[FILES]), c, f)
+    # Everything but the catalog commit is sealed before it; the seal names the catalog version about to come, so
+    # that check tells a commit killed before its own seal from an edit (windscope.store.seal).
+    catalog_dt = open_table(warehouse, CATALOG)
+    seal(
+        warehouse,
+        "ingest",
+        tables=PINNED_TABLES,
+        keys=(written_key, warehouse.campaign_key(c)),
+        expects={CATALOG: 0 if catalog_dt is None else int(catalog_dt.version()) + 1},
+    )
     catalog_rows = []
     for device in sorted(data.raw):
         stamps = [t["utc_ns"].to_numpy() for t in on_utc[device].values() if t.num_rows]
@@ -458,6 +469,8 @@ def commit_flight(
     write_partition(warehouse, CATALOG, catalog_table, c, f, vouches_for=_latest_versions(warehouse, written))
     if committed:
         warehouse.fs.move(warehouse.path(written_key), warehouse.path(key))
+    seal(warehouse, "ingest", tables=(CATALOG,), keys=(key, written_key) if committed else ())
+    if committed:
         warehouse.fs.delete_file(warehouse.path(warehouse.rewrite_key(c, f)))
     return rows
 
@@ -640,11 +653,13 @@ def repair(warehouse: Warehouse, committed: set[tuple[str, str]], locked: bool) 
     rolled_back = interrupted_rewrites(warehouse, committed, latest)
     for name, version in rolled_back.items():
         latest[name].restore(version)
+    touched: list[str] = []  # archive keys moved or deleted here: the seal at the end records them
     if locked:
         pending = pending_archives(warehouse)
         recorded = _archive_sha(warehouse, committed) if pending else {}
         for key in pending:
             final = key.removesuffix(NEXT_SUFFIX)
+            touched += [key, final]
             sha, _ = file_sha256(warehouse, warehouse.path(key))
             if recorded.get(final) == sha:
                 warehouse.fs.move(warehouse.path(key), warehouse.path(final))
@@ -654,6 +669,7 @@ def repair(warehouse: Warehouse, committed: set[tuple[str, str]], locked: bool) 
     if locked:
         for key in (*leftover_archives(warehouse, leftovers), *partial_files(warehouse)):
             warehouse.fs.delete_file(warehouse.path(key))
+            touched.append(key)
     for name in PINNED_TABLES:
         delete_flights(warehouse, name, leftovers)
     if locked:
@@ -667,4 +683,6 @@ def repair(warehouse: Warehouse, committed: set[tuple[str, str]], locked: bool) 
                     warehouse.fs.delete_file(f"{warehouse.table_path(name)}/{path}")
         for key in rewriting.values():
             warehouse.fs.delete_file(warehouse.path(key))
+    # What killed writers committed after the last seal (and the repair's own commits) is sealed now.
+    seal(warehouse, "repair", tables=(*PINNED_TABLES, CATALOG), keys=touched)
     return [f"{c}/{f}" for c, f in sorted(leftovers)]

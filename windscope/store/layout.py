@@ -21,31 +21,40 @@ Layout::
 from __future__ import annotations
 
 import os
-import re
 from dataclasses import dataclass, field
-from urllib.parse import urlparse
+from urllib.parse import quote, unquote, urlparse
 
 import pyarrow.fs as pafs
 
 from windscope.schemas.book import CATALOG, CLOCKS, FILES
 
-__all__ = ["CATALOG", "CLOCKS", "FILES", "PARTITION_COLUMNS", "Warehouse", "attachment_name"]
+__all__ = ["CATALOG", "CLOCKS", "FILES", "PARTITION_COLUMNS", "Warehouse", "attachment_name", "original_name"]
 
 PARTITION_COLUMNS = ["campaign", "flight"]
 
 
-_UNSAFE_CHARACTERS = re.compile(r"[^A-Za-z0-9._+-]")
+# Bytes kept as they are in an attachment name; every other byte of a path segment's UTF-8 is percent-encoded.
+_SAFE_CHARACTERS = "+~"  # with the letters, digits and "_.-" that quote() always keeps
 
 
 def attachment_name(relative_path: str) -> str:
-    """A raw file's name in the archive and catalog: its path relative to the campaign, made safe.
+    """A raw file's name in the archive and catalog: its path relative to the campaign, made safe and reversible.
 
-    Every segment keeps only ``A-Z a-z 0-9 . _ + -`` (anything else becomes ``_``) and empty, ``.`` and ``..``
-    segments are dropped, so a tool that extracts attachments by name cannot write outside its own folder and
-    control characters never reach a terminal. The bytes are untouched; the sha256 identifies the file.
+    Each ``/``-separated segment is percent-encoded (UTF-8) except for ``A-Z a-z 0-9 . _ - + ~``, so ``a b.txt``
+    becomes ``a%20b.txt`` and ``a_b.txt`` stays itself: distinct paths keep distinct names, and
+    :func:`original_name` gives the path back. A ``..`` segment is encoded as ``%2E%2E`` and empty or ``.``
+    segments (no-ops in a path) are dropped, so a tool that extracts attachments by name cannot write outside its
+    own folder, and no control character reaches a terminal. The bytes are untouched; the sha256 identifies them.
     """
-    segments = [_UNSAFE_CHARACTERS.sub("_", part) for part in relative_path.replace("\\", "/").split("/")]
-    return "/".join(part for part in segments if part not in ("", ".", "..")) or "unnamed"
+    # surrogateescape: a file name that is not valid UTF-8 keeps its exact bytes.
+    parts = [part.encode("utf-8", "surrogateescape") for part in relative_path.split("/") if part not in ("", ".")]
+    segments = [quote(part, safe=_SAFE_CHARACTERS) for part in parts]
+    return "/".join("%2E%2E" if part == ".." else part for part in segments) or "unnamed"
+
+
+def original_name(name: str) -> str:
+    """The relative path an :func:`attachment_name` was made from."""
+    return "/".join(unquote(part, errors="surrogateescape") for part in name.split("/"))
 
 
 def _normalise(location: str) -> str:

@@ -10,6 +10,8 @@ grouped by time).
 from __future__ import annotations
 
 import hashlib
+import os
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -34,6 +36,7 @@ __all__ = [
     "Sources",
     "collect_sources",
     "load_raw",
+    "loose_flight_id",
     "loose_plans",
     "manifest_plans",
 ]
@@ -202,10 +205,34 @@ def _groups(entries: list[_Loose], warnings: list[str]) -> list[list[_Loose]]:
         if entry.span is None:
             groups.append([entry])
             warnings.append(
-                f"{entry.path.name} has no absolute time of its own: it is a flight by itself with utc_ns = device_ns; "
+                f"{attachment_name(entry.path.name)} has no absolute time of its own: it is a flight by itself with "
+                "utc_ns = device_ns; "
                 "put it in a campaign.toml with a clock override to align it"
             )
     return groups
+
+
+_UNSAFE_IN_FLIGHT_ID = re.compile(r"[^A-Za-z0-9._-]+")
+_FLIGHT_ID_STEM = 48  # characters of the file name kept in a flight id
+_CONTENT_ADDRESS = 12  # hex digits of the sha256 that make it unique
+
+
+def loose_flight_id(path: Path, sha256: str) -> str:
+    """The flight id of a loose file without absolute time: its name made safe, then its content address.
+
+    Only ``A-Z a-z 0-9 . _ -`` are kept of the name (runs of anything else, spaces, ``=``, ``%``, non-ASCII and
+    control characters included, become one ``_``), so ``2014-10-18 20-04-24.bin`` gives
+    ``2014-10-18_20-04-24-<sha256[:12]>``. The content address keeps ids unique when names sanitise alike or
+    when another ingest brings a different file of the same name (it would otherwise replace that flight).
+    """
+    stem = _UNSAFE_IN_FLIGHT_ID.sub("_", path.stem).strip("._-")[:_FLIGHT_ID_STEM] or "log"
+    return f"{stem}-{sha256[:_CONTENT_ADDRESS]}"
+
+
+def _common_folder(paths: Sequence[Path]) -> Path | None:
+    if not paths:
+        return None
+    return Path(os.path.commonpath([p.absolute().parent for p in paths]))
 
 
 def loose_plans(
@@ -223,7 +250,7 @@ def loose_plans(
         if raw.sha256 in known:
             skipped += 1
             continue
-        say(f"reading {path.name}")
+        say(f"reading {attachment_name(path.name)}")
         try:
             result = read_any(RawSource(path, raw.data))
         except UnknownFormatError as err:
@@ -243,12 +270,15 @@ def loose_plans(
     )
     plans = []
     used_ids: set[str] = set()
+    # Names are paths relative to the folder ingested, or to the folder all the loose files given share, so two
+    # files of one name in different folders keep different names.
+    names_root = root.absolute() if root is not None else _common_folder([e.path for e in entries])
     for group in _groups(entries, warnings):
         first = group[0]
         if first.span is not None:
             flight = datetime.fromtimestamp(first.span[0] / 1e9, UTC).strftime("%Y-%m-%d_%H%M%S")
         else:
-            flight = first.path.stem
+            flight = loose_flight_id(first.path, first.raw.sha256)
         while flight in used_ids:
             flight += "_b"
         used_ids.add(flight)
@@ -272,7 +302,8 @@ def loose_plans(
             while device in plan.files:
                 device, suffix = f"{base}_{suffix}", suffix + 1
             plan.files[device], plan.raw[device], plan.decoded[device] = entry.path, entry.raw, entry.result
-            relative = entry.path.relative_to(root).as_posix() if root and entry.path.is_relative_to(root) else None
+            inside = names_root is not None and entry.path.absolute().is_relative_to(names_root)
+            relative = entry.path.absolute().relative_to(names_root).as_posix() if names_root and inside else None
             plan.names[device] = attachment_name(relative or entry.path.name)
             if entry.result.report.format == "gill":
                 plan.stations[device] = 0.0

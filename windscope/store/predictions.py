@@ -17,6 +17,7 @@ from windscope.schemas.predictions import PREDICTION_SPLITS, predictions_schema
 from windscope.store.catalog import open_warehouse
 from windscope.store.layout import PARTITION_COLUMNS, Warehouse
 from windscope.store.lock import writer_lock
+from windscope.store.seal import seal
 from windscope.store.tables import flight_predicate, open_table
 
 __all__ = ["PREDICTIONS", "read_predictions", "write_predictions"]
@@ -79,6 +80,7 @@ def write_predictions(warehouse: str | Warehouse, table: pa.Table) -> int:
                 predicate=f"{flight_predicate(campaign, flight)} AND model = {_quoted(model)}",
                 storage_options=wh.storage_options or None,
             )
+        seal(wh, "predict", tables=(PREDICTIONS,))
     dt = open_table(wh, PREDICTIONS)
     return -1 if dt is None else int(dt.version())
 

@@ -39,6 +39,7 @@ from windscope.ingest.common import Progress
 from windscope.schemas.views import SPLITS, examples_schema, features_schema, state_schema
 from windscope.store.catalog import campaign_facts, committed_flights, open_warehouse
 from windscope.store.layout import CATALOG, PARTITION_COLUMNS, Warehouse
+from windscope.store.seal import seal
 from windscope.store.tables import committed_versions, open_committed, open_table
 from windscope.views._frames import Array, as_frame, column
 from windscope.views.examples import FlightWindows, build_examples, flight_windows, split_test_flights
@@ -206,6 +207,7 @@ class _ViewWriter:
                 custom_metadata={**self._metadata, "windscope.views_part": json.dumps(part)}
             ),
         )
+        seal(self._wh, "views", tables=(self._name,))
         self._chunk.clear()
         self._pending = 0
 
