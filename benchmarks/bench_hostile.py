@@ -349,7 +349,7 @@ def main() -> None:
             f" in a fresh interpreter after a warm-up read of a {WARM_UP_BYTES // 1024} KiB file of the same kind.",
             "- Corrupt ranges: those kept in the report (coalesced, the first ones) + those only counted.",
             f"- Clean files: median of {2 * CLEAN_READS} reads per tree after a warm-up read, in fresh interpreters,"
-            " the trees alternating; the target for the ratio is 1.1 (no slower, within the noise of a shared machine)."
+            " the trees alternating; the target for the ratio is 1.1 (no slower, within the noise of a shared machine)",
             f"- Command: `.venv/bin/python benchmarks/bench_hostile.py{' --quick' if args.quick else ''}"
             f"{f' --before {args.before}' if args.before else ''}`.",
         ]

@@ -213,9 +213,14 @@ def test_time_stamps_in_a_form_not_understood_quote_the_line(tmp_path: Path) -> 
         mapped.read(mapping, strict=True)
 
 
+def _one_line(data: bytes, start: int, *_: int) -> int:
+    """A block of one line: chunks as small as they come."""
+    return data.find(b"\n", start) + 1 or len(data)
+
+
 def test_text_fields_keep_their_text_across_chunks(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     # Small chunks, so that the kept text of several chunks is joined.
-    monkeypatch.setattr(mapped, "block_end", lambda data, start: data.find(b"\n", start) + 1 or len(data))
+    monkeypatch.setattr(mapped, "block_end", _one_line)
     (tmp_path / "ev.csv").write_text("t,kind,msg\n1714557600,mode,LOITER\n1714557601,arm,\n1714557600.5,message,hi\n")
     (tmp_path / "ev.toml").write_text(
         'file = "ev.csv"\nstream = "events"\n[time]\ncolumn = "t"\nformat = "unix_s"\n'
@@ -227,3 +232,23 @@ def test_text_fields_keep_their_text_across_chunks(tmp_path: Path, monkeypatch: 
     assert result.report.dropped == {"bad value in msg": 1} and result.report.records == {"csv row": 3}
     with pytest.raises(FormatError, match=r"ev\.csv line 3: bad value in column 'msg'"):
         mapped.read(tmp_path / "ev.toml", strict=True)
+
+
+def test_a_quoted_cell_across_lines_stays_whole_and_a_stray_quote_spoils_only_its_chunk(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(mapped, "block_end", _one_line)
+    rows = ['1714557600,message,"two\nlines"', "1714557601,mode,AUTO"]
+    (tmp_path / "ev.csv").write_text("t,kind,msg\n" + "\n".join(rows) + "\n")
+    (tmp_path / "ev.toml").write_text(
+        'file = "ev.csv"\nstream = "events"\n[time]\ncolumn = "t"\nformat = "unix_s"\n'
+        '[columns]\nkind = "kind"\ntext = "msg"\n'
+    )
+    result = mapped.read(tmp_path / "ev.toml", strict=True)
+    assert result.streams["events"]["text"].to_pylist() == ["two\nlines", "AUTO"]
+    # A stray quote: its chunk grows to the limit and then reads without quoting; the rows after it read as ever.
+    monkeypatch.setattr(mapped, "_MAX_QUOTED_LINES", 3)
+    rows = ['1714557600,message,"never closed'] + [f"{1714557601 + k},mode,M{k}" for k in range(8)]
+    (tmp_path / "ev.csv").write_text("t,kind,msg\n" + "\n".join(rows) + "\n")
+    result = mapped.read(tmp_path / "ev.toml")
+    assert result.streams["events"]["text"].to_pylist() == ['"never closed'] + [f"M{k}" for k in range(8)]

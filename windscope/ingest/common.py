@@ -130,7 +130,7 @@ class LineBlock:
 NOT_ASCII = 0x1A
 #: About how many bytes of lines a :class:`LineBlock` holds (a single longer line is a block of its own), and at
 #: most how many lines: per-line arrays cost the same for a line of 2 bytes as for one of 80.
-BLOCK_BYTES = 1 << 18
+BLOCK_BYTES = 1 << 20
 BLOCK_LINES = 1 << 15
 _NEWLINE = ord("\n")
 

@@ -92,7 +92,7 @@ import pyarrow as pa
 
 from windscope.errors import FormatError, ManifestError, ReaderOptionError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
-from windscope.ingest.common import BLOCK_BYTES, MAPPING_SUFFIX, block_end, ends_with_newline, read_source
+from windscope.ingest.common import BLOCK_BYTES, BLOCK_LINES, MAPPING_SUFFIX, block_end, ends_with_newline, read_source
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
 from windscope.ingest.timestamps import ACCEPTED_FORMS, parse_stamps, quote, utc_from_local, zone_problem
@@ -409,14 +409,18 @@ def _time_error(csv: Path, data: bytes, mapping: Path, time: dict[str, Any], lin
     )
 
 
-# How far a chunk may grow to pair its quotes before a stray quote is assumed.
-_MAX_QUOTED_BYTES = 2 * BLOCK_BYTES
+# A chunk's usual size: a row costs polars and the checks about 200 bytes whatever its length, so chunks are a
+# quarter of the text readers' blocks. A chunk may grow to pair its quotes up to 4 times that (or twice the lines
+# of a block) before a stray quote is assumed.
+_CHUNK_BYTES = BLOCK_BYTES // 4
+_MAX_QUOTED_BYTES = 4 * _CHUNK_BYTES
+_MAX_QUOTED_LINES = 2 * BLOCK_LINES
 # How much of polars' message an error quotes (it may hold a whole run-away quoted cell).
 _MESSAGE_CHARS = 200
 
 
 def _chunks(csv: Path, data: bytes, delimiter: str, skip_rows: int) -> Iterator[tuple[bool, pl.DataFrame]]:
-    """The CSV's rows as all-text frames of about :data:`BLOCK_BYTES` each, and whether a frame is the last one.
+    """The CSV's rows as all-text frames of about :data:`_CHUNK_BYTES` each, and whether a frame is the last one.
 
     There is at least one frame (without rows when the file has none).
 
@@ -432,12 +436,13 @@ def _chunks(csv: Path, data: bytes, delimiter: str, skip_rows: int) -> Iterator[
     header = header if header.endswith(b"\n") else header + b"\n"
     start = header_end
     while True:
-        end, quotes = start, 0
+        end, quotes, lines = start, 0, 0
         while end < len(data):
-            cut = block_end(data, end)
+            cut = block_end(data, end, _CHUNK_BYTES)
             quotes += data.count(b'"', end, cut)
+            lines += data.count(b"\n", end, cut)
             end = cut
-            if quotes % 2 == 0 or end - start > _MAX_QUOTED_BYTES:
+            if quotes % 2 == 0 or end - start > _MAX_QUOTED_BYTES or lines > _MAX_QUOTED_LINES:
                 break
         line = skip_rows + 1 if start == header_end else data.count(b"\n", 0, start) + 1
         yield end >= len(data), _read_chunk(csv, header + data[start:end], delimiter, line)
