@@ -446,11 +446,13 @@ def test_a_campaign_with_a_bag_folder_ingests_and_its_archive_is_not_taken_for_a
     from windscope.store.ingest import ingest
 
     flight = Flight(n=60)
-    write_bag(tmp_path / "campaign" / "raw" / "bag", flight=flight)
-    _campaign(tmp_path / "campaign", "")
+    extra = {("/sonic", "geometry_msgs/msg/Vector3Stamped"): _vector_messages(flight.n, 2.0, 1.0)}
+    write_bag(tmp_path / "campaign" / "raw" / "bag", flight=flight, extra=extra)
+    _campaign(tmp_path / "campaign", "[topics]\n'/sonic' = { stream = 'wind_ref' }\n")
     summary = ingest([tmp_path / "campaign"], str(tmp_path / "wh"))
     assert summary.flights_ingested == ("ros/f1",)
     assert summary.rows["imu"] == flight.n and summary.rows["events"] == flight.n
+    assert summary.rows["wind_ref"] == flight.n  # the campaign's [topics] mapping reached the reader
     assert summary.rows["position"] == flight.n - 1  # from the GNSS fixes (the first has none)
     again = ingest([tmp_path / "campaign"], str(tmp_path / "wh"))
     assert again.flights_skipped == ("ros/f1",)
