@@ -516,3 +516,23 @@ def test_mavros_servo_outputs_are_rotor_pwm_from_the_embedded_definition(tmp_pat
     assert rotors["pwm_1"] == [1100.0 + i for i in range(n)] and rotors["pwm_4"] == [1400.0] * n
     assert rotors["pwm_5"] == [0.0] * n and rotors["pwm_7"] == [None] * n
     assert rotors["device_ns"] == [(START_NS + i * PERIOD_NS) // 10**9 * 10**9 + i for i in range(n)]
+
+
+@pytest.mark.parametrize("storage", STORAGES)
+@pytest.mark.parametrize("mode", ["FILE", "MESSAGE"])
+def test_a_bag_compressed_by_rosbag2_is_read(tmp_path: Path, storage: str, mode: str) -> None:
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+
+    flight, store = Flight(n=5), typestore()
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    writer = Writer(tmp_path / "bag", version=9, storage_plugin=plugin)
+    writer.set_compression(CompressionMode[mode], CompressionFormat.ZSTD)
+    writer.open()
+    connection = writer.add_connection("/imu", "sensor_msgs/msg/Imu", typestore=store)
+    for i in range(flight.n):
+        message = standard_messages(store, flight, i)[("/imu", "sensor_msgs/msg/Imu")]
+        writer.write(connection, flight.stamp(i), store.serialize_cdr(message, "sensor_msgs/msg/Imu"))
+    writer.close()
+    assert detect(tmp_path / "bag") == "rosbag2"
+    imu = read(tmp_path / "bag").streams["imu"].to_pydict()
+    assert imu["acc_x"] == [flight.acc(i)[0] for i in range(flight.n)]
