@@ -62,7 +62,6 @@ from windscope.errors import CorruptFileError, FormatError, ReaderOptionError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.common import (
     HEX_DIGITS,
-    RawSource,
     ends_with_newline,
     last_line_cut,
     line_at,
@@ -116,7 +115,7 @@ _Float = npt.NDArray[np.float64]
 
 
 def read(
-    path: str | Path | RawSource,
+    path: str | Path,
     *,
     strict: bool = False,
     north_offset_deg: float = 0.0,
@@ -191,7 +190,17 @@ def read(
             report.drop(_REASONS[code], count)
     report.truncated = codes[_TRUNCATED] > 0
 
-    parts: list[tuple[dict[str, npt.NDArray[Any]], npt.NDArray[np.int64]]] = []
+    if not scan.stamped and scan.first_content is not None and (rate_hz is None or not rate_hz > 0):
+        raise FormatError(
+            path,
+            "the lines carry no time stamps, so the samples cannot be placed in time",
+            line=scan.first_content,
+            hint="pass rate_hz=<the instrument's output rate> or log through a time-stamping logger",
+        )
+    # Nothing kept still makes a table (with no rows).
+    parts: list[tuple[dict[str, npt.NDArray[Any]], npt.NDArray[np.int64]]] = [
+        ({name: np.zeros(0) for name in _WIND_COLUMNS}, np.zeros(0, dtype=np.int64))
+    ]
     for sentences, sound in judged:
         rows = np.flatnonzero(sound)
         if not rows.size:
@@ -202,25 +211,14 @@ def read(
         for entry in pc.value_counts(status.filter(pa.array(faulty))).to_pylist():
             report.drop(f"status {entry['values']}", int(entry["counts"]))
         keep = rows[~faulty]
-        if scan.stamped:
+        if scan.stamped or rate_hz is None:  # unstamped lines get this far only with a rate (checked above)
             device_ns = sentences.stamp_ns[keep]
-        elif rate_hz is not None and rate_hz > 0:
-            device_ns = np.rint(sentences.sample_index[keep] * (1e9 / rate_hz)).astype(np.int64)
         else:
-            device_ns = np.zeros(keep.size, dtype=np.int64)  # refused below: no way to place them in time
+            device_ns = np.rint(sentences.sample_index[keep] * (1e9 / rate_hz)).astype(np.int64)
         parts.append((_wind_columns(fields.filter(pa.array(~faulty)), layout_name, north_offset_deg), device_ns))
     report.count(layout_name, layout_lines)
-    if not scan.stamped and scan.first_content is not None and (rate_hz is None or not rate_hz > 0):
-        raise FormatError(
-            path,
-            "the lines carry no time stamps, so the samples cannot be placed in time",
-            line=scan.first_content,
-            hint="pass rate_hz=<the instrument's output rate> or log through a time-stamping logger",
-        )
-    columns = {name: np.concatenate([p[0][name] for p in parts]) for name in _WIND_COLUMNS} if parts else {}
-    device_ns = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0, dtype=np.int64)
-    if not parts:
-        columns = {name: np.zeros(0) for name in _WIND_COLUMNS}
+    columns = {name: np.concatenate([part[0][name] for part in parts]) for name in _WIND_COLUMNS}
+    device_ns = np.concatenate([part[1] for part in parts])
     wind = stream_table("wind_ref", device_ns, None, columns)
     table = drop_out_of_range({"wind_ref": wind}, report)["wind_ref"]
     clock: ClockModel | None = None
