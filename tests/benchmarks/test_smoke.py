@@ -52,6 +52,15 @@ def test_ingest_on_an_existing_campaign(tmp_path: Path, quick_campaign: Path) ->
     assert "no-op, 14 files skipped" in json.loads((tmp_path / "f.json").read_text())["details"]
 
 
+def test_ingest_memory_on_an_existing_campaign(tmp_path: Path, quick_campaign: Path) -> None:
+    _run("bench_ingest_memory.py", "--quick", "--campaign", quick_campaign, "--json", tmp_path / "f.json")
+    figures = _figures(tmp_path / "f.json")
+    peak = figures[f"after (this tree): ingest of the campaign {quick_campaign}, peak RSS of the process"]
+    assert peak["target"] == "<= 250 MB"
+    assert peak["verdict"] == "not judged (--quick input)"
+    assert figures["reading the raw files: CPU, bytes / path"]["value"] > 0  # type: ignore[operator]
+
+
 def test_mcap_rewrites_archives_byte_identical(tmp_path: Path, quick_campaign: Path) -> None:
     _run(
         "bench_mcap.py",
