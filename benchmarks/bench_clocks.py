@@ -42,10 +42,12 @@ def _campaign(folder: Path, config: SimConfig) -> Path:
     return folder
 
 
-def _synced(root: Path) -> tuple[list[ClockCheck], float]:
-    started = time.perf_counter()
+def _synced(root: Path) -> tuple[list[ClockCheck], float, float]:
+    """The campaign's clocks against the truth, with the sync's wall and CPU seconds (read + align)."""
+    started, cpu_started = time.perf_counter(), time.process_time()
     estimates = sync_campaign(load_campaign(root))
-    return check_clocks(root, estimates), time.perf_counter() - started
+    wall, cpu = time.perf_counter() - started, time.process_time() - cpu_started
+    return check_clocks(root, estimates), wall, cpu
 
 
 def _share(checks: Sequence[ClockCheck]) -> float:
@@ -87,20 +89,27 @@ def main() -> None:
         base = args.keep or Path(scratch)
         default_checks: list[ClockCheck] = []
         sync_seconds: list[float] = []
+        sync_cpu_seconds: list[float] = []
+        sync_loads: list[str] = []
+        worst_per_seed: list[float] = []
         for seed in range(1, default_seeds + 1):
             config = quick_config(seed) if args.quick else default_config(seed)
             name = "quick" if args.quick else "default"
             print(f"{name} campaign, seed {seed}", file=sys.stderr)
-            checks, seconds = _synced(_campaign(base / f"{name}-seed{seed}", config))
+            folder = _campaign(base / f"{name}-seed{seed}", config)
+            sync_loads.append(load_average().split(" / ")[0])
+            checks, seconds, cpu_seconds = _synced(folder)
             default_checks += checks
             sync_seconds.append(seconds)
+            sync_cpu_seconds.append(cpu_seconds)
+            worst_per_seed.append(_worst_ms([c for c in checks if c.airborne_s >= LONG_FLIGHT_S or args.quick]))
         matrix_checks: list[ClockCheck] = []
         for vehicle in VEHICLES:
             for seed in range(1, seeds + 1):
                 sensors = SENSORS[(seed - 1) % len(SENSORS)]
                 print(f"matrix {vehicle} {sensors}, seed {seed}", file=sys.stderr)
                 folder = base / f"matrix-{vehicle}-{sensors}-{minutes:g}min-seed{seed}"
-                checks, _ = _synced(_campaign(folder, matrix_config(seed, vehicle, sensors, minutes=minutes)))
+                checks, _, _ = _synced(_campaign(folder, matrix_config(seed, vehicle, sensors, minutes=minutes)))
                 matrix_checks += checks
     campaign = "quick campaign" if args.quick else "default campaign"
     long_default = [c for c in default_checks if c.airborne_s >= LONG_FLIGHT_S or args.quick]
@@ -151,7 +160,10 @@ def main() -> None:
             op=">=",
             target=90.0,
         ),
-        judged(f"sync of the {campaign} (seed 1)", sync_seconds[0], "s", op="<", target=10.0, quick=args.quick),
+        judged(f"sync of the {campaign} (seed 1), wall", sync_seconds[0], "s", op="<", target=10.0, quick=args.quick),
+        judged(
+            f"sync of the {campaign} (seed 1), CPU", sync_cpu_seconds[0], "s", op="<", target=10.0, quick=args.quick
+        ),
     ]
     verdicts: dict[str, int] = defaultdict(int)
     for c in matrix_checks:
@@ -163,8 +175,14 @@ def main() -> None:
             f"matrix ({len(VEHICLES)} vehicles x {seeds} seeds x 5 patterns of {minutes:g} min; sensors thesis/slow/"
             "fast by seed).",
             f"- Matrix verdicts of matched clocks: {dict(sorted(verdicts.items()))}.",
-            f"- Sync times of the {campaign}: {', '.join(f'{s:.1f}' for s in sync_seconds)} s (read + align, "
-            "one process, the load above).",
+            f"- Worst offset error per seed of the {campaign} (flights >= 5 min): "
+            f"{', '.join(f'{w:.1f}' for w in worst_per_seed)} ms.",
+            f"- Sync of the {campaign} per seed (read + align, one process), wall / CPU s at the 1-minute load: "
+            + ", ".join(
+                f"{w:.1f} / {c:.1f} ({load})"
+                for w, c, load in zip(sync_seconds, sync_cpu_seconds, sync_loads, strict=True)
+            )
+            + ".",
             "",
             f"Coverage per device, method and verdict, {campaign}:",
             "",
@@ -174,7 +192,7 @@ def main() -> None:
             "",
             _coverage_table(matrix_checks),
             "",
-            f"- Command: `.venv/bin/python benchmarks/bench_clocks.py{' --quick' if args.quick else ''}`.",
+            f"- Command: `.venv/bin/python benchmarks/bench_clocks.py {' '.join(sys.argv[1:])}`.",
         ]
     )
     publish(args, "Clock estimates against the truth", figures, details, load_at_start)
