@@ -32,7 +32,7 @@ Vector cells: a cell may hold a list, ``"[1.0, 2.0, 3.0]"``, or a list of lists,
 
     vel_e = { column = "v", index = 0 }            # "[1.0, 2.0, 3.0]" -> 1.0
     rpm_3 = { column = "rotor_cmd", index = 2, unit = "rpm" }
-    acc_z = { column = "R", index = [2, 2] }       # element (2, 2) of a nested list
+    pos_u = { column = "track", index = [4, 2] }   # row 4, column 2 of a list of lists
 
 Attitude from one column of quaternions or of rotation matrices, in the declared ``[frame]`` (ENU/FLU, the
 default, or NED/FRD), instead of ``roll``/``pitch``/``yaw``::
@@ -71,8 +71,8 @@ Python ``strptime`` pattern.
 ``read`` takes the mapping file, or the CSV itself when ``<csv name>.mapping.toml`` sits next to it.
 Rows whose time or a required number does not parse are dropped and counted as
 ``"bad value in <column>"``; in strict mode the first one raises with its line number. The CSV is read about a
-megabyte of rows at a time (quoted cells spanning lines included), and only the rows kept are held, so memory
-does not grow with the number of bad rows.
+quarter of a megabyte of rows at a time (a quoted cell spanning lines stays whole), and only the rows kept are
+held, so memory does not grow with the number of bad rows.
 """
 
 from __future__ import annotations
