@@ -141,6 +141,7 @@ def main() -> None:
         best = min(r["validation_rmse"] for r in gru.history)
 
         inference: dict[str, float] = {}
+        inference_cpu: dict[str, float] = {}
         examples = 0
         for kind in INFERENCE_KINDS:
             config = _config(kind, 1)
@@ -159,6 +160,14 @@ def main() -> None:
                 timing = timed(lambda m=model, w=windows: m.predict_windows(w), max(args.repeats, 3))
                 name = f"{kind}, {threads} torch thread{'s' if threads > 1 else ''}"
                 inference[name] = timing.median / examples
+                if threads == 1:
+                    # The calling thread's CPU time: what an idle core would take, whatever the machine's load.
+                    cpu = []
+                    for _ in range(3):
+                        started_cpu = time.thread_time()
+                        model.predict_windows(windows)
+                        cpu.append(time.thread_time() - started_cpu)
+                    inference_cpu[kind] = statistics.median(cpu) / examples
                 print(f"{name}: {inference[name]:.3g} s per example")
 
         sequences = []
@@ -214,6 +223,10 @@ def main() -> None:
                 quick=quick,
             )
             for kind, seconds in inference.items()
+        ),
+        *(
+            judged(f"batched inference CPU time per example, {kind}, 1 torch thread", seconds * 1e6, "µs")
+            for kind, seconds in inference_cpu.items()
         ),
         judged(
             "stateful GRU over whole flights, per estimate (one step each; not the windowed estimator, see below)",

@@ -4,7 +4,9 @@ Training (secs 5.4, 6.4): MSE on z-scored outputs, Adam with coupled L2 weight d
 ``L2Regularization``), learning rate multiplied by ``lr_drop`` every ``lr_every`` epochs, mini-batches in a seeded
 random order. After every epoch the validation RMSE (m/s) is measured and the weights of the best epoch are kept;
 Ctrl-C (KeyboardInterrupt) ends training after the current batch and keeps those best weights. Runs are
-deterministic on CPU: fixed seed, fixed thread count and ``torch.use_deterministic_algorithms``.
+deterministic on CPU: fixed seed, fixed thread count and ``torch.use_deterministic_algorithms``. The GRU's
+training steps go through :mod:`windscope.models.recurrent` (the same arithmetic as ``nn.GRU`` with a hand-written
+backward, a quarter less CPU per step); prediction, export and the saved weights are plain ``nn.GRU``.
 
 The ANN sees the whole window flattened (window x features inputs) through dense layers of 90 and 48 units with
 tanh, so that it has the same information as the recurrent networks.
@@ -32,10 +34,9 @@ __all__ = ["WEIGHTS", "DenseNet", "EpochRecord", "NetworkEstimator", "RecurrentN
 
 Array = npt.NDArray[np.float64]
 WEIGHTS = "weights.pt"
-_PREDICT_BATCH = 16384
-# The per-epoch validation pass (16k windows) is large enough to split over two cores; a fixed count keeps runs
-# reproducible, and its outputs were bitwise those of one thread on the default campaign (benchmarks/RESULTS.md).
-_VALIDATION_THREADS = 2
+# Windows per forward pass in prediction and validation: a 1,024 x 270 gate block stays in the L2 cache; 16,384
+# ran the GRU 1.6x slower per window (benchmarks/RESULTS.md).
+_PREDICT_BATCH = 1024
 
 
 @dataclass(frozen=True)
@@ -169,17 +170,13 @@ class NetworkEstimator:
         return cls(config, net, Normaliser.load(folder / "normaliser.json"))
 
 
-def _rmse(net: nn.Module, x: torch.Tensor, y: Array, normaliser: Normaliser, threads: int) -> float | None:
+def _rmse(net: nn.Module, x: torch.Tensor, y: Array, normaliser: Normaliser) -> float | None:
     if x.shape[0] == 0:
         return None
-    torch.set_num_threads(max(threads, _VALIDATION_THREADS))
-    try:
-        with torch.inference_mode():
-            scaled = np.concatenate(
-                [net(x[i : i + _PREDICT_BATCH]).double().numpy() for i in range(0, x.shape[0], _PREDICT_BATCH)]
-            )
-    finally:
-        torch.set_num_threads(threads)
+    with torch.inference_mode():
+        scaled = np.concatenate(
+            [net(x[i : i + _PREDICT_BATCH]).double().numpy() for i in range(0, x.shape[0], _PREDICT_BATCH)]
+        )
     return float(np.sqrt(np.mean((normaliser.restore(scaled) - y) ** 2)))
 
 
@@ -236,7 +233,7 @@ def fit_network(
                 losses.append(loss.detach())
             schedule.step()
             net.eval()
-            rmse = _rmse(net, xv, validation_outputs, normaliser, config.threads)
+            rmse = _rmse(net, xv, validation_outputs, normaliser)
             train_loss = float(torch.stack(losses).double().mean()) if losses else 0.0
             score = rmse if rmse is not None else train_loss
             best = score < best_score
