@@ -434,7 +434,7 @@ def _chunks(csv: Path, data: bytes, delimiter: str, skip_rows: int) -> Iterator[
     header_end = data.find(b"\n", start) + 1 or len(data)
     header = data[start:header_end]
     header = header if header.endswith(b"\n") else header + b"\n"
-    start = header_end
+    start, line = header_end, skip_rows + 2  # the line the chunk's rows begin at
     while True:
         end, quotes, lines = start, 0, 0
         while end < len(data):
@@ -444,11 +444,11 @@ def _chunks(csv: Path, data: bytes, delimiter: str, skip_rows: int) -> Iterator[
             end = cut
             if quotes % 2 == 0 or end - start > _MAX_QUOTED_BYTES or lines > _MAX_QUOTED_LINES:
                 break
-        line = skip_rows + 1 if start == header_end else data.count(b"\n", 0, start) + 1
-        yield end >= len(data), _read_chunk(csv, header + data[start:end], delimiter, line)
+        where = skip_rows + 1 if start == header_end else line  # the first chunk may fail on its header
+        yield end >= len(data), _read_chunk(csv, header + data[start:end], delimiter, where)
         if end >= len(data):
             return
-        start = end
+        start, line = end, line + lines
 
 
 def _read_chunk(csv: Path, chunk: bytes, delimiter: str, line: int) -> pl.DataFrame:
