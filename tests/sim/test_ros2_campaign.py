@@ -76,15 +76,19 @@ def test_ingest_takes_each_bag_as_the_flight_controller(ros2: Pipeline, dataflas
     bags, logs = _catalog_rows(ros2, "pixhawk"), _catalog_rows(dataflash, "pixhawk")
     assert set(bags["format"]) == {"rosbag2"} and set(logs["format"]) == {"dataflash"}
     assert bags.height == 3 and ros2.ingested.files_ingested == dataflash.ingested.files_ingested
-    # The flight controller's samples are all there: as many IMU, attitude and GNSS rows as the DataFlash log gave.
-    for stream in ("imu", "attitude", "gnss", "wind_ref"):
+    # The flight controller's samples are all there: as many IMU, attitude, GNSS and rotor rows as the DataFlash log
+    # gave, and the report counts each topic's messages.
+    for stream in ("imu", "attitude", "gnss", "rotors", "wind_ref"):
         assert ros2.ingested.rows[stream] == dataflash.ingested.rows[stream], stream
-    # The motor outputs travel as mavros_msgs/RCOut, a type the reader does not map: kept in the archive and
-    # counted in the report, so the rotors stream holds the RPM logger's rows only.
-    rcou = dataflash.table("rotors").filter(pl.col("source") == "pixhawk").height
-    assert ros2.ingested.rows["rotors"] == dataflash.ingested.rows["rotors"] - rcou
     records = sum(json.loads(report)["records"]["/rc/out"] for report in bags["report"])
-    assert records == rcou
+    assert records == dataflash.table("rotors").filter(pl.col("source") == "pixhawk").height
+    # The motor outputs (mavros_msgs/RCOut, the definition embedded in the bag) are the PWM of DataFlash's RCOU.
+    pwm = [f"pwm_{i}" for i in range(1, 5)]
+    ours, theirs = (
+        p.table("rotors").filter(pl.col("source") == "pixhawk").sort("flight", "device_ns").select(pwm)
+        for p in (ros2, dataflash)
+    )
+    assert ours.equals(theirs)
     for pipeline in (ros2, dataflash):
         verdict = check(pipeline.warehouse)
         assert verdict.ok, verdict.problems
@@ -93,6 +97,8 @@ def test_ingest_takes_each_bag_as_the_flight_controller(ros2: Pipeline, dataflas
 def _clock_errors_s(pipeline: Pipeline, device: str) -> list[tuple[float, float, str]]:
     """Per flight: the error of the recorded clock model against the truth mid-flight (s), its sigma, its method."""
     truth = json.loads((pipeline.campaign / "truth" / "clocks.json").read_text(encoding="utf-8"))
+    spans = pl.read_parquet(pipeline.campaign / "truth" / "state.parquet", columns=["flight", "utc_ns"])
+    middles = dict(spans.group_by("flight").agg(pl.col("utc_ns").median().cast(pl.Int64)).iter_rows())
     out = []
     for row in pipeline.table("clocks").filter(pl.col("device") == device).sort("flight").iter_rows(named=True):
         model = ClockModel(
@@ -106,7 +112,7 @@ def _clock_errors_s(pipeline: Pipeline, device: str) -> list[tuple[float, float,
             uncertainty_s=0.0,
             method="truth",
         )
-        middle = np.array([row["d0_ns"] + 45_000_000_000])  # the quick flights' airborne minute is about here
+        middle = exact.to_device(np.array([middles[row["flight"]]], dtype=np.int64))
         out.append((float((model.to_utc(middle) - exact.to_utc(middle))[0]) / 1e9, row["uncertainty_s"], row["method"]))
     return out
 
