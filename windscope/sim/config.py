@@ -2,7 +2,9 @@
 
 ``windscope simulate DIR --config FILE`` reads a TOML file whose tables mirror :class:`SimConfig`:
 ``[vehicle]``, ``[wind]``, ``[noise]``, ``[clocks]``, ``[rates]`` override single fields; ``[[stations]]`` and
-``[[flights]]`` replace the whole list. Unknown keys are errors that name the key and the file.
+``[[flights]]`` replace the whole list; top-level keys set single fields (``fc_format = "ros2"`` writes each flight
+controller as a ROS 2 bag, ``ros2_storage = "sqlite3"`` picks the bag's storage). Unknown keys are errors that name
+the key and the file.
 
 Presets (``windscope simulate --vehicle NAME --sensors NAME``) replace the ``[vehicle]`` and ``[rates]`` tables
 before a TOML file's overrides apply; :data:`VEHICLE_PRESETS` and :data:`SENSOR_PRESETS` list them.
