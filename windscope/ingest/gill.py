@@ -62,6 +62,7 @@ from windscope.errors import CorruptFileError, FormatError, ReaderOptionError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.common import (
     HEX_DIGITS,
+    RawSource,
     ends_with_newline,
     last_line_cut,
     line_at,
@@ -115,7 +116,7 @@ _Float = npt.NDArray[np.float64]
 
 
 def read(
-    path: str | Path,
+    path: str | Path | RawSource,
     *,
     strict: bool = False,
     north_offset_deg: float = 0.0,
