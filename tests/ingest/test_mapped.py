@@ -252,3 +252,19 @@ def test_a_quoted_cell_across_lines_stays_whole_and_a_stray_quote_spoils_only_it
     (tmp_path / "ev.csv").write_text("t,kind,msg\n" + "\n".join(rows) + "\n")
     result = mapped.read(tmp_path / "ev.toml")
     assert result.streams["events"]["text"].to_pylist() == ['"never closed'] + [f"M{k}" for k in range(8)]
+
+
+def test_an_empty_csv_and_an_index_on_text_are_refused(tmp_path: Path) -> None:
+    (tmp_path / "ev.csv").write_text("")
+    (tmp_path / "ev.toml").write_text(
+        'file = "ev.csv"\nstream = "events"\n[time]\ncolumn = "t"\nformat = "unix_s"\n'
+        '[columns]\nkind = "kind"\ntext = "msg"\n'
+    )
+    with pytest.raises(FormatError, match=r"ev\.csv line 1: not a readable CSV file \(empty CSV\)"):
+        mapped.read(tmp_path / "ev.toml")
+    (tmp_path / "ev.toml").write_text(
+        'file = "ev.csv"\nstream = "events"\n[time]\ncolumn = "t"\nformat = "unix_s"\n'
+        '[columns]\nkind = "kind"\ntext = { column = "msg", index = 0 }\n'
+    )
+    with pytest.raises(ManifestError, match=r"key 'columns.text.index': text is text, not a number of a vector cell"):
+        mapped.read(tmp_path / "ev.toml")

@@ -252,6 +252,7 @@ def test_mapping_errors_of_vector_cells_and_elapsed_time(tmp_path: Path, columns
         ('quaternion = "q"\nroll = "t"\n', r"key 'columns.quaternion': map either it or roll, not both"),
         ('quaternion = "q"\nrotation_matrix = "R"\n', r"key 'columns.rotation_matrix': the attitude is already given"),
         ('rotation_matrix = { column = "R", order = "wxyz" }\n', r"unknown keys \['order'\]"),
+        ('quaternion = { order = "wxyz" }\n', r"key 'columns.quaternion': give the column that holds it"),
     ],
 )
 def test_attitude_mapping_errors(tmp_path: Path, columns: str, message: str) -> None:
