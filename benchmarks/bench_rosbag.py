@@ -4,10 +4,9 @@ Target (issue 15): windscope's ``ingest.rosbag.read`` reads at least 0.5x the me
 raw deserialisation (``rosbags.rosbag2.Reader`` and ``Typestore.deserialize_cdr`` of every message, nothing more),
 in MCAP and in SQLite3 storage.
 
-The bag is a flight controller's as ``windscope.sim.ros2_writer`` writes it: /imu at 200 Hz, /pose and /odom at
-50 Hz, /fix at 5 Hz, a few /rosout lines, for ten minutes (``--quick``: one minute); no /rc/out, whose type the
-reader keeps raw, so both sides decode every message. windscope's figure is the whole read: messages to canonical
-Arrow streams with the clock model and report.
+The bag is a flight controller's as ``windscope.sim.ros2_writer`` writes it: /imu at 200 Hz, /pose, /odom and /rc/out
+at 50 Hz, /fix at 5 Hz, a few /rosout lines, for ten minutes (``--quick``: one minute); both sides decode every
+message. windscope's figure is the whole read: messages to canonical Arrow streams with the clock model and report.
 
 Usage: ``.venv/bin/python benchmarks/bench_rosbag.py [--quick] [--repeats N] [--minutes M]``. Appends a dated
 section to ``benchmarks/RESULTS.md`` (``--json FILE``: hands it to ``run.py`` instead).
@@ -82,7 +81,9 @@ def build_bag(folder: Path, minutes: float, storage: str, seed: int = 7) -> Path
             63.0 + rng.normal(0, 0.2, n_fix),
             np.full(n_fix, 2, dtype=np.int8),
         ),
-        motors=MotorOutputs(Stamps(np.zeros(0, np.int64), np.zeros(0, np.int64)), np.zeros((0, 4), np.uint16)),
+        motors=MotorOutputs(
+            _stamps(seconds, POSE_HZ, 3_000_000, rng), rng.integers(1100, 1900, (n_pose, 8)).astype(np.uint16)
+        ),
         log=LogLines(
             Stamps(np.array([START_NS, START_NS + 5_000_000_000]), np.array([START_NS + 1, START_NS + 5_000_000_001])),
             ["ArduCopter V4.3.7 (c9a5b39f)", "EKF3 IMU0 is using GPS"],
@@ -188,10 +189,11 @@ def main() -> None:
     notes = [
         f"Median of {args.repeats} runs each, the two readers alternating on the same bag file.",
         "windscope: `windscope.ingest.rosbag.read(storage file)`: every message to the canonical streams (imu, "
-        "attitude, gnss, events), clock model and report.",
+        "attitude, gnss, rotors, events), clock model and report.",
         "rosbags: `rosbags.rosbag2.Reader(storage file)` and `Typestore.deserialize_cdr` of every message, the bag's "
         "embedded definitions registered first; nothing is done with the messages.",
-        f"Bag: `windscope.sim.ros2_writer.write_flight_bag`, /imu {IMU_HZ} Hz, /pose and /odom {POSE_HZ} Hz, /fix "
+        f"Bag: `windscope.sim.ros2_writer.write_flight_bag`, /imu {IMU_HZ} Hz, /pose, /odom and /rc/out (8 channels) "
+        f"{POSE_HZ} Hz, /fix "
         f"{FIX_HZ} Hz, 2 /rosout lines, seed 7. Each topic's messages share one byte layout (one frame id, fixed-size "
         "fields), as a flight controller's topics do: the case the reader decodes column-wise from the CDR bytes; "
         "other messages go through rosbags' deserialiser.",
