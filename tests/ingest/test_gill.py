@@ -283,8 +283,8 @@ def _read_in_blocks(path: Path, block_bytes: int, monkeypatch: pytest.MonkeyPatc
     return result.streams["wind_ref"], result.report.to_dict(), result.clock
 
 
-@pytest.mark.parametrize("cut", [False, True])
-def test_blocks_of_any_size_read_the_same(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, cut: bool) -> None:
+@pytest.mark.parametrize("cut", [0, 1, 12])
+def test_blocks_of_any_size_read_the_same(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, cut: int) -> None:
     # Damage of every kind spread over many blocks: the file-wide facts (stamped, the layout) and the first damaged
     # line must come out as from one block.
     path = tmp_path / "sonic.txt"
@@ -297,7 +297,8 @@ def test_blocks_of_any_size_read_the_same(tmp_path: Path, monkeypatch: pytest.Mo
     lines[41] = b"\xff\xfe not ascii"
     lines[77] = b"2021-13-21T18:02:11Z " + lines[77].split(b" ", 1)[1]  # a sentence behind an impossible stamp
     data = b"\n".join(lines)
-    path.write_bytes(data[:-12] if cut else data)
+    # cut 1: the last line has lost only its newline and stays whole; cut 12: it has lost its end.
+    path.write_bytes(data[: len(data) - cut])
     for options in ({}, {"strict": True}):
         expected = _read_in_blocks(path, 1 << 20, monkeypatch, **options)
         for block_bytes in (1, 7, 64, 1000):
@@ -307,5 +308,5 @@ def test_blocks_of_any_size_read_the_same(tmp_path: Path, monkeypatch: pytest.Mo
             else:
                 assert isinstance(got, tuple) and got[0].equals(expected[0]) and got[1:] == expected[1:], block_bytes
     table, report, _ = _read_in_blocks(path, 1 << 20, monkeypatch)  # type: ignore[misc]
-    assert report["dropped"]["malformed"] == 3 and report["truncated"] == cut
+    assert report["dropped"]["malformed"] == 3 and report["truncated"] == (cut == 12)
     assert table.num_rows == N - 1 - sum(report["dropped"].values())  # the blank line holds no record

@@ -299,7 +299,8 @@ class _Scan:
 def _scan(data: bytes, timezone: str) -> _Scan:
     """One pass over the lines, a block at a time: count the damage that needs no file-wide fact, keep the rest."""
     scan = _Scan()
-    cut = not ends_with_newline(data)
+    # Where the last line starts when it has no newline (it may have lost characters); -1 when it has one.
+    cut_line_start = -1 if ends_with_newline(data) else data.rfind(b"\n") + 1
     for block in line_blocks(data):
         scan.line_count = block.first_line + len(block.text) - 1
         content = pc.not_equal(pc.utf8_trim_whitespace(block.text), "").to_numpy(zero_copy_only=False)
@@ -344,7 +345,7 @@ def _scan(data: bytes, timezone: str) -> _Scan:
             sentence_with_bad_stamp = checksum_ok[k] and has_stamp[k] and not stamp_ok[k]
             kind = _BAD_STAMP if sentence_with_bad_stamp else int(codes[k])
             scan.first_damage = _earliest(scan.first_damage, _Line(int(lines[k]), int(starts[k]), kind))
-            if cut and lines[-1] == scan.line_count and codes[-1]:
+            if starts[-1] == cut_line_start and codes[-1]:
                 scan.cut_line = _Line(int(lines[-1]), int(starts[-1]), int(codes[-1]))
         bad_stamps = np.flatnonzero(checksum_ok & has_stamp & ~stamp_ok)
         if bad_stamps.size and scan.first_bad_stamp is None:
