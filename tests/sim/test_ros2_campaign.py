@@ -18,13 +18,14 @@ import polars as pl
 import pytest
 
 from windscope.ingest.clock import ClockModel
+from windscope.ingest.timebase import sync_campaign
 from windscope.models.config import ModelConfig
 from windscope.models.evaluate import evaluate
 from windscope.models.training import train_model
 from windscope.replay import replay
 from windscope.schemas.manifest import load_campaign
 from windscope.sim.campaign import simulate_campaign
-from windscope.sim.config import default_config
+from windscope.sim.config import default_config, quick_config
 from windscope.store.catalog import open_warehouse
 from windscope.store.check import check
 from windscope.store.ingest import IngestSummary, ingest
@@ -215,3 +216,26 @@ def test_the_thesis_campaign_from_sqlite3_bags_scores_like_the_dataflash_one(
     # Five epochs on 18 flights: inputs a few milliseconds apart (the clocks) train to different networks, so the
     # claim is one-sided: the bag's campaign scores no worse than the DataFlash one (here 0.23 vs 0.26 m/s).
     assert ours_test["rmse"] < 1.1 * theirs_test["rmse"], (ours_test, theirs_test)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="the bag reader's header-stamp prior (0 +- 50 ms, a recorder's NTP clock) cannot reach a flight "
+    "controller's RTC set from a fix 270 ms late (GPS rows may be 0-350 ms late): measured verdict weak, error "
+    "-274 ms, claimed sigma 50 ms; the DataFlash twin finds it within 4 ms",
+)
+def test_a_late_flight_controller_clock_is_found_or_honestly_unknown(tmp_path: Path) -> None:
+    quick = quick_config(seed=1)
+    config = replace(
+        quick,
+        flights=quick.flights[:1],
+        fc_format="ros2",
+        clocks=replace(quick.clocks, gps_latency_s=(0.27, 0.28)),
+    )
+    simulate_campaign(tmp_path / "campaign", config)
+    flight = quick.flights[0].id
+    estimate = sync_campaign(load_campaign(tmp_path / "campaign"))[flight]["pixhawk"].model
+    truth = json.loads((tmp_path / "campaign" / "truth" / "clocks.json").read_text(encoding="utf-8"))
+    error = estimate.offset_s - truth[flight]["pixhawk"]["offset_s"]
+    assert abs(error) <= 2.0 * estimate.uncertainty_s, (error, estimate.uncertainty_s, estimate.verdict)
