@@ -219,12 +219,6 @@ def test_the_thesis_campaign_from_sqlite3_bags_scores_like_the_dataflash_one(
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="the bag reader's header-stamp prior (0 +- 50 ms, a recorder's NTP clock) cannot reach a flight "
-    "controller's RTC set from a fix 270 ms late (GPS rows may be 0-350 ms late): measured verdict weak, error "
-    "-274 ms, claimed sigma 50 ms; the DataFlash twin finds it within 4 ms",
-)
 def test_a_late_flight_controller_clock_is_found_or_honestly_unknown(tmp_path: Path) -> None:
     quick = quick_config(seed=1)
     config = replace(
@@ -239,3 +233,6 @@ def test_a_late_flight_controller_clock_is_found_or_honestly_unknown(tmp_path: P
     truth = json.loads((tmp_path / "campaign" / "truth" / "clocks.json").read_text(encoding="utf-8"))
     error = estimate.offset_s - truth[flight]["pixhawk"]["offset_s"]
     assert abs(error) <= 2.0 * estimate.uncertainty_s, (error, estimate.uncertainty_s, estimate.verdict)
+    # The header-stamp prior is wide enough (0 +- 0.5 s) for the physics match to reach a clock 270 ms late: it is
+    # found, not merely covered by a wide sigma (measured: -12 ms, sigma 13 ms, with a weak-signal warning).
+    assert estimate.verdict == "ok" and abs(error) < 0.03, (error, estimate.uncertainty_s, estimate.verdict)

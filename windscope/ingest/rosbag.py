@@ -116,8 +116,11 @@ METADATA_NAME = "metadata.yaml"
 _RECORD_SIZE_LIMIT = 1 << 30
 # Sequences in a hostile CDR message cannot claim more elements than this (rosbags allocates them up front).
 _MAX_SEQUENCE_LENGTH = 1 << 24
-# The recording computer's system clock, usually NTP- or chrony-disciplined over the companion computer's link.
-_ROS_CLOCK_UNCERTAINTY_S = 0.05
+# What a bag's time stamps are is not written in the bag: the recording computer's system clock (NTP-disciplined
+# only if it had a network), or a driver's translation of the flight controller's clock (an RTC set from a GPS fix
+# runs 0-350 ms late). A prior this wide lets the physics match find either; where the match is weak, the reported
+# uncertainty stays this wide rather than claiming an NTP clock's 50 ms.
+_ROS_CLOCK_UNCERTAINTY_S = 0.5
 _MIN_UTC_NS = MIN_UTC_US * 1000
 _MAX_NS = 2**63
 
