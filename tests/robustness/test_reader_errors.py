@@ -7,14 +7,21 @@ from pathlib import Path
 import pytest
 from logs import dataflash_log, tlog_log, ulog_log
 
-from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
+from windscope.errors import CorruptFileError, FormatError, TruncatedFileError, WindscopeError
 from windscope.ingest import dataflash, tlog, ulog
+from windscope.ingest.registry import READERS
 
 
 @pytest.mark.parametrize("reader", [dataflash.read, tlog.read, ulog.read])
 def test_unreadable_path(tmp_path: Path, reader: object) -> None:
     with pytest.raises(FormatError, match=r"cannot read the file.*check the path"):
         reader(tmp_path)  # type: ignore[operator]
+
+
+@pytest.mark.parametrize("fmt", sorted(READERS))
+def test_missing_file(tmp_path: Path, fmt: str) -> None:
+    with pytest.raises(WindscopeError, match=r"nothing-here"):
+        READERS[fmt].load()(tmp_path / "nothing-here")  # type: ignore[call-arg]
 
 
 def test_dataflash_cut_inside_a_record_header(tmp_path: Path) -> None:

@@ -451,7 +451,11 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
         TruncatedFileError: strict mode, the file ends inside a message.
     """
     path = Path(path)
-    report = IngestReport(path=str(path), format=FORMAT, size_bytes=path.stat().st_size)
+    try:
+        size = path.stat().st_size
+    except OSError as err:
+        raise unreadable(path, err) from err
+    report = IngestReport(path=str(path), format=FORMAT, size_bytes=size)
     ulog = _parse(path, report)
     damage = _merge_ranges(ulog.damage)
     if ulog.file_corruption and not damage:
