@@ -82,3 +82,16 @@ def test_timeless_logs_named_like_the_issue_ingest_as_distinct_flights(real_data
     assert len({row["flight"] for row in read_table(Warehouse.at(root), "catalog").to_pylist()}) == len(names) + 1
     assert check(root).ok
     export(str(root), tmp_path / "export")
+
+
+def test_a_campaign_name_with_spaces_and_equals_signs_ingests_checks_and_exports(
+    real_data: Path, tmp_path: Path
+) -> None:
+    """Delta percent-encodes partition folders in its log; the files must still be found (a raw FileNotFoundError
+    before)."""
+    root = tmp_path / "wh"
+    ingest([real_data / "ublox-mixed.ubx"], str(root), campaign="my camp=1 %")
+    result = check(root)
+    assert result.ok and result.leftovers == (), result
+    assert {row["campaign"] for row in read_table(Warehouse.at(root), "catalog").to_pylist()} == {"my camp=1 %"}
+    export(str(root), tmp_path / "export")

@@ -12,11 +12,13 @@ import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pyarrow as pa
 import pytest
 from deltalake import DeltaTable
 
+from windscope.store import commit as commit_module
 from windscope.store.check import check
 from windscope.store.ingest import IngestSummary, ingest
 from windscope.store.layout import Warehouse
@@ -265,3 +267,35 @@ def test_seals_from_another_process_and_a_warehouse_made_again_keep_the_chain_wh
     latest = seal(wh, "this", keys=("campaigns/extra.json",))
     assert latest is not None and latest.previous == read_chain(wh).seals[-2].sha256
     assert check(root).ok
+
+
+class _Killed(BaseException):
+    """Stands for a SIGKILL at one exact moment (nothing below catches a BaseException)."""
+
+
+def test_a_rewrite_killed_between_its_rename_and_its_seal_is_sealed_by_the_next_ingest(
+    quick_campaign: Path, quick_warehouse: tuple[Path, IngestSummary], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    campaign = Path(shutil.copytree(quick_campaign, tmp_path / "campaign"))
+    log = next((campaign / "raw").rglob("*.BIN"))
+    log.write_bytes(log.read_bytes()[: int(log.stat().st_size * 0.9)])  # a new version of a committed flight
+    root = Path(shutil.copytree(quick_warehouse[0], tmp_path / "wh"))
+    real_seal = commit_module.seal
+
+    def killed_after_the_rename(wh: Warehouse, writer: str, **kwargs: Any) -> object:
+        # The seal after the catalog commit: the rewritten archive is in place, the seal not written.
+        if kwargs.get("tables") == ("catalog",) and any(str(k).endswith(".mcap.next") for k in kwargs.get("keys", ())):
+            raise _Killed
+        return real_seal(wh, writer, **kwargs)
+
+    monkeypatch.setattr(commit_module, "seal", killed_after_the_rename)
+    with pytest.raises(_Killed):
+        ingest([campaign], str(root))
+    monkeypatch.undo()
+    assert not list(root.rglob("*.mcap.next")), "the archive was renamed into place"
+    result = check(root)
+    assert result.ok, result.problems
+    assert any("renamed into place but not sealed yet" in leftover for leftover in result.leftovers)
+    ingest([campaign], str(root))
+    after = check(root)
+    assert after.ok and after.leftovers == (), after

@@ -130,7 +130,11 @@ def _guarded(what: str, step: Callable[[], _T], problems: list[str], default: _T
     except BaseException as err:
         if not _is_damage(err):
             raise
-        problems.append(f"unreadable: {what} ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})")
+        detail = str(err).splitlines()[0] if str(err) else ""
+        problems.append(
+            f"unreadable: {what} ({type(err).__name__}: {detail}); restore the damaged file from a backup, or "
+            "ingest the raw files into a new warehouse"
+        )
         return default
 
 

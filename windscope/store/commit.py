@@ -638,6 +638,22 @@ def _archive_sha(wh: Warehouse, flights: Iterable[tuple[str, str]]) -> dict[str,
     return dict(zip(archives["path"].to_pylist(), archives["sha256"].to_pylist(), strict=True))
 
 
+def _renamed_unsealed(warehouse: Warehouse, rewriting: set[tuple[str, str]]) -> list[str]:
+    """Archive keys of rewrites killed after renaming the archive into place and before sealing it.
+
+    The archive is the one the committed ``files`` rows name (anything else is left for check to report).
+    """
+    recorded = _archive_sha(warehouse, rewriting) if rewriting else {}
+    keys = []
+    for campaign, flight in sorted(rewriting):
+        key = warehouse.archive_key(campaign, flight)
+        if warehouse.fs.get_file_info(warehouse.path(key)).type != pafs.FileType.File:
+            continue
+        if recorded.get(key) == file_sha256(warehouse, warehouse.path(key))[0]:
+            keys += [key, f"{key}{NEXT_SUFFIX}"]
+    return keys
+
+
 def repair(warehouse: Warehouse, committed: set[tuple[str, str]], locked: bool) -> list[str]:
     """Undo or complete what killed writes left; returns the uncommitted flights removed (``campaign/flight``).
 
@@ -681,6 +697,7 @@ def repair(warehouse: Warehouse, committed: set[tuple[str, str]], locked: bool) 
                     if flight not in committed:
                         leftovers.add(flight)
                     warehouse.fs.delete_file(f"{warehouse.table_path(name)}/{path}")
+        touched += _renamed_unsealed(warehouse, set(rewriting))
         for key in rewriting.values():
             warehouse.fs.delete_file(warehouse.path(key))
     # What killed writers committed after the last seal (and the repair's own commits) is sealed now.

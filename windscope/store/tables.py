@@ -181,10 +181,16 @@ def delete_flights(warehouse: Warehouse, name: str, flights: Iterable[tuple[str,
 
 
 def partition_files(dt: DeltaTable, campaign: str | None = None, flight: str | None = None) -> pa.Table:
-    """The live data files of a table (``path``, ``size_bytes``, ``num_records``, campaign, flight)."""
+    """The live data files of a table (``path``, ``size_bytes``, ``num_records``, campaign, flight).
+
+    ``path`` is the file's path relative to the table folder as it is on disk: the Delta log percent-encodes it
+    (a campaign ``a b`` lives in ``campaign=a%20b/`` and is logged as ``campaign=a%2520b/``), so it is decoded once.
+    """
     actions = pa.table(dt.get_add_actions(flatten=True))
     actions = actions.select(["path", "size_bytes", "num_records", "partition.campaign", "partition.flight"])
     actions = actions.rename_columns(["path", "size_bytes", "num_records", "campaign", "flight"])
+    on_disk = pa.array([unquote(path) for path in actions["path"].to_pylist()], pa.string())
+    actions = actions.set_column(0, "path", on_disk)
     if campaign is not None:
         actions = actions.filter(pc.and_(pc.equal(actions["campaign"], campaign), pc.equal(actions["flight"], flight)))
     return actions
