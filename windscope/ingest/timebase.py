@@ -746,6 +746,11 @@ def _rpm_fit(
             )
             warnings.append(f"RPM logger drift {shown}: rejected; kept {clock.drift_ppm:g} ppm until the pooled drift")
             verdict, fit_drift = "rejected-drift", False
+            # Data that prefer an impossible drift are not what the model says: something it does not hold
+            # (a stretch matched at another lag) moves the constant-lag fit too, by an amount its curvature
+            # cannot show (a heavy vehicle's square: 11 ms off, claiming 4.5). The offset is then no better
+            # known than a weak signal's.
+            offset_var = max(offset_var, WEAK_SIGNAL_S**2)
         else:
             fit = joint_fit
             lag0, slope = float(joint_fit.theta[0]), float(joint_fit.theta[1])
