@@ -99,6 +99,14 @@ def rpm_malformed_lines(size: int) -> bytes:
     return _repeat(b"1,2\n", size, _small_log("rpm_log"))
 
 
+def rpm_tiny_valid_rows(size: int) -> bytes:
+    """The logger's valid CSV, then the shortest valid rows (increasing millis): every byte becomes table cells."""
+    head = _small_log("rpm_log")
+    count = max(0, size - len(head)) // 16
+    rows = "".join(f"{1_000_000 + i},1,2,3,4\n" for i in range(count)).encode()
+    return head + rows
+
+
 def mapped_malformed_rows(size: int) -> bytes:
     """A foreign station CSV (read through its TOML mapping), then short rows whose time does not parse."""
     return _repeat(b"x,1\n", size, _small_log("mapped_log"))
@@ -124,6 +132,7 @@ HOSTILE = (
     Hostile("ULog: bogus message headers after valid definitions", "ulog", ".ulg", ulog_garbage_data),
     Hostile("Gill: malformed lines", "gill", ".txt", gill_malformed_lines),
     Hostile("RPM logger: malformed lines", "rpmlog", ".csv", rpm_malformed_lines),
+    Hostile("RPM logger: shortest valid rows", "rpmlog", ".csv", rpm_tiny_valid_rows),
     Hostile("mapped CSV: rows whose time does not parse", "mapped", ".csv", mapped_malformed_rows, mapping=True),
 )
 
