@@ -7,9 +7,11 @@ applied to it in place and undone right after its check, so the many flips cost 
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -237,16 +239,27 @@ def test_a_warehouse_without_seals_is_reported(sealed: Path, tmp_path: Path) -> 
     )
 
 
-def test_a_delta_checkpoint_sealed_by_its_writer_passes_and_an_unsealed_one_does_not(
-    sealed: Path, tmp_path: Path
+def test_a_delta_checkpoint_and_the_log_clean_up_after_it_pass_once_sealed_by_the_next_writer(
+    quick_warehouse: tuple[Path, IngestSummary], tmp_path: Path
 ) -> None:
-    root = Path(shutil.copytree(sealed, tmp_path / "wh"))
+    root = Path(shutil.copytree(quick_warehouse[0], tmp_path / "wh"))  # three flights: three imu commits
     wh = Warehouse.at(root)
     DeltaTable(wh.table_uri("imu")).create_checkpoint()  # what Delta does itself every 100 commits
     problems = check(root).problems
     assert problems and all("tables/imu/_delta_log/" in p for p in problems), problems
     seal(wh, "ingest", tables=("imu",))
     assert check(root).ok
+    # Delta's own clean-up then removes the log entries the checkpoint covers once they pass their retention.
+    log = root / "tables" / "imu" / "_delta_log"
+    expired = time.time() - 40 * 86_400
+    for entry in log.glob("*.json"):
+        os.utime(entry, (expired, expired))
+    assert len(list(log.glob("*.json"))) == 3
+    DeltaTable(wh.table_uri("imu")).cleanup_metadata()
+    assert len(list(log.glob("*.json"))) == 1
+    seal(wh, "ingest", tables=("imu",))  # the next writer of the table records the removal
+    result = check(root)
+    assert result.ok and result.leftovers == (), result
 
 
 def test_seals_from_another_process_and_a_warehouse_made_again_keep_the_chain_whole(

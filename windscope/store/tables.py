@@ -18,6 +18,7 @@ from urllib.parse import unquote
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.fs as pafs
+import pyarrow.parquet as pq
 from deltalake import CommitProperties, DeltaTable, write_deltalake
 from deltalake.exceptions import TableNotFoundError
 
@@ -263,11 +264,25 @@ def file_sha256(warehouse: Warehouse, path: str) -> tuple[str, int]:
 
 
 def logged_paths(warehouse: Warehouse, name: str) -> set[str]:
-    """Every data file any commit of the table ever added (commit files stay: the log is never cleaned)."""
+    """Every data file any commit of the table added, as far as its log and checkpoints still tell.
+
+    Delta writes a checkpoint every 100 commits and may then remove log entries older than its retention; the
+    checkpoints keep the live files (``add``) and the recently removed ones (``remove``), so they are read too.
+    """
     log = f"{warehouse.table_path(name)}/{_LOG}"
-    paths = set()
+    paths: set[str] = set()
     for info in warehouse.fs.get_file_info(pafs.FileSelector(log, allow_not_found=True)):
-        if info.type != pafs.FileType.File or not info.path.endswith(".json"):
+        if info.type != pafs.FileType.File:
+            continue
+        if ".checkpoint." in info.base_name and info.base_name.endswith(".parquet"):
+            with warehouse.fs.open_input_file(info.path) as handle:
+                checkpoint = pq.ParquetFile(handle)
+                columns = [c for c in ("add", "remove") if c in checkpoint.schema_arrow.names]
+                actions = checkpoint.read(columns=columns)
+            for column in columns:
+                paths.update(unquote(a["path"]) for a in actions[column].to_pylist() if a and a.get("path"))
+            continue
+        if not info.path.endswith(".json"):
             continue
         with warehouse.fs.open_input_stream(info.path) as handle:
             for line in handle.read().decode("utf-8").splitlines():
