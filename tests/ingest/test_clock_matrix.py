@@ -101,10 +101,5 @@ def test_matrix_of_ten_seeds_and_three_vehicles_is_honest(
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 11 open: on 5-minute hovers the RPM logger can claim <= 5 ms and be 10-15 ms off "
-    "(2024-05-14_f1, light vehicle, seed 1: -14.2 ms); strict, so a fix shows up as XPASS",
-)
 def test_matrix_clocks_that_claim_5_ms_are_within_10_ms(full_matrix: dict[tuple[str, int], list[ClockCheck]]) -> None:
     assert _overconfident([c for found in full_matrix.values() for c in found]) == []
