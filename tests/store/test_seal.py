@@ -26,7 +26,7 @@ from windscope.store.ingest import IngestSummary, ingest
 from windscope.store.layout import Warehouse
 from windscope.store.predictions import write_predictions
 from windscope.store.seal import read_chain, seal
-from windscope.store.tables import read_table
+from windscope.store.tables import read_table, write_partition
 from windscope.views.materialise import materialise_views
 
 _FLIPS = 50
@@ -312,3 +312,23 @@ def test_a_rewrite_killed_between_its_rename_and_its_seal_is_sealed_by_the_next_
     ingest([campaign], str(root))
     after = check(root)
     assert after.ok and after.leftovers == (), after
+
+
+def test_a_data_file_of_a_sealed_commit_that_appeared_after_its_seal_is_found(
+    quick_warehouse: tuple[Path, IngestSummary], tmp_path: Path
+) -> None:
+    root = Path(shutil.copytree(quick_warehouse[0], tmp_path / "wh"))
+    wh = Warehouse.at(root)
+    imu = read_table(wh, "imu", flights=[("quick-sim", "2021-09-12_f1")])
+    ghost = imu.set_column(1, "flight", pa.array(["ghost"] * imu.num_rows))
+    write_partition(wh, "imu", ghost, "quick-sim", "ghost")
+    data = next((root / "tables" / "imu" / "campaign=quick-sim" / "flight=ghost").glob("*.parquet"))
+    aside = data.with_name("aside")
+    data.rename(aside)
+    seal(wh, "ingest", tables=("imu",))  # its commit is sealed while the file it adds is not there
+    aside.rename(data)
+    problems = check(root).problems
+    assert problems == (
+        f"unsealed: {data} is a data file its sealed Delta commit was sealed without; restore it from a backup, or "
+        "ingest the raw files into a new warehouse",
+    ), problems

@@ -75,6 +75,7 @@ from windscope.store.seal import SEALS, SealChain, delta_log_version, is_transie
 from windscope.store.tables import (
     committed_versions,
     file_sha256,
+    logged_paths,
     open_committed,
     open_table,
     partition_files,
@@ -236,9 +237,19 @@ def _unsealed(
     where = wh.path(key)
     if key in adds:
         return None if adds[key] in explained else f"unsealed: {where} is added by an unsealed Delta commit; {_RESTORE}"
-    folders = set(ctx.tables) if ctx is not None else set()
-    if _table_folder(key, folders) is not None:
-        return None  # data files no commit added: the pass over unlogged files reports them
+    folder = _table_folder(key, set(ctx.tables) if ctx is not None else set())
+    if folder is not None and ctx is not None and not key.startswith(f"{folder}/_delta_log/"):
+        # Data files no commit added are reported by the pass over unlogged files; one a sealed commit adds was
+        # there when that commit was sealed, so it would be sealed too: it was put there since.
+        try:
+            logged = key[len(folder) + 1 :] in logged_paths(wh, ctx.tables[folder])
+        except (OSError, ValueError, KeyError, TypeError, pa.ArrowException):
+            logged = True
+        return (
+            f"unsealed: {where} is a data file its sealed Delta commit was sealed without; {_RESTORE}"
+            if logged
+            else None
+        )
     parts = key.split("/")
     if parts[0] == "archive" and len(parts) == 3 and ctx is not None:
         flight = (parts[1], parts[2].removesuffix(NEXT_SUFFIX).removesuffix(".mcap"))
