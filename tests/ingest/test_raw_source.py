@@ -14,7 +14,7 @@ from windscope.ingest.common import RawSource, read_source
 from windscope.ingest.detect import detect, read_any, read_campaign_file
 from windscope.ingest.registry import READERS
 
-BYTES_FORMATS = {"dataflash", "tlog", "ubx", "gill", "rpm"}
+BYTES_FORMATS = {"dataflash", "ulog", "tlog", "ubx", "gill", "rpm", "mapped-csv"}
 
 
 def _campaign_file(campaign: Path, fmt: str) -> Path:
@@ -55,11 +55,31 @@ def test_a_raw_source_of_a_real_log_decodes_like_its_path(real_data: Path) -> No
     assert _equal(dict(from_bytes.streams), dict(read_any(path).streams))
 
 
-def test_readers_that_open_the_path_are_given_the_path(real_data: Path) -> None:
-    # pyulog reads the ULog file itself: given a RawSource whose bytes are cut short, it still reads the whole file.
-    path = real_data / "px4-sample.ulg"
-    cut = RawSource(path, path.read_bytes()[:8192])
-    assert _equal(dict(read_any(cut).streams), dict(read_any(path).streams))
+def test_a_ulog_raw_source_is_parsed_from_its_bytes(real_data: Path, tmp_path: Path) -> None:
+    # pyulog seeks in the bytes already read: the file on disk is gone, and cut bytes read as the cut file does.
+    data = (real_data / "px4-sample.ulg").read_bytes()
+    cut = tmp_path / "cut.ulg"
+    cut.write_bytes(data[:300_000])
+    from_path = read_any(cut)
+    cut.unlink()
+    from_bytes = read_any(RawSource(cut, data[:300_000]))
+    assert _equal(dict(from_bytes.streams), dict(from_path.streams))
+    assert from_bytes.report.to_dict() == from_path.report.to_dict()
+
+
+def test_a_mapped_csv_raw_source_is_decoded_from_its_bytes(tmp_path: Path) -> None:
+    # The mapping beside the CSV is read from disk; the CSV's own bytes come from the source (the file now differs).
+    csv = tmp_path / "station.csv"
+    csv.write_text("time,u,v\n2024-05-29T16:26:40Z,1.5,0\n2024-05-29T16:26:41Z,2.5,0\n", encoding="utf-8")
+    (tmp_path / "station.csv.mapping.toml").write_text(
+        'stream = "wind_ref"\nfile = "station.csv"\n[time]\ncolumn = "time"\n'
+        '[columns]\nwind_e = { column = "u" }\nwind_n = { column = "v" }\nstatus = { value = 0 }\n',
+        encoding="utf-8",
+    )
+    source = RawSource(csv, csv.read_bytes())
+    csv.write_text("time,u,v\n", encoding="utf-8")
+    table = read_any(source).streams["wind_ref"]
+    assert table.column("wind_e").to_pylist() == [1.5, 2.5]
 
 
 def test_read_source_hands_back_the_bytes_and_names_the_path(tmp_path: Path) -> None:

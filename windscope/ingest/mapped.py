@@ -92,7 +92,15 @@ import pyarrow as pa
 
 from windscope.errors import FormatError, ManifestError, ReaderOptionError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
-from windscope.ingest.common import BLOCK_BYTES, BLOCK_LINES, MAPPING_SUFFIX, block_end, ends_with_newline, read_source
+from windscope.ingest.common import (
+    BLOCK_BYTES,
+    BLOCK_LINES,
+    MAPPING_SUFFIX,
+    RawSource,
+    block_end,
+    ends_with_newline,
+    read_source,
+)
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
 from windscope.ingest.timestamps import ACCEPTED_FORMS, parse_stamps, quote, utc_from_local, zone_problem
@@ -691,11 +699,12 @@ def _attitude_angles(attitude: _Attitude, numbers: _Float, ned: bool) -> tuple[_
     return euler_from_matrix(matrices)
 
 
-def read(path: str | Path, *, strict: bool = False, timezone: str = "UTC") -> ReadResult:
+def read(path: str | Path | RawSource, *, strict: bool = False, timezone: str = "UTC") -> ReadResult:
     """Read a CSV through its TOML mapping into one canonical stream.
 
     Args:
-        path: the mapping file, or the CSV with ``<csv name>.mapping.toml`` next to it.
+        path: the mapping file, or the CSV with ``<csv name>.mapping.toml`` next to it; a
+            :class:`~windscope.ingest.common.RawSource` of the CSV already read is decoded from its bytes.
         strict: raise on the first row whose time or a required value does not parse.
         timezone: the campaign's zone (its ``site.timezone``), for stamps without an offset when the
             mapping gives no ``time.timezone``.
@@ -712,7 +721,8 @@ def read(path: str | Path, *, strict: bool = False, timezone: str = "UTC") -> Re
         TruncatedFileError: strict mode and the last row has no newline.
         ReaderOptionError: ``timezone`` is not a time zone.
     """
-    mapping = _find_mapping(Path(path))
+    given = path.path if isinstance(path, RawSource) else Path(path)
+    mapping = _find_mapping(given)
     config = _load(mapping)
     stream = config.get("stream")
     if stream not in STREAMS:
@@ -738,7 +748,8 @@ def read(path: str | Path, *, strict: bool = False, timezone: str = "UTC") -> Re
     schema = reader_schema(stream)
     _check_required(mapping, stream, columns, attitude)
 
-    _, data = read_source(csv)
+    # An ingest hands on the CSV's bytes, already read and hashed, so the file is not read a second time.
+    _, data = read_source(path if isinstance(path, RawSource) and given.resolve() == csv else csv)
     skip_rows = int(config.get("skip_rows", 0))
     report = IngestReport(path=str(csv), format=FORMAT, size_bytes=len(data))
     rows = _Rows(report)

@@ -1,20 +1,19 @@
 """The readers, one entry per raw format, each typed by the Protocol of its signature and imported when first used.
 
 Every reader is ``read(path, *, strict=False, **its own options) -> ReadResult``. Five take no option at all
-(:class:`Reader`, or :class:`BytesReader` for those that also take a file already read); the Gill reader takes the
-station's ``north_offset_deg``, an unstamped log's ``rate_hz`` and the campaign's ``timezone``
-(:class:`GillReader`); the mapped CSV reader takes the ``timezone`` (:class:`MappedReader`);
-the ROS 2 bag and MCAP reader takes the campaign's per-topic ``topics`` mapping (:class:`RosbagReader`).
-Each entry names its options, so :func:`windscope.ingest.detect.read_any` can refuse one the reader does not
-take, and the campaign facts its format needs, so :func:`windscope.ingest.detect.read_campaign_file` passes each
-reader just those. A reader module is imported only when a file of its format is read (pymavlink, pyulog and polars
-are slow to load).
+(:class:`BytesReader`); the Gill reader takes the station's ``north_offset_deg``, an unstamped log's ``rate_hz``
+and the campaign's ``timezone`` (:class:`GillReader`); the mapped CSV reader takes the ``timezone``
+(:class:`MappedReader`); the ROS 2 bag and MCAP reader takes the campaign's per-topic ``topics`` mapping
+(:class:`RosbagReader`). Each entry names its options, so :func:`windscope.ingest.detect.read_any` can refuse one
+the reader does not take, and the campaign facts its format needs, so
+:func:`windscope.ingest.detect.read_campaign_file` passes each reader just those. A reader module is imported only
+when a file of its format is read (pymavlink, pyulog and polars are slow to load).
 
-**Bytes or path.** A reader that decodes the whole file at once (DataFlash, tlog, UBX, Gill, RPM log:
-``takes_bytes``) also takes a :class:`~windscope.ingest.common.RawSource`, so an ingest that has read and hashed a
-file hands its bytes on instead of the reader reading the file again. The others open the path themselves and
-:func:`call_reader` gives them the source's path: ULog (pyulog reads a file object it seeks in) and the mapped CSV
-(its mapping file names the CSV to read); such a file is read twice by an ingest.
+**Bytes or path.** Every reader of one file (``takes_bytes``: DataFlash, ULog, tlog, UBX, Gill, RPM log, mapped
+CSV) also takes a :class:`~windscope.ingest.common.RawSource`, so an ingest that has read and hashed a file hands
+its bytes on instead of the reader reading the file again (pyulog seeks in the bytes; the mapped CSV reader still
+reads its small mapping file beside the CSV). The ROS 2 bag reader opens its folder itself: :func:`call_reader`
+gives it the source's path, and an ingest reads a bag's files twice (once into the archived tar, once to decode).
 """
 
 from __future__ import annotations
@@ -34,21 +33,14 @@ __all__ = [
     "BytesReader",
     "GillReader",
     "MappedReader",
-    "Reader",
     "ReaderEntry",
     "RosbagReader",
     "call_reader",
 ]
 
 
-class Reader(Protocol):
-    """A reader without options that opens the file itself (ULog): the file's own bytes say everything."""
-
-    def __call__(self, path: str | Path, *, strict: bool = False) -> ReadResult: ...
-
-
 class BytesReader(Protocol):
-    """The DataFlash, tlog, UBX and rotor-speed readers: no options, and they also take a file already read."""
+    """The DataFlash, ULog, tlog, UBX and rotor-speed readers: no options; a path or a file already read."""
 
     def __call__(self, path: str | Path | RawSource, *, strict: bool = False) -> ReadResult: ...
 
@@ -70,7 +62,7 @@ class GillReader(Protocol):
 class MappedReader(Protocol):
     """The mapped CSV reader (:func:`windscope.ingest.mapped.read`)."""
 
-    def __call__(self, path: str | Path, *, strict: bool = False, timezone: str = "UTC") -> ReadResult: ...
+    def __call__(self, path: str | Path | RawSource, *, strict: bool = False, timezone: str = "UTC") -> ReadResult: ...
 
 
 class RosbagReader(Protocol):
@@ -81,7 +73,7 @@ class RosbagReader(Protocol):
     ) -> ReadResult: ...
 
 
-AnyReader = Reader | BytesReader | GillReader | MappedReader | RosbagReader
+AnyReader = BytesReader | GillReader | MappedReader | RosbagReader
 
 
 @dataclass(frozen=True)
@@ -111,7 +103,7 @@ def _dataflash() -> BytesReader:
     return dataflash.read
 
 
-def _ulog() -> Reader:
+def _ulog() -> BytesReader:
     from windscope.ingest import ulog
 
     return ulog.read
@@ -158,7 +150,7 @@ READERS: dict[str, ReaderEntry] = {
     entry.format: entry
     for entry in (
         ReaderEntry("dataflash", _dataflash, takes_bytes=True),
-        ReaderEntry("ulog", _ulog),
+        ReaderEntry("ulog", _ulog, takes_bytes=True),
         ReaderEntry("tlog", _tlog, takes_bytes=True),
         ReaderEntry("ubx", _ubx, takes_bytes=True),
         ReaderEntry(
@@ -169,7 +161,13 @@ READERS: dict[str, ReaderEntry] = {
             takes_bytes=True,
         ),
         ReaderEntry("rpm", _rpm, takes_bytes=True),
-        ReaderEntry("mapped-csv", _mapped, options=frozenset({"timezone"}), campaign_facts=frozenset({"timezone"})),
+        ReaderEntry(
+            "mapped-csv",
+            _mapped,
+            options=frozenset({"timezone"}),
+            campaign_facts=frozenset({"timezone"}),
+            takes_bytes=True,
+        ),
         ReaderEntry("rosbag2", _rosbag, options=frozenset({"topics"}), campaign_facts=frozenset({"topics"})),
         ReaderEntry("mcap", _rosbag, options=frozenset({"topics"}), campaign_facts=frozenset({"topics"})),
     )
@@ -197,5 +195,5 @@ def call_reader(
     reader = entry.load()
     if entry.takes_bytes:
         # The entries marked takes_bytes load a BytesReader or a GillReader (the table above pairs them).
-        return cast("BytesReader | GillReader", reader)(path, strict=strict, **options)
+        return cast("BytesReader | GillReader | MappedReader", reader)(path, strict=strict, **options)
     return reader(path.path if isinstance(path, RawSource) else path, strict=strict, **options)

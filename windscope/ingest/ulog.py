@@ -38,7 +38,7 @@ from pyulog.exceptions import ULogException
 
 from windscope.errors import CorruptFileError, FormatError, TruncatedFileError
 from windscope.ingest.clock import ClockModel
-from windscope.ingest.common import FIX_TYPE_TO_CANONICAL, MAX_DEVICE_US, unreadable
+from windscope.ingest.common import FIX_TYPE_TO_CANONICAL, MAX_DEVICE_US, RawSource, unreadable
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import EventRows, drop_out_of_range, stream_table
 from windscope.physics import enu_flu_euler_from_ned_frd_quaternion
@@ -131,11 +131,49 @@ def _merge_ranges(ranges: list[tuple[int, int]]) -> list[tuple[int, int]]:
     return merged
 
 
-def _parse(path: Path, report: IngestReport) -> _TrackedULog:
+def _open(source: Path | RawSource) -> io.RawIOBase:
+    # A RawSource's bytes were read (and hashed) by the ingest already: pyulog seeks in them instead of the file.
+    if isinstance(source, RawSource):
+        return _BytesRaw(source.data)
+    return open(source, "rb", buffering=0)
+
+
+class _BytesRaw(io.RawIOBase):
+    """Bytes in memory as the unbuffered, seekable raw stream :class:`_TrackingReader` buffers."""
+
+    def __init__(self, data: bytes) -> None:
+        self._data = memoryview(data)
+        self._position = 0
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def readinto(self, buffer: Any) -> int:
+        chunk = self._data[self._position : self._position + len(buffer)]
+        buffer[: len(chunk)] = chunk
+        self._position += len(chunk)
+        return len(chunk)
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        base = {io.SEEK_SET: 0, io.SEEK_CUR: self._position, io.SEEK_END: len(self._data)}[whence]
+        if base + offset < 0:
+            raise OSError(errno.EINVAL, "Invalid argument")
+        self._position = base + offset
+        return self._position
+
+    def tell(self) -> int:
+        return self._position
+
+
+def _parse(source: Path | RawSource, report: IngestReport) -> _TrackedULog:
+    path = source.path if isinstance(source, RawSource) else source
     pyulog_output = io.StringIO()
     try:
         with (
-            open(path, "rb", buffering=0) as raw,
+            _open(source) as raw,
             _TrackingReader(raw) as handle,
             contextlib.redirect_stdout(pyulog_output),
         ):
@@ -433,11 +471,11 @@ def _rotors(ulog: _TrackedULog, clock: ClockModel | None) -> pa.Table:
     return stream_table("rotors", _device_ns(data), clock, columns)
 
 
-def read(path: str | Path, *, strict: bool = False) -> ReadResult:
+def read(path: str | Path | RawSource, *, strict: bool = False) -> ReadResult:
     """Read a PX4 ULog file into canonical streams.
 
     Args:
-        path: the ``.ulg`` file.
+        path: the ``.ulg`` file, or a :class:`~windscope.ingest.common.RawSource` of its bytes already read.
         strict: raise on the first damage instead of keeping every intact message and reporting.
 
     Returns:
@@ -450,13 +488,14 @@ def read(path: str | Path, *, strict: bool = False) -> ReadResult:
         CorruptFileError: strict mode, pyulog found damaged messages.
         TruncatedFileError: strict mode, the file ends inside a message.
     """
-    path = Path(path)
+    source: Path | RawSource = path if isinstance(path, RawSource) else Path(path)
+    path = source.path if isinstance(source, RawSource) else source
     try:
-        size = path.stat().st_size
+        size = len(source.data) if isinstance(source, RawSource) else path.stat().st_size
     except OSError as err:
         raise unreadable(path, err) from err
     report = IngestReport(path=str(path), format=FORMAT, size_bytes=size)
-    ulog = _parse(path, report)
+    ulog = _parse(source, report)
     damage = _merge_ranges(ulog.damage)
     if ulog.file_corruption and not damage:
         damage = [(0, report.size_bytes)]
