@@ -17,6 +17,7 @@ files, targets not judged). Appends a dated section to ``benchmarks/RESULTS.md``
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
 import statistics
@@ -107,6 +108,25 @@ def rpm_tiny_valid_rows(size: int) -> bytes:
     return head + rows
 
 
+def rosbag_undecodable_messages(size: int) -> bytes:
+    """A ROS 2 MCAP (unchunked) whose IMU channel carries one-byte messages: each record fails its CDR decode."""
+    from mcap.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    definition, _ = get_typestore(Stores.ROS2_HUMBLE).generate_msgdef("sensor_msgs/msg/Imu", ros_version=2)
+    buffer = io.BytesIO()
+    writer = Writer(buffer, use_chunking=False)
+    writer.start(profile="ros2", library="bench_hostile")
+    channel = writer.register_channel(
+        "/imu", "cdr", writer.register_schema("sensor_msgs/msg/Imu", "ros2msg", definition.encode())
+    )
+    start_ns = 1_754_999_000_000_000_000
+    for i in range(size // 32):  # a message record of a one-byte payload is 32 bytes
+        writer.add_message(channel, log_time=start_ns + i, publish_time=start_ns + i, data=b"\x00", sequence=i)
+    writer.finish()
+    return buffer.getvalue()
+
+
 def mapped_malformed_rows(size: int) -> bytes:
     """A foreign station CSV (read through its TOML mapping), then short rows whose time does not parse."""
     return _repeat(b"x,1\n", size, _small_log("mapped_log"))
@@ -133,6 +153,7 @@ HOSTILE = (
     Hostile("Gill: malformed lines", "gill", ".txt", gill_malformed_lines),
     Hostile("RPM logger: malformed lines", "rpmlog", ".csv", rpm_malformed_lines),
     Hostile("RPM logger: shortest valid rows", "rpmlog", ".csv", rpm_tiny_valid_rows),
+    Hostile("ROS 2 MCAP: one-byte IMU messages", "rosbag", ".mcap", rosbag_undecodable_messages),
     Hostile("mapped CSV: rows whose time does not parse", "mapped", ".csv", mapped_malformed_rows, mapping=True),
 )
 

@@ -78,6 +78,9 @@ def stream_table(
     in_order = bool(np.all(order[1:] >= order[:-1])) if len(order) else True
     utc_ns = stamps if clock is None else clock.to_utc(stamps)
     arrays: list[pa.Array] = []
+    # Fields left out share one all-null array per type: a four-rotor logger leaves twelve of the rotors table's
+    # columns out, and an array each would cost twelve buffers of the table's length (48 MB for 500,000 rows).
+    nulls: dict[pa.DataType, pa.Array] = {}
     for field in schema:
         if field.name == "utc_ns":
             value: Any = utc_ns
@@ -86,7 +89,9 @@ def stream_table(
         else:
             value = columns.get(field.name)
         if value is None:
-            arrays.append(pa.nulls(len(stamps), type=field.type))
+            if field.type not in nulls:
+                nulls[field.type] = pa.nulls(len(stamps), type=field.type)
+            arrays.append(nulls[field.type])
         elif isinstance(value, pa.Array | pa.ChunkedArray):
             sorted_value = value if in_order else value.take(pa.array(order))
             arrays.append(
