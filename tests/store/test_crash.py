@@ -33,6 +33,7 @@ from windscope.store.catalog import committed_flights
 from windscope.store.check import check
 from windscope.store.ingest import IngestSummary, ingest
 from windscope.store.layout import CATALOG, CLOCKS, FILES, Warehouse
+from windscope.store.seal import seal
 from windscope.store.tables import delete_flights, read_table, write_partition
 
 _DRIVER = """
@@ -303,6 +304,8 @@ def test_the_default_campaign_resumed_after_a_crash_gets_the_clocks_of_one_run(t
     flights = sorted(committed_flights(Warehouse.at(resumed)))
     # Removing the catalog rows of the later flights is the state the kill leaves: their rows are uncommitted.
     delete_flights(Warehouse.at(resumed), CATALOG, flights[1:])
+    # The catalog commit made here by hand stands for the one a killed ingest left; sealed as that ingest sealed it.
+    seal(Warehouse.at(resumed), "ingest", tables=(CATALOG,))
     assert check(resumed).ok
     summary = ingest([campaign], str(resumed))
     assert len(summary.flights_ingested) == len(flights) - 1
