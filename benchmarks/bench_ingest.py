@@ -20,7 +20,6 @@ Appends a dated section to ``benchmarks/RESULTS.md`` (``--json FILE``: hands it 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import statistics
@@ -44,6 +43,7 @@ from common import (
     publish,
     reset_peak_rss,
     rss_bytes,
+    run_child,
 )
 
 from windscope.schemas.manifest import MANIFEST_NAME, dumps_toml
@@ -126,19 +126,7 @@ def ingest_once(campaign: Path, scratch: Path) -> IngestRun:
 
 
 def _child_ingest(campaign: Path, warehouse: Path, code: Path | None) -> dict[str, Any]:
-    env = dict(os.environ)
-    if code is not None:
-        env["PYTHONPATH"] = str(code)
-    # -P: without it the working directory comes first on sys.path and may hold another windscope than ``code``.
-    done = subprocess.run(
-        [sys.executable, "-P", "-c", _CHILD, str(campaign), str(warehouse), str(Path(__file__).resolve().parent)],
-        check=True,
-        capture_output=True,
-        text=True,
-        env=env,
-    )
-    result: dict[str, Any] = json.loads(done.stdout.strip().splitlines()[-1])
-    return result
+    return run_child(_CHILD, [str(campaign), str(warehouse)], code)
 
 
 def _linked_copy(source: Path, target: Path) -> None:

@@ -20,7 +20,6 @@ Appends a dated section to ``benchmarks/RESULTS.md`` (``--json FILE``: hands it 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import statistics
@@ -33,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from common import REPOSITORY, Figure, judged, load_average, parse_arguments, publish
+from common import REPOSITORY, Figure, judged, load_average, parse_arguments, publish, run_child
 
 from windscope.ingest.common import RawSource
 from windscope.ingest.detect import read_campaign_file
@@ -56,17 +55,7 @@ print(json.dumps({"s": time.perf_counter() - started, "cpu": time.process_time()
 
 
 def _child_ingest(campaign: Path, warehouse: Path, code: Path) -> dict[str, Any]:
-    env = dict(os.environ, PYTHONPATH=str(code))
-    # -P: the working directory would otherwise come first on sys.path and may hold another windscope than ``code``.
-    done = subprocess.run(
-        [sys.executable, "-P", "-c", _CHILD, str(campaign), str(warehouse), str(Path(__file__).resolve().parent)],
-        check=True,
-        capture_output=True,
-        text=True,
-        env=env,
-    )
-    result: dict[str, Any] = json.loads(done.stdout.strip().splitlines()[-1])
-    return result
+    return run_child(_CHILD, [str(campaign), str(warehouse)], code)
 
 
 def largest_flight_campaign(campaign: Path, scratch: Path) -> tuple[Path, str, float]:

@@ -15,11 +15,13 @@ import os
 import platform
 import statistics
 import subprocess
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 BENCHMARKS = Path(__file__).resolve().parent
 RESULTS = BENCHMARKS / "RESULTS.md"
@@ -138,6 +140,27 @@ def reset_peak_rss() -> None:
 def peak_rss_bytes() -> int:
     """This process's peak RSS since it started or since the last :func:`reset_peak_rss` (Linux ``VmHWM``)."""
     return _status_bytes("VmHWM:")
+
+
+def run_child(script: str, arguments: Sequence[str], code: Path | None = None) -> dict[str, Any]:
+    """Run ``script`` in a fresh interpreter on ``arguments`` and return the JSON its last output line prints.
+
+    ``code`` is the windscope tree to import (``PYTHONPATH``), None for this one. The benchmarks folder is passed as
+    the child's last argument, for ``common``'s RSS helpers.
+    """
+    env = dict(os.environ)
+    if code is not None:
+        env["PYTHONPATH"] = str(code)
+    # -P: without it the working directory comes first on sys.path and may hold another windscope than ``code``.
+    done = subprocess.run(
+        [sys.executable, "-P", "-c", script, *arguments, str(Path(__file__).resolve().parent)],
+        check=True,
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    result: dict[str, Any] = json.loads(done.stdout.strip().splitlines()[-1])
+    return result
 
 
 def load_average() -> str:

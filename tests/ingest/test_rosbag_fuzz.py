@@ -9,14 +9,12 @@ unreadable as a whole (the reader says so in one line); for it only the first tw
 
 from __future__ import annotations
 
-import collections
-import math
 from pathlib import Path
-from typing import Any
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from read_rows import rows
 from rosbag_support import Flight, write_bag
 
 from windscope.errors import WindscopeError
@@ -26,8 +24,6 @@ from windscope.ingest.rosbag import read
 DEFAULT_CASES = 25  # per damage kind and storage: 150 cases in `make test`
 SLOW_CASES = 300
 TOPICS = {"/imu", "/fix", "/rosout", "/odom"}
-
-Rows = collections.Counter[tuple[str, tuple[Any, ...]]]
 
 
 class Subject:
@@ -53,16 +49,6 @@ class Subject:
 @pytest.fixture(scope="module", params=["mcap", "sqlite3"])
 def subject(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Subject:
     return Subject(request.param, tmp_path_factory.mktemp(f"fuzz-{request.param}"))
-
-
-def rows(result: ReadResult) -> Rows:
-    found: Rows = collections.Counter()
-    for stream, table in result.streams.items():
-        names = [n for n in table.column_names if n != "utc_ns"]
-        for row in table.select(names).to_pylist():
-            values = tuple("NaN" if isinstance(v, float) and math.isnan(v) else v for v in row.values())
-            found[(stream, values)] += 1
-    return found
 
 
 def check(subject: Subject, damaged: bytes, intact_prefix: int) -> None:

@@ -12,23 +12,20 @@ One documented exception: damage inside a ULog's definitions section makes pyulo
 from __future__ import annotations
 
 import collections
-import math
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from logs import FORMATS, Format
+from read_rows import Rows, rows
 
 from windscope.errors import WindscopeError
 from windscope.ingest.report import ReadResult
 
 DEFAULT_CASES = 75  # per damage kind: 4 kinds, 300 cases per format in `make test`
 SLOW_CASES = 300  # per damage kind: 1,200 cases per format with `-m slow`
-
-Rows = collections.Counter[tuple[str, tuple[Any, ...]]]
 
 
 class Subject:
@@ -56,17 +53,6 @@ class Subject:
 @pytest.fixture(scope="module", params=sorted(FORMATS))
 def subject(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Subject:
     return Subject(FORMATS[request.param], tmp_path_factory.mktemp("fuzz") / request.param)
-
-
-def rows(result: ReadResult) -> Rows:
-    """Every row of every stream without ``utc_ns`` (the clock fit spans the whole file), NaN made comparable."""
-    found: Rows = collections.Counter()
-    for stream, table in result.streams.items():
-        names = [n for n in table.column_names if n != "utc_ns"]
-        for row in table.select(names).to_pylist():
-            values = tuple("NaN" if isinstance(v, float) and math.isnan(v) else v for v in row.values())
-            found[(stream, values)] += 1
-    return found
 
 
 def check(subject: Subject, damaged: bytes, intact_prefix: int) -> None:
