@@ -139,7 +139,11 @@ def _open(source: Path | RawSource) -> io.RawIOBase:
 
 
 class _BytesRaw(io.RawIOBase):
-    """Bytes in memory as the unbuffered, seekable raw stream :class:`_TrackingReader` buffers."""
+    """Bytes in memory as the unbuffered, seekable raw stream :class:`_TrackingReader` buffers.
+
+    Not :class:`io.BytesIO`: it clamps a seek before the start to 0, where a file raises ``EINVAL``, which
+    :func:`_parse` reports as damage.
+    """
 
     def __init__(self, data: bytes) -> None:
         self._data = memoryview(data)
