@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
 import numpy as np
 import polars as pl
 from views_support import CAMPAIGN, PERIOD, STATIONS, Views
 
 from windscope.schemas.views import state_schema
-from windscope.views import STATE_STREAMS, flight_state, position_source, read_truth
+from windscope.views import STATE_STREAMS, TRUTH_COLUMNS, flight_state, position_source, read_truth
 
 
 def _streams(views: Views, flight: str) -> dict[str, pl.DataFrame]:
@@ -75,6 +81,67 @@ def test_flight_state_in_memory_is_the_stored_state(views: Views) -> None:
     stored = views.read("state").filter(pl.col("flight") == flight).sort("utc_ns").select(built.columns)
     assert built.columns == state_schema(list(STATIONS)).names
     assert built.equals(stored)
+
+
+def test_interval_means_add_the_samples_one_by_one_in_time_order(views: Views) -> None:
+    # A parallel group-by adds partial sums in whatever order its pieces finish, which made two runs of the old
+    # views differ in the last bits (benchmarks/RESULTS.md, issue 10). A 1 kHz signal of widely varying magnitudes
+    # puts 250 samples in each interval, where any other summation order (pairwise, partial sums) changes bits.
+    flight = views.flight(0)
+    streams = _streams(views, flight)
+    start = int(streams["imu"]["utc_ns"].min())
+    stamps = start + np.arange(0, 30 * 1_000_000_000, 1_000_000, dtype=np.int64)
+    rng = np.random.default_rng(7)
+    truth = pl.DataFrame(
+        {"utc_ns": stamps, **{name: rng.normal(size=stamps.size) * 10.0 ** rng.uniform(-6, 6, stamps.size)
+                              for name in TRUTH_COLUMNS}}
+    )  # fmt: skip
+    state = flight_state(streams, campaign=CAMPAIGN, flight=flight, stations=STATIONS, truth=truth)
+    assert state is not None
+    centres = state["utc_ns"].to_numpy()
+    interval = (stamps - centres[0] + PERIOD // 2) // PERIOD
+    means = state["wind_true_u"].to_numpy()
+    checked = 0
+    for k in np.unique(interval[(interval >= 0) & (interval < centres.size)]):
+        samples = truth["wind_u"].to_numpy()[interval == k]
+        total = 0.0
+        for value in samples:
+            total += value
+        assert means[k] == total / samples.size, k
+        checked += 1
+    assert checked > 100
+    reordered = [float(np.sum(truth["wind_u"].to_numpy()[interval == k])) / 250 for k in range(1, 60)]
+    assert reordered != list(means[1:60])  # numpy's pairwise sum differs here: the check above can fail
+
+
+def test_flight_state_is_the_same_to_the_bit_on_one_thread(views: Views, tmp_path: Path) -> None:
+    # The stored state was built with polars' default thread pool; a child process with a pool of one builds it again.
+    flight = views.flight(-1)
+    child = textwrap.dedent(
+        """
+        import sys
+        import polars as pl
+        from windscope.views import STATE_STREAMS, flight_state, read_truth
+        root, campaign_dir, campaign, flight, out, *stations = sys.argv[1:]
+        streams = {
+            name: pl.read_delta(f"{root}/tables/{name}").filter(pl.col("flight") == flight).select(columns)
+            for name, columns in STATE_STREAMS.items()
+        }
+        truth = read_truth(f"{campaign_dir}/truth/wind.parquet", flight)
+        state = flight_state(streams, campaign=campaign, flight=flight, stations=stations, truth=truth)
+        state.write_parquet(out)
+        print(pl.thread_pool_size())
+        """
+    )
+    out = tmp_path / "state.parquet"
+    env = {**os.environ, "POLARS_MAX_THREADS": "1"}
+    arguments = [str(views.root), str(views.campaign), CAMPAIGN, flight, str(out), *STATIONS]
+    done = subprocess.run(
+        [sys.executable, "-c", child, *arguments], env=env, capture_output=True, text=True, check=True
+    )
+    assert done.stdout.split() == ["1"]
+    stored = views.read("state").filter(pl.col("flight") == flight).sort("utc_ns")
+    assert pl.read_parquet(out).equals(stored.select(pl.read_parquet(out).columns))
 
 
 def test_flight_state_without_truth_or_rotors_flags_them_as_gaps(views: Views) -> None:
