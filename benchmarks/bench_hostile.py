@@ -108,6 +108,14 @@ def rpm_tiny_valid_rows(size: int) -> bytes:
     return head + rows
 
 
+def rpm_shortest_rows_of_all(size: int) -> bytes:
+    """The logger's comments and header, then the shortest valid rows there are: one digit per column (10 bytes for
+    four rotors), one millis repeated (equal stamps are not "millis backwards"): 1.6x the rows of the file above."""
+    log = _small_log("rpm_log")
+    header_end = log.index(b"\n", log.index(b"\nmillis,") + 1) + 1
+    return _repeat(b"5,1,2,3,4\n", size, log[:header_end])
+
+
 def rosbag_undecodable_messages(size: int) -> bytes:
     """A ROS 2 MCAP (unchunked) whose IMU channel carries one-byte messages: each record fails its CDR decode."""
     from mcap.writer import Writer
@@ -153,6 +161,7 @@ HOSTILE = (
     Hostile("Gill: malformed lines", "gill", ".txt", gill_malformed_lines),
     Hostile("RPM logger: malformed lines", "rpmlog", ".csv", rpm_malformed_lines),
     Hostile("RPM logger: shortest valid rows", "rpmlog", ".csv", rpm_tiny_valid_rows),
+    Hostile("RPM logger: shortest valid rows, one millis repeated", "rpmlog", ".csv", rpm_shortest_rows_of_all),
     Hostile("ROS 2 MCAP: one-byte IMU messages", "rosbag", ".mcap", rosbag_undecodable_messages),
     Hostile("mapped CSV: rows whose time does not parse", "mapped", ".csv", mapped_malformed_rows, mapping=True),
 )

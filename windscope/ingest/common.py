@@ -148,8 +148,9 @@ def block_end(data: bytes, start: int, block_bytes: int = BLOCK_BYTES, block_lin
     return end
 
 
-def line_blocks(data: bytes, block_bytes: int = BLOCK_BYTES) -> Iterator[LineBlock]:
-    """The lines of a text log in blocks of about ``block_bytes`` (see :func:`block_end`), in file order.
+def line_blocks(data: bytes, block_bytes: int = BLOCK_BYTES, block_lines: int = BLOCK_LINES) -> Iterator[LineBlock]:
+    """The lines of a text log in blocks of about ``block_bytes``, at most ``block_lines`` lines (see
+    :func:`block_end`), in file order.
 
     A reader that keeps per block only what it needs holds about one block's worth of per-line arrays at a time,
     whatever the number of lines. A last line without its newline is a line (see :func:`ends_with_newline`); an
@@ -158,7 +159,7 @@ def line_blocks(data: bytes, block_bytes: int = BLOCK_BYTES) -> Iterator[LineBlo
     buffer = np.frombuffer(data, dtype=np.uint8)
     start, first_line = 0, 1
     while start < len(data):
-        end = block_end(data, start, block_bytes)
+        end = block_end(data, start, block_bytes, block_lines)
         chunk = buffer[start:end]
         newlines = np.flatnonzero(chunk == _NEWLINE)
         ends = newlines if end < len(data) or data[-1] == _NEWLINE else np.append(newlines, len(chunk))

@@ -59,6 +59,10 @@ _ROTOR_COLUMN = re.compile(r"^(?:rpm|motor)_?(\d+)$", re.IGNORECASE)
 _RTC_START = re.compile(r"^(\d{4}-\d{2}-\d{2})[ T](\d{2}:\d{2}:\d{2})Z?$")
 _NUMBER = r"\s*-?\d+(?:\.\d+)?\s*"
 _STRICT_HINT = "read without strict=True to drop such lines and keep the rest"
+# Lines per block: every line is split into its cells, and a block's Arrow and numpy temporaries take about 40 bytes
+# per cell; 8192 lines of five cells keep them near 2 MB (4x fewer lines than the text helpers' default), without
+# a measurable cost in speed.
+_BLOCK_LINES = 1 << 13
 
 
 def read(path: str | Path | RawSource, *, strict: bool = False) -> ReadResult:
@@ -78,11 +82,39 @@ def read(path: str | Path | RawSource, *, strict: bool = False) -> ReadResult:
     """
     path, data = read_source(path)
     report = IngestReport(path=str(path), format="rpmlog", size_bytes=len(data))
+    rtc_start, rows = _scan(path, data)
+    # The rows are parsed: the file's bytes are not needed for the table (freed here unless the caller holds them).
+    del data
+
+    if strict and rows.first_problem is not None:
+        problem, line, found = rows.first_problem
+        _raise(path, problem, line, found, len(rows.rotors) + 1)
+    for code, count in enumerate(rows.codes):
+        if code and count:
+            report.drop(_PROBLEMS[code], count)
+    report.truncated = rows.codes[_TRUNCATED] > 0
+    report.count("row", rows.filled)
+
+    # Already in time order: a row whose millis is below an earlier one's was dropped ("millis backwards").
+    # Contiguous views of the filled part of the columns: the table's arrays share their memory, without a copy.
+    device_ns = rows.device_ns[: rows.filled]
+    clock = _clock(path, rtc_start, device_ns, report)
+    speeds = {f"rpm_{rotor}": rows.rpm[position, : rows.filled] for position, rotor in enumerate(rows.rotors)}
+    streams = drop_out_of_range({"rotors": stream_table("rotors", device_ns, clock, speeds)}, report)
+    return ReadResult(streams=streams, report=report, clock=clock)
+
+
+def _scan(path: Path, data: bytes) -> tuple[tuple[str, int] | None, _Rows]:
+    """The last ``rtc_start`` comment before the header (value, line) and the data lines after it, judged.
+
+    Raises:
+        FormatError: no header, or not a rotor-speed header.
+    """
     # The logger ends every line with a newline; without it the last number may be cut ("1920" -> "19").
     cut_line_start = data.rfind(b"\n") + 1 if not ends_with_newline(data) else -1
     rtc_start: tuple[str, int] | None = None
     rows: _Rows | None = None
-    for block in line_blocks(data):
+    for block in line_blocks(data, block_lines=_BLOCK_LINES):
         text, first_line, starts = block.text, block.first_line, block.starts
         if rows is None:
             trimmed = pc.utf8_trim_whitespace(text)
@@ -94,30 +126,23 @@ def read(path: str | Path | RawSource, *, strict: bool = False) -> ReadResult:
             if not header.size:
                 continue
             line = first_line + before
-            rows = _Rows(_rotor_numbers(path, str(text[before]), line))
+            rotors = _rotor_numbers(path, str(text[before]), line)
+            rows = _Rows(rotors, _most_rows(data, int(starts[before]), len(rotors) + 1))
             text, first_line, starts = text.slice(before + 1), line + 1, starts[before + 1 :]
         rows.add(text, first_line, starts, cut_line_start)
     if rows is None:
         raise FormatError(path, "no header line (millis,rpm_1,...)", hint="is this a rotor-speed logger CSV?")
+    return rtc_start, rows
 
-    if strict and rows.first_problem is not None:
-        problem, line, found = rows.first_problem
-        _raise(path, problem, line, found, len(rows.rotors) + 1)
-    for code, count in enumerate(rows.codes):
-        if code and count:
-            report.drop(_PROBLEMS[code], count)
-    report.truncated = rows.codes[_TRUNCATED] > 0
-    report.count("row", sum(len(part) for part in rows.millis))
 
-    # Already in time order: a row whose millis is below an earlier one's was dropped ("millis backwards").
-    device_ns = np.concatenate([np.zeros(0, dtype=np.int64), *rows.millis]) * 1_000_000
-    rpm = np.concatenate([np.zeros((0, len(rows.rotors))), *rows.rpm])
-    rows.millis.clear()
-    rows.rpm.clear()
-    clock = _clock(path, rtc_start, device_ns, report)
-    speeds = {f"rpm_{rotor}": rpm[:, position] for position, rotor in enumerate(rows.rotors)}
-    streams = drop_out_of_range({"rotors": stream_table("rotors", device_ns, clock, speeds)}, report)
-    return ReadResult(streams=streams, report=report, clock=clock)
+def _most_rows(data: bytes, header_start: int, columns: int) -> int:
+    """At most how many rows can follow the header that starts at byte ``header_start``.
+
+    No more than the newlines from the header on (each line after the header follows one), and no more than one
+    per ``2 * columns`` bytes: a row is at least one digit per column, a comma between columns and a newline (the
+    last line may lack its newline, hence the ``+ 1``).
+    """
+    return min(data.count(b"\n", header_start), (len(data) - header_start + 1) // (2 * columns))
 
 
 # Why a line is dropped, one byte per line (0 keeps it).
@@ -138,16 +163,22 @@ def _last_rtc_start(comments: pa.Array, first_line: int) -> tuple[str, int] | No
 
 
 class _Rows:
-    """The data lines after the header, judged a block at a time; only the rows kept are held."""
+    """The data lines after the header, judged a block at a time; the rows kept go straight into their columns.
 
-    def __init__(self, rotors: list[int]) -> None:
+    The columns are allocated once for the most rows the file can hold (:func:`_most_rows`) and filled in file
+    order: a page of them takes memory only once a row is written to it, so the columns cost what the kept rows
+    need, without a list of per-block pieces and their concatenation, and the table uses them as they are.
+    """
+
+    def __init__(self, rotors: list[int], capacity: int) -> None:
         self.rotors = rotors
         self.columns = len(rotors) + 1
         self.pattern = rf"^{_NUMBER}(?:,{_NUMBER}){{{self.columns - 1}}}$"
         self.codes = [0] * len(_PROBLEMS)
         self.first_problem: tuple[str, int, int] | None = None  # reason, line, columns found
-        self.millis: list[npt.NDArray[np.int64]] = []
-        self.rpm: list[npt.NDArray[np.float64]] = []
+        self.device_ns = np.empty(capacity, dtype=np.int64)
+        self.rpm = np.empty((len(rotors), capacity), dtype=np.float64)  # one contiguous row per rotor
+        self.filled = 0  # rows written so far
         self.reach = np.iinfo(np.int64).min  # the largest millis of a usable line so far
 
     def add(self, text: pa.Array, first_line: int, starts: npt.NDArray[np.int64], cut_line_start: int) -> None:
@@ -157,7 +188,7 @@ class _Rows:
         kept = np.flatnonzero(content.to_numpy(zero_copy_only=False))
         if not kept.size:
             return
-        body = text.take(pa.array(kept))
+        body = text if kept.size == len(text) else text.take(pa.array(kept))
         found_columns = pc.add(pc.count_substring(body, ","), 1).to_numpy(zero_copy_only=False)
         numeric = np.asarray(pc.match_substring_regex(body, self.pattern).to_numpy(zero_copy_only=False), dtype=bool)
         problems = np.where(numeric, 0, _NON_NUMERIC).astype(np.uint8)
@@ -187,8 +218,10 @@ class _Rows:
             k = int(bad[0])
             self.first_problem = (_PROBLEMS[problems[k]], first_line + int(kept[k]), int(found_columns[k]))
         good = problems == 0
-        self.millis.append(millis[good])
-        self.rpm.append(values[good[numeric], 1:])
+        end = self.filled + int(np.count_nonzero(good))
+        np.multiply(millis[good], 1_000_000, out=self.device_ns[self.filled : end])
+        self.rpm[:, self.filled : end] = values[good[numeric], 1:].T
+        self.filled = end
 
 
 def _rotor_numbers(path: Path, header: str, line: int) -> list[int]:

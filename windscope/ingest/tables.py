@@ -74,8 +74,9 @@ def stream_table(
     """
     schema = reader_schema(stream)
     stamps = np.asarray(device_ns, dtype=np.int64)
-    order = np.argsort(stamps, kind="stable")
-    in_order = bool(np.all(order[1:] >= order[:-1])) if len(order) else True
+    # Readers give their rows in time order nearly always: checking costs a byte per row, a sort's order eight.
+    in_order = bool(np.all(stamps[1:] >= stamps[:-1]))
+    order = np.zeros(0, dtype=np.intp) if in_order else np.argsort(stamps, kind="stable")
     utc_ns = stamps if clock is None else clock.to_utc(stamps)
     arrays: list[pa.Array] = []
     # Fields left out share one all-null array per type: a four-rotor logger leaves twelve of the rotors table's
@@ -103,7 +104,8 @@ def stream_table(
             sorted_np = value if in_order else value[order]
             arrays.append(pa.array(sorted_np, type=field.type, from_pandas=field.nullable))
         else:
-            arrays.append(pa.array([value[i] for i in order], type=field.type))
+            rows = range(len(stamps)) if in_order else order
+            arrays.append(pa.array([value[i] for i in rows], type=field.type))
     return pa.Table.from_arrays(arrays, schema=schema)
 
 
