@@ -9,8 +9,11 @@ Usage: ``.venv/bin/python benchmarks/bench_models.py [--warehouse WH] [--epochs 
 a temporary warehouse first; none of that is timed. ``--warehouse`` is copied, never changed). Training time is the
 fit alone (examples already loaded), with the thesis' settings (Adam, 1e-3 x0.2 every 10 epochs, batch 30, one
 torch thread: the models' default, so runs are reproducible). Batched inference runs ``predict_windows`` on the
-validation and test windows (one torch thread, and the GRU also with two). Streaming feeds a test flight's rows one
-at a time to a :class:`~windscope.models.streaming.StreamingEstimator` of the trained GRU.
+validation and test windows, in each precision the model offers (``windscope.models.inference.PRECISIONS``) on one
+and on two threads (the estimators' ``workers``), with wall and process CPU time; beside it, the network module
+itself as prediction ran it before (blocks of 1,024, one torch thread), and the difference in m/s between a model's
+two precisions. Streaming feeds a test flight's rows one at a time to a
+:class:`~windscope.models.streaming.StreamingEstimator` of the trained GRU.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import shutil
 import statistics
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +33,9 @@ from common import judged, load_average, parse_arguments, publish, timed
 
 from windscope.models.config import ModelConfig
 from windscope.models.data import learning_sets, read_flight
+from windscope.models.gpr import GPREstimator
+from windscope.models.inference import PRECISIONS
+from windscope.models.networks import NetworkEstimator
 from windscope.models.registry import TrainedModel
 from windscope.models.streaming import StreamingEstimator
 from windscope.models.training import fit
@@ -49,6 +56,28 @@ def _config(kind: str, epochs: int) -> ModelConfig:
     if kind in ("constant_drag", "polynomial"):
         return ModelConfig(kind=kind, scope="drag_airspeed")
     return ModelConfig(kind=kind, epochs=epochs)
+
+
+def _wall_and_cpu(action: Callable[[], object], repeats: int) -> tuple[float, float]:
+    """Median wall and process CPU seconds (every thread's) of repeated runs."""
+    walls, cpus = [], []
+    for _ in range(repeats):
+        started, cpu = time.perf_counter(), time.process_time()
+        action()
+        walls.append(time.perf_counter() - started)
+        cpus.append(time.process_time() - cpu)
+    return statistics.median(walls), statistics.median(cpus)
+
+
+def _module_outputs(estimator: NetworkEstimator, windows: np.ndarray) -> np.ndarray:
+    """The network module itself in blocks of 1,024 windows (the prediction path before windscope.models.inference)."""
+    x = estimator.scaled_inputs(windows)
+    finite = torch.isfinite(x.sum(dim=(1, 2)))
+    with torch.inference_mode():
+        scaled = [estimator.net(x[i : i + 1024]) for i in range(0, x.shape[0], 1024)]
+    result = np.full((x.shape[0], 2), np.nan)
+    result[finite.numpy()] = estimator.normaliser.restore(torch.cat(scaled).double().numpy())[finite.numpy()]
+    return result
 
 
 def _flight_rows(model: TrainedModel, state: pl.DataFrame, features: pl.DataFrame) -> np.ndarray:
@@ -142,6 +171,8 @@ def main() -> None:
 
         inference: dict[str, float] = {}
         inference_cpu: dict[str, float] = {}
+        differences: dict[str, tuple[float, float]] = {}
+        reference: dict[str, tuple[float, float]] = {}
         examples = 0
         for kind in INFERENCE_KINDS:
             config = _config(kind, 1)
@@ -154,21 +185,37 @@ def main() -> None:
                 [load_windows(str(warehouse), list(config.columns), split=s)[0] for s in ("validation", "test")]
             )
             examples = windows.shape[0]
-            for threads in (1, 2) if kind == "gru" else (1,):
-                torch.set_num_threads(threads)
-                model.predict_windows(windows[:256])  # warm-up: first-call allocations
-                timing = timed(lambda m=model, w=windows: m.predict_windows(w), max(args.repeats, 3))
-                name = f"{kind}, {threads} torch thread{'s' if threads > 1 else ''}"
-                inference[name] = timing.median / examples
-                if threads == 1:
-                    # The calling thread's CPU time: what an idle core would take, whatever the machine's load.
-                    cpu = []
-                    for _ in range(3):
-                        started_cpu = time.thread_time()
-                        model.predict_windows(windows)
-                        cpu.append(time.thread_time() - started_cpu)
-                    inference_cpu[kind] = statistics.median(cpu) / examples
-                print(f"{name}: {inference[name]:.3g} s per example")
+            estimator = model.estimator
+            precisions = PRECISIONS.get(kind, ("float64",))
+            outputs_by_precision = {}
+            for precision in precisions:
+                for workers in (1, 2):
+                    if isinstance(estimator, NetworkEstimator | GPREstimator):
+                        estimator.precision, estimator.workers = precision, workers
+                    elif workers == 2:
+                        continue  # the physics baselines are single numpy expressions, one thread
+                    torch.set_num_threads(1)
+                    model.predict_windows(windows[:256])  # warm-up: first-call allocations and TorchScript
+                    wall, cpu = _wall_and_cpu(lambda m=model, w=windows: m.predict_windows(w), max(args.repeats, 3))
+                    name = f"{kind}, {precision}, {workers} thread{'s' if workers > 1 else ''}"
+                    inference[name], inference_cpu[name] = wall / examples, cpu / examples
+                    print(f"{name}: {inference[name]:.3g} s per example wall, {inference_cpu[name]:.3g} CPU")
+                outputs_by_precision[precision] = model.predict_windows(windows)
+            if len(precisions) > 1:
+                default, other = outputs_by_precision[precisions[0]], outputs_by_precision[precisions[1]]
+                gap = (other - default)[np.isfinite(default).all(axis=1)]
+                differences[f"{kind}: {precisions[1]} vs {precisions[0]}"] = (
+                    float(np.sqrt(np.mean(gap**2))),
+                    float(np.abs(gap).max()),
+                )
+            if isinstance(estimator, NetworkEstimator | GPREstimator):
+                estimator.precision, estimator.workers = precisions[0], None
+            if isinstance(estimator, NetworkEstimator):
+                # The module itself (nn.GRU, nn.LSTM, nn.Sequential) as predict_windows ran it before the batched
+                # paths: blocks of 1,024, one torch thread, side by side with the rows above.
+                torch.set_num_threads(1)
+                wall, cpu = _wall_and_cpu(lambda e=estimator, w=windows: _module_outputs(e, w), max(args.repeats, 3))
+                reference[kind] = (wall / examples, cpu / examples)
 
         sequences = []
         for name in data["test_flights"]:
@@ -215,18 +262,36 @@ def main() -> None:
         judged("GRU training speed-up over the thesis' 324 s (wall)", THESIS_TRAIN_S / train_s * epochs / 50, "x"),
         *(
             judged(
-                f"batched inference per example, {kind}",
+                f"batched inference per example (wall), {name}",
                 seconds * 1e6,
                 "µs",
                 op="<=",
                 target=INFERENCE_TARGET_US,
                 quick=quick,
             )
-            for kind, seconds in inference.items()
+            for name, seconds in inference.items()
         ),
         *(
-            judged(f"batched inference CPU time per example, {kind}, 1 torch thread", seconds * 1e6, "µs")
-            for kind, seconds in inference_cpu.items()
+            judged(f"batched inference CPU time per example (all threads), {name}", seconds * 1e6, "µs")
+            for name, seconds in inference_cpu.items()
+        ),
+        *(
+            judged(f"the module itself ({kind}, blocks of 1,024, 1 thread; the path before), {what}", value * 1e6, "µs")
+            for kind, (wall, cpu) in reference.items()
+            for what, value in (("wall", wall), ("CPU", cpu))
+        ),
+        *(
+            judged(f"{kind} speed-up over the module, {PRECISIONS[kind][0]}, {threads} (wall)", ratio, "x")
+            for kind, (wall, _) in reference.items()
+            for threads, ratio in (
+                ("1 thread", wall / inference[f"{kind}, {PRECISIONS[kind][0]}, 1 thread"]),
+                ("2 threads", wall / inference[f"{kind}, {PRECISIONS[kind][0]}, 2 threads"]),
+            )
+        ),
+        *(
+            judged(f"difference {name}, {what} (validation+test windows)", value, "m/s")
+            for name, (rms, largest) in differences.items()
+            for what, value in (("RMS", rms), ("largest", largest))
         ),
         judged(
             "stateful GRU over whole flights, per estimate (one step each; not the windowed estimator, see below)",
@@ -250,10 +315,13 @@ def main() -> None:
             f"{', '.join(f'{r:.1f}' for r in cpu_runs)} s CPU (one torch thread, fused Adam). On a machine shared "
             "by other jobs the wall time includes waiting for a core; the CPU time does not.",
             "- Thesis table 5.3 (MATLAB): LSTM 1.29e-4 s, ANN 1.75e-5 s, GPR 8.17e-4 s per example. A GRU "
-            "of 90 and 48 units over a 10-step window is ~0.9 MFLOP per example (the LSTM ~1.2), so 1.3e-6 s would "
-            "need ~700 GFLOP/s; one core of this machine does 50-70 GFLOP/s in float32 products of these shapes, "
-            "so ~15 µs is the GRU's floor. The GPR's mean is 2,000 kernel values (two transcendentals each) and a "
-            "2,000 x 2 product per example: a few µs at best.",
+            "of 90 and 48 units over a 10-step window is ~0.9 MFLOP per example (the LSTM ~1.2), so 1.3e-6 s on 2 "
+            "cores needs ~350 GFLOP/s per core in the products alone; float32 products of these shapes run at "
+            "40-110 GFLOP/s per core here, bfloat16 (AMX) at 100-450. The GPR's mean is 2,000 kernel values (a "
+            "logarithm and an exponential each) and a 2,000 x 2 product per example.",
+            "- Rows: `kind, precision, N threads` is `predict_windows` with the estimator's `precision` and "
+            "`workers` = N (the outputs are the same for any N). CPU time counts every thread of the process; on a "
+            "shared machine the wall time also counts waiting for a core.",
             f"- Stateful GRU: the network run once over every complete stretch of the {len(sequences)} test flights "
             f"({stateful_n:,} estimates compared), all stretches in one batch, state carried from the stretch's start: "
             f"RMS {stateful_rms:.3f} m/s, largest {stateful_max:.3f} m/s from the windowed estimates of the same rows. "

@@ -42,11 +42,22 @@ def _rq(x: torch.Tensor, z: torch.Tensor, params: dict[str, torch.Tensor]) -> to
 class GPREstimator:
     """A fitted GP: its active set, hyper-parameters and the weights ``K^-1 (y - m)``."""
 
-    def __init__(self, config: ModelConfig, normaliser: Normaliser, state: dict[str, torch.Tensor]) -> None:
+    def __init__(
+        self,
+        config: ModelConfig,
+        normaliser: Normaliser,
+        state: dict[str, torch.Tensor],
+        precision: str = "float32",
+        workers: int | None = None,
+    ) -> None:
+        """``precision`` (``float32``, the default, or ``float64``) and ``workers`` (threads; None: every core of the
+        process; the outputs do not depend on it) set how :meth:`outputs` computes; attributes, changeable later."""
         self.config = config
         self.normaliser = normaliser
         self.state = state
-        self._mean_terms: dict[str, torch.Tensor] | None = None
+        self.precision = precision
+        self.workers = workers
+        self._mean_terms: dict[torch.dtype, tuple[torch.Tensor, torch.Tensor, torch.Tensor, float, float]] = {}
 
     def _features(self, windows: npt.ArrayLike) -> torch.Tensor:
         raw = np.asarray(windows, dtype=np.float64)
@@ -58,50 +69,69 @@ class GPREstimator:
         encoded /= self.normaliser.input_std
         return torch.from_numpy(encoded)
 
-    def _predictor(self) -> dict[str, torch.Tensor]:
-        """The predictive mean's constants, once: the active set (transposed), its squared norms, the weights
-        scaled by the signal variance and the kernel's scalars."""
-        if self._mean_terms is None:
+    def _predictor(self, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float, float]:
+        """The predictive mean's constants in ``dtype``, once: the active set as the right operand of the squared
+        distances' product, the weights scaled by the signal variance, the mean, ``1 / (2 alpha l^2)`` and alpha."""
+        if dtype not in self._mean_terms:
             s = self.state
             active = s["active"]
-            self._mean_terms = {
-                "active_t": active.t().contiguous(),
-                "active_sq": (active * active).sum(dim=1),
-                "weights": s["weights"] * s["log_scale"].exp() ** 2,
-                "mean": s["mean"],
-                "inv_two_alpha_l2": 1.0 / (2.0 * s["log_alpha"].exp() * s["log_length"].exp() ** 2),
-                "alpha": s["log_alpha"].exp(),
-            }
-        return self._mean_terms
+            alpha = float(s["log_alpha"].exp())
+            inverse = float(1.0 / (2.0 * s["log_alpha"].exp() * s["log_length"].exp() ** 2))
+            # [x, 1 + c |x|^2, 1] @ this = 1 + c (|x|^2 + |a|^2 - 2 x.a) = 1 + c d^2: the kernel's base in one product.
+            operand = torch.cat(
+                [
+                    -2.0 * inverse * active,
+                    torch.ones_like(active[:, :1]),
+                    inverse * (active * active).sum(1, keepdim=True),
+                ],
+                dim=1,
+            )
+            self._mean_terms[dtype] = (
+                operand.t().contiguous().to(dtype),
+                (s["weights"] * s["log_scale"].exp() ** 2).to(dtype),
+                s["mean"].to(dtype),
+                inverse,
+                alpha,
+            )
+        return self._mean_terms[dtype]
 
     def outputs(self, windows: npt.ArrayLike) -> Array:
         """(examples, 2) outputs in m/s; NaN where an input is missing.
 
-        The predictive mean ``m + k(x, active) @ weights`` for blocks of :data:`_PREDICT_BATCH` examples (a 256 x
-        2,000 block stays in the cache): squared distances as one matrix product (``|x|^2 + |a|^2 - 2 x a^T``) and
-        the kernel as ``exp(-alpha log1p(d^2 / (2 alpha l^2)))``, both in place, instead of ``cdist`` and a
-        tensor power. Float64 throughout: the weights ``K^-1 (y - m)`` sum to ~1e4 in magnitude, so a float32
-        product would be off by ~1e-3 m/s. Equal to the training kernel's mean to ~1e-12
-        (tests/models/test_inference.py).
+        The predictive mean ``m + k(x, active) @ weights`` for chunks of examples on :attr:`workers` threads
+        (:func:`~windscope.models.inference.run_chunks`): the kernel's base ``1 + d^2 / (2 alpha l^2)`` as one matrix
+        product, then ``exp(-alpha log(base))`` in place, then one product with the weights. In :attr:`precision`:
+        ``float64`` equals the training kernel's mean to ~1e-12; ``float32`` (default: twice as fast) differs from it
+        by ~5e-4 m/s RMS, the weights ``K^-1 (y - m)`` summing to ~1e4 in magnitude (tests/models/test_inference.py;
+        the figures on the default campaign: benchmarks/RESULTS.md).
         """
-        x = self._features(windows)
-        finite = torch.isfinite(x).all(dim=1)
-        result = np.full((x.shape[0], 2), np.nan)
-        rows = torch.nonzero(finite).flatten()
-        terms = self._predictor()
-        with torch.inference_mode():
-            complete = x[rows] if rows.numel() != x.shape[0] else x
-            parts = []
-            for start in range(0, complete.shape[0], _PREDICT_BATCH):
-                block = complete[start : start + _PREDICT_BATCH]
-                squared = torch.addmm(terms["active_sq"], block, terms["active_t"], alpha=-2.0)
-                squared.add_((block * block).sum(dim=1, keepdim=True)).clamp_(min=0.0)
-                kernel = squared.mul_(terms["inv_two_alpha_l2"]).log1p_().mul_(-terms["alpha"]).exp_()
-                parts.append(torch.addmm(terms["mean"], kernel, terms["weights"]))
-            if parts:
-                result[rows.numpy()] = torch.cat(parts).numpy()
-        ok = finite.numpy()
-        result[ok] = self.normaliser.restore(result[ok])
+        from windscope.models.inference import available_cores, check_precision, chunk_size, run_chunks
+
+        check_precision("gpr", self.precision)
+        raw = np.asarray(windows, dtype=np.float64)
+        if raw.ndim != 3 or raw.shape[1:] != (self.config.window, len(self.config.columns)):
+            encode_inputs(raw, self.config)  # raises the shape error
+        dtype = torch.float64 if self.precision == "float64" else torch.float32
+        operand, weights, mean, inverse, alpha = self._predictor(dtype)
+        result = np.empty((raw.shape[0], 2))
+
+        def run(start: int, stop: int) -> None:
+            x = self._features(raw[start:stop]).to(dtype)
+            finite = torch.isfinite(x).all(dim=1)
+            complete = bool(finite.all())
+            if not complete:
+                x[~finite] = 0.0  # computed and then discarded: a gap in one example must not touch the others
+            with torch.inference_mode():
+                augmented = torch.cat(
+                    [x, 1.0 + inverse * (x * x).sum(dim=1, keepdim=True), torch.ones_like(x[:, :1])], 1
+                )
+                kernel = torch.mm(augmented, operand).log_().mul_(-alpha).exp_()
+                out = self.normaliser.restore(torch.addmm(mean, kernel, weights).double().numpy())
+            if not complete:
+                out[~finite.numpy()] = np.nan
+            result[start:stop] = out
+
+        run_chunks(raw.shape[0], chunk_size("gpr", self.precision), run, self.workers or available_cores())
         return result
 
     def save(self, folder: Path) -> None:

@@ -130,10 +130,22 @@ def deterministic(threads: int) -> None:
 class NetworkEstimator:
     """A trained network with its normaliser: window arrays in, outputs (wind or airspeed, m/s) out."""
 
-    def __init__(self, config: ModelConfig, net: nn.Module, normaliser: Normaliser) -> None:
+    def __init__(
+        self,
+        config: ModelConfig,
+        net: nn.Module,
+        normaliser: Normaliser,
+        precision: str = "float32",
+        workers: int | None = None,
+    ) -> None:
+        """``precision`` and ``workers`` set how :meth:`outputs` computes (attributes, changeable later): the
+        products in ``float32`` (``nn.GRU``'s arithmetic) or ``bfloat16`` (:mod:`windscope.models.inference`), on
+        ``workers`` threads (None: every core of the process; the outputs do not depend on it)."""
         self.config = config
         self.net = net.eval()
         self.normaliser = normaliser
+        self.precision = precision
+        self.workers = workers
 
     def scaled_inputs(self, windows: npt.ArrayLike) -> torch.Tensor:
         """The network's float32 input tensor of window arrays."""
@@ -144,17 +156,33 @@ class NetworkEstimator:
         return torch.from_numpy(encoded.astype(np.float32))
 
     def outputs(self, windows: npt.ArrayLike) -> Array:
-        """(examples, 2) outputs in m/s; NaN where a window has a missing input."""
-        x = self.scaled_inputs(windows)
-        # A window's sum is finite exactly when all its (z-scored, small) inputs are: one reduction, no mask array.
-        finite = torch.isfinite(x.sum(dim=(1, 2)))
-        result = np.full((x.shape[0], 2), np.nan)
-        if not bool(finite.all()):
-            x = x[finite]  # only windows with every input: a gap in one must not touch the others
-        with torch.inference_mode():
-            scaled = [self.net(x[i : i + _PREDICT_BATCH]) for i in range(0, x.shape[0], _PREDICT_BATCH)]
-        if scaled:
-            result[finite.numpy()] = self.normaliser.restore(torch.cat(scaled).double().numpy())
+        """(examples, 2) outputs in m/s; NaN where a window has a missing input.
+
+        Chunks of windows are encoded, scaled and run through :func:`~windscope.models.inference.network_forward`
+        on :attr:`workers` threads, each chunk written into its rows of the result (nothing concatenated).
+        """
+        from windscope.models.inference import available_cores, chunk_size, network_forward, run_chunks
+
+        raw = np.asarray(windows, dtype=np.float64)
+        if raw.ndim != 3 or raw.shape[1:] != (self.config.window, len(self.config.columns)):
+            encode_inputs(raw, self.config)  # raises the shape error
+        forward = network_forward(self.net, self.precision)
+        result = np.empty((raw.shape[0], 2))
+
+        def run(start: int, stop: int) -> None:
+            x = self.scaled_inputs(raw[start:stop])
+            # A window's sum is finite exactly when all its (z-scored, small) inputs are: one reduction, no mask.
+            finite = torch.isfinite(x.sum(dim=(1, 2)))
+            complete = bool(finite.all())
+            if not complete:
+                x[~finite] = 0.0  # computed and then discarded: a gap in one window must not touch the others
+            out = self.normaliser.restore(forward(x).double().numpy())
+            if not complete:
+                out[~finite.numpy()] = np.nan
+            result[start:stop] = out
+
+        chunk = chunk_size(self.config.kind, self.precision)
+        run_chunks(raw.shape[0], chunk, run, self.workers or available_cores())
         return result
 
     def save(self, folder: Path) -> None:

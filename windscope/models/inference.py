@@ -1,0 +1,237 @@
+"""Batched inference of the networks and the GP: chunks of examples on every core, the GRU by a hand-written pass.
+
+Chunks are fixed slices of the input; each is encoded, scaled and computed on one thread running torch with one
+thread, and written into its rows of the result. As many threads as the process has cores take the chunks in turn
+(:func:`run_chunks`). A chunk's result does not depend on the number of threads, so the outputs are the same for any
+thread count. Python threads share the chunks, not torch's OpenMP threads: an OpenMP team waits at every operation
+for its slowest member, which on a shared machine made two threads 30x slower than one (benchmarks/RESULTS.md,
+run 5); here a thread that is descheduled takes fewer chunks.
+
+The GRU (:func:`network_forward`): ``nn.GRU``'s CPU kernel computes step 0's recurrent product (its state is zero),
+adds the biases of both sides separately and runs a dozen operations per step. Here one TorchScript function runs a
+chunk: the input side of all steps is one product per layer with the biases folded in where the gate equations
+allow (r and z; ``b_hn`` stays inside ``r * (...)``), the recurrent side one product per step for all three gates
+(none at step 0), the gate arithmetic in place and the update ``(1 - z) n + z h`` one ``lerp``. It is ``nn.GRU``'s
+arithmetic (gates r, z, n; ``n = tanh(W_in x + b_in + r * (W_hn h + b_hn))``) on its own parameters: the outputs agree
+with the module's to float32 rounding (tests/models/test_inference.py). The LSTM keeps ``nn.LSTM`` (oneDNN's fused
+LSTM kernel measured faster than the same hand-written loop: 16 against 28 µs per window), the ANN a scripted pass
+of its three products.
+
+Precision (:data:`PRECISIONS`, per model kind; the first is the default): for the GRU ``float32`` (the module's
+arithmetic) or ``bfloat16``: the operands of the products after the first layer's input side are rounded to
+bfloat16 (products accumulate in float32; the gates, the state and the inputs stay float32), for the AMX units of
+recent Intel CPUs. For the GP ``float32`` (default) or ``float64``. What each costs in accuracy, in m/s on the default
+campaign's validation and test windows, and what it gains, is in benchmarks/RESULTS.md ("batched inference") and
+``benchmarks/bench_models.py``.
+
+TorchScript is deprecated in torch 2.13; it is used, as in :mod:`windscope.models.recurrent`, because it is the one
+way in torch to run such a loop without the Python interpreter (and its lock) between operations.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import threading
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import torch
+from torch import nn
+
+from windscope.models.config import ModelConfigError
+
+__all__ = [
+    "CHUNKS",
+    "PRECISIONS",
+    "available_cores",
+    "check_precision",
+    "chunk_size",
+    "network_forward",
+    "run_chunks",
+]
+
+# The precisions each kind computes in; the first is its default (the choice: benchmarks/RESULTS.md).
+PRECISIONS = {"gru": ("float32", "bfloat16"), "lstm": ("float32",), "ann": ("float32",), "gpr": ("float32", "float64")}
+# Windows (GPR: examples) per chunk, by model kind: a chunk's gate blocks stay in a core's L2 cache while the
+# per-operation overhead is spread over enough rows (measured: benchmarks/RESULTS.md, "batched inference").
+CHUNKS = {"gru": 256, "lstm": 256, "ann": 1024, "gpr": 256}
+# bfloat16 products pay on AMX only for larger blocks (the GRU: 1,024 windows; 256 were no faster than float32).
+BFLOAT16_CHUNK = 1024
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity), at least 1."""
+    return max(1, len(os.sched_getaffinity(0)))
+
+
+def check_precision(kind: str, precision: str) -> None:
+    """Raise a one-line :class:`ModelConfigError` unless model kind ``kind`` computes in ``precision``."""
+    allowed = PRECISIONS[kind]
+    if precision not in allowed:
+        raise ModelConfigError(
+            f"precision {precision!r} is not available for {kind} inference; choose from {', '.join(allowed)}"
+        )
+
+
+def chunk_size(kind: str, precision: str) -> int:
+    """Examples per chunk for a model kind in a precision."""
+    return BFLOAT16_CHUNK if precision == "bfloat16" else CHUNKS[kind]
+
+
+def run_chunks(count: int, chunk: int, work: Callable[[int, int], None], workers: int) -> None:
+    """Call ``work(start, stop)`` for each consecutive slice of ``range(count)`` of ``chunk`` items.
+
+    Up to ``workers`` threads (the calling one included) take the slices in turn, each running torch with one thread;
+    the slices do not depend on ``workers``. The first exception raised by ``work`` is raised here.
+    """
+    starts = list(range(0, count, chunk))
+    threads = max(1, min(workers, len(starts)))
+    lock = threading.Lock()
+    position = [0]
+    failures: list[BaseException] = []
+
+    def take_slices() -> None:
+        # Per thread: a torch thread count set here applies to the calling thread only (OpenMP's per-thread value).
+        torch.set_num_threads(1)
+        while True:
+            with lock:
+                if failures or position[0] == len(starts):
+                    return
+                start = starts[position[0]]
+                position[0] += 1
+            try:
+                work(start, min(start + chunk, count))
+            except BaseException as err:  # handed to the caller, whichever thread raised it
+                with lock:
+                    failures.append(err)
+                return
+
+    previous = torch.get_num_threads()
+    helpers = [threading.Thread(target=take_slices, daemon=True) for _ in range(threads - 1)]
+    try:
+        for helper in helpers:
+            helper.start()
+        take_slices()
+    finally:
+        for helper in helpers:
+            helper.join()
+        torch.set_num_threads(previous)
+    if failures:
+        raise failures[0]
+
+
+def _product(a: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """``a @ w`` in float32; with bfloat16 weights the operands are rounded to bfloat16 (float32 accumulation)."""
+    if w.dtype == torch.bfloat16:
+        return torch.mm(a.to(torch.bfloat16), w).float()
+    return torch.mm(a, w)
+
+
+def _gru_layer(
+    x: torch.Tensor, w_in: torch.Tensor, bias: torch.Tensor, w_rec: torch.Tensor, every_step: bool
+) -> torch.Tensor:
+    """One GRU layer over (batch, steps, features) from a zero state: every step's output, or the last one's.
+
+    ``w_in`` (features, 4H) gives the columns ``[r z | 0 | n]`` of the input side, ``bias`` (4H) ``[b_ir + b_hr,
+    b_iz + b_hz | b_hn | b_in]``, ``w_rec`` (H, 3H) the recurrent ``[r z n]``; so one product per step gives ``[r z
+    pre-activations | W_hn h + b_hn]`` and step 0 (h = 0) needs none.
+    """
+    batch, steps = x.shape[0], x.shape[1]
+    hidden = w_rec.shape[0]
+    gates = _product(x.reshape(batch * steps, x.shape[2]), w_in).add_(bias).view(batch, steps, 4 * hidden)
+    first = gates[:, 0]
+    rz = torch.sigmoid(first[:, : 2 * hidden])
+    n = torch.tanh(torch.addcmul(first[:, 3 * hidden :], rz[:, :hidden], first[:, 2 * hidden : 3 * hidden]))
+    h = n - rz[:, hidden:] * n
+    outputs = [h]
+    for t in range(1, steps):
+        g = gates[:, t]
+        if w_rec.dtype == torch.bfloat16:
+            pre = _product(h, w_rec).add_(g[:, : 3 * hidden])
+        else:
+            pre = torch.addmm(g[:, : 3 * hidden], h, w_rec)
+        rz = pre[:, : 2 * hidden].sigmoid_()
+        n = pre[:, 2 * hidden :].mul_(rz[:, :hidden]).add_(g[:, 3 * hidden :]).tanh_()
+        h = torch.lerp(n, h, rz[:, hidden:])
+        if every_step:
+            outputs.append(h)
+    return torch.stack(outputs, 1) if every_step else h
+
+
+def _gru_network(x: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
+    first = _gru_layer(x, weights[0], weights[1], weights[2], True)
+    last = _gru_layer(first, weights[3], weights[4], weights[5], False)
+    return torch.addmm(weights[7], last, weights[6])
+
+
+def _dense_network(x: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
+    h = torch.tanh(weights[1] + _product(x.reshape(x.shape[0], -1), weights[0]))
+    h = torch.tanh(weights[3] + _product(h, weights[2]))
+    return torch.addmm(weights[5], h, weights[4])
+
+
+@functools.cache
+def _scripted(name: str) -> Any:
+    function = {"gru": _gru_network, "ann": _dense_network}[name]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # see the module docstring: TorchScript on purpose
+        return torch.jit.script(function)
+
+
+def _gru_weights(layer: nn.GRU, input_dtype: torch.dtype, recurrent_dtype: torch.dtype) -> list[torch.Tensor]:
+    hidden = layer.hidden_size
+    p = {name: value.detach() for name, value in layer.named_parameters()}
+    w_ih, w_hh, b_ih, b_hh = p["weight_ih_l0"], p["weight_hh_l0"], p["bias_ih_l0"], p["bias_hh_l0"]
+    w_in = torch.zeros(w_ih.shape[1], 4 * hidden)
+    w_in[:, : 2 * hidden] = w_ih[: 2 * hidden].t()
+    w_in[:, 3 * hidden :] = w_ih[2 * hidden :].t()
+    bias = torch.cat([b_ih[: 2 * hidden] + b_hh[: 2 * hidden], b_hh[2 * hidden :], b_ih[2 * hidden :]])
+    return [w_in.to(input_dtype), bias, w_hh.t().contiguous().to(recurrent_dtype)]
+
+
+def network_forward(net: nn.Module, precision: str = "float32") -> Callable[[torch.Tensor], torch.Tensor]:
+    """A function from scaled float32 inputs (batch, window, features) to the network's (batch, 2) float32 outputs.
+
+    ``net`` is a :class:`~windscope.models.networks.RecurrentNet` (GRU or LSTM) or a
+    :class:`~windscope.models.networks.DenseNet`. The GRU's and ANN's weights are read now (rearranged for the
+    products), so a later change to ``net`` needs a new call.
+    """
+    from windscope.models.networks import DenseNet, RecurrentNet
+
+    if isinstance(net, RecurrentNet) and isinstance(net.first, nn.LSTM):
+        check_precision("lstm", precision)
+
+        def lstm(x: torch.Tensor) -> torch.Tensor:
+            with torch.inference_mode():
+                return net(x)  # type: ignore[no-any-return]
+
+        return lstm
+    kind = "ann" if isinstance(net, DenseNet) else "gru"
+    check_precision(kind, precision)
+    product_dtype = torch.bfloat16 if precision == "bfloat16" else torch.float32
+    f32 = torch.float32
+    with torch.no_grad():
+        if isinstance(net, RecurrentNet) and isinstance(net.first, nn.GRU) and isinstance(net.second, nn.GRU):
+            # The first layer's input side stays float32 in every precision: a small product (K = the features),
+            # and rounding the measured inputs themselves would cost the most accuracy.
+            weights = [
+                *_gru_weights(net.first, f32, product_dtype),
+                *_gru_weights(net.second, product_dtype, product_dtype),
+                net.head.weight.detach().t().contiguous(),
+                net.head.bias.detach().clone(),
+            ]
+        elif isinstance(net, DenseNet):
+            weights = []
+            for linear in (m for m in net.layers if isinstance(m, nn.Linear)):
+                weights += [linear.weight.detach().t().contiguous(), linear.bias.detach().clone()]
+        else:
+            raise TypeError(f"no batched forward for {type(net).__name__}")
+    scripted = _scripted(kind)
+
+    def forward(x: torch.Tensor) -> torch.Tensor:
+        with torch.inference_mode():
+            return scripted(x, weights)  # type: ignore[no-any-return]
+
+    return forward
