@@ -24,6 +24,10 @@ from windscope.models.training import train_model
 from windscope.store.predictions import read_predictions
 
 ERROR_FIELDS = {"rmse_e", "rmse_n", "rmse", "nrmse", "rmse_speed", "rmse_dir_deg", "n"}
+# The uncertainty's extension of each entry (DESIGN.md: extend, don't rename); truth also scores the variant of
+# sigma with the station-to-drone discrepancy removed.
+COVERAGE_FIELDS = {"coverage_1sigma", "coverage_2sigma", "std_mean", "z_rms", "n_coverage"}
+REMOVED_FIELDS = {"coverage_1sigma_discrepancy_removed", "coverage_2sigma_discrepancy_removed"}
 TEST_FLIGHT = "2021-09-12_f1"  # quick_config's test flight
 
 
@@ -50,9 +54,12 @@ def test_metrics_file_follows_the_contract(evaluated: tuple[Path, EvaluateSummar
     assert set(metrics["splits"]) == {"validation", "test", f"test/{TEST_FLIGHT}"}
     for split, by_against in metrics["splits"].items():
         assert set(by_against) == {"reference", "truth"}, split
-        for errors in by_against.values():
-            assert set(errors) == ERROR_FIELDS and errors["n"] > 50
+        for against, errors in by_against.items():
+            extra = REMOVED_FIELDS if against == "truth" else set()
+            assert set(errors) == ERROR_FIELDS | COVERAGE_FIELDS | extra and errors["n"] > 50
             assert 0.05 < errors["rmse"] < 3.0
+            assert errors["n_coverage"] == 2 * errors["n"]  # both axes of every sample have a sigma
+            assert 0.0 < errors["coverage_1sigma"] <= errors["coverage_2sigma"] <= 1.0
     assert metrics["truth"] == "views" and metrics["reference"] == {"quick-sim": "sonic_a"}
 
 

@@ -86,6 +86,7 @@ def test_every_figure_is_written_and_is_a_png(reported: EvaluateSummary) -> None
         "scatter.png",
         f"series_{TEST_FLIGHT}.png",
         f"speed_direction_{TEST_FLIGHT}.png",
+        "calibration.png",
         "averaging.png",
         "moving_rmse.png",
         "speed_histogram.png",

@@ -28,7 +28,7 @@ def _stream(estimator: StreamingEstimator, rows: list[dict[str, float]]) -> np.n
     for i, row in enumerate(rows):
         result = estimator.update(row)
         if result is not None:
-            out[i] = result
+            out[i] = result.wind_e, result.wind_n
     return out
 
 

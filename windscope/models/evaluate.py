@@ -23,6 +23,13 @@ stations both report, one station against the other.
 Time-series statistics are over the test flights: RMSE versus a moving-average window (1 s to 300 s, both
 signals averaged alike, fig 5.20), eq 7.1's moving-window RMSE, speed distributions with Weibull fits (fig 5.21)
 and spectra. Every number the report shows is in ``metrics.json``.
+
+Uncertainty (:mod:`windscope.models.uncertainty`): every split's ``reference`` and ``truth`` entries also hold how
+often the station and the true wind lie within 1 and 2 sigma of the estimate (``coverage_1sigma``,
+``coverage_2sigma``, with ``std_mean``, ``z_rms``, ``n_coverage``), and ``truth`` the same for the variant of sigma
+with the station-to-drone discrepancy removed (``coverage_*_discrepancy_removed``, to show what it would do);
+``uncertainty`` holds the calibration and the observed-versus-expected coverage curves. A model without a
+calibration scores ``None`` there.
 """
 
 from __future__ import annotations
@@ -43,6 +50,7 @@ from windscope.errors import CampaignError, WarehouseError
 from windscope.ingest.common import Progress
 from windscope.models.metrics import moving_average, weibull_fit, wind_errors
 from windscope.models.targets import target_series
+from windscope.models.uncertainty import COVERAGE_LEVELS, Calibration, coverage, coverage_curve
 from windscope.physics import rotate_z
 from windscope.schemas.campaign import CampaignFacts
 from windscope.store.catalog import campaign_facts, open_warehouse
@@ -100,6 +108,15 @@ class Estimator(Protocol):
         """Wind (east, north) at T-1 of each window of shape (examples, window, len(columns))."""
         ...
 
+    @property
+    def calibration(self) -> Calibration | None:
+        """The uncertainty model (None: the estimates carry no uncertainty)."""
+        ...
+
+    def uncertainty(self, windows: npt.ArrayLike, estimate: npt.ArrayLike) -> Array | None:
+        """One-sigma (east, north) of each window's estimate, or None without a calibration."""
+        ...
+
 
 @dataclass(frozen=True)
 class ModelInfo:
@@ -121,7 +138,7 @@ class FlightSeries:
     for each station, ``convection`` (eq 5.10 from the reference station) and ``stations-weighted`` (every station
     by inverse distance) where the campaign has more than one station; NaN where unknown. ``scored`` marks the rows
     that are test examples' targets (the rows the metrics use); ``airborne`` the rows with the drone in the air.
-    ``truth`` is None without a known true wind.
+    ``truth`` is None without a known true wind. ``std`` is the estimate's one-sigma (NaN without a calibration).
     """
 
     campaign: str
@@ -133,6 +150,7 @@ class FlightSeries:
     ground: Mapping[str, Array]
     scored: npt.NDArray[np.bool_]
     airborne: npt.NDArray[np.bool_]
+    std: Array | None = None
 
     def signal(self, name: str) -> Array | None:
         """``estimate``, ``reference``, ``truth`` or a key of ``ground``."""
@@ -271,26 +289,57 @@ def _turned(values: Array, at: npt.NDArray[np.int64], alpha: Array) -> Array:
     return np.column_stack([e, n])
 
 
-def _predict(estimator: Estimator, state: pl.DataFrame, features: pl.DataFrame) -> Array:
-    """The estimate on every row of ``state`` (NaN where the observer gave none)."""
+def _predict(estimator: Estimator, state: pl.DataFrame, features: pl.DataFrame) -> tuple[Array, Array]:
+    """The estimate on every row of ``state`` and its one-sigma (NaN where none)."""
     estimates = estimator.predict(state, features)
-    joined = state.select("utc_ns").join(
-        estimates.select("utc_ns", "wind_e", "wind_n"), on="utc_ns", how="left", maintain_order="left"
-    )
-    return _pair(joined, "wind_e", "wind_n")
+    joined = state.select("utc_ns").join(estimates, on="utc_ns", how="left", maintain_order="left")
+    return _pair(joined, "wind_e", "wind_n"), _pair(joined, "wind_e_std", "wind_n_std")
 
 
 def _errors(estimate: Array, against: Array) -> dict[str, Any]:
     return wind_errors(estimate[:, 0], estimate[:, 1], against[:, 0], against[:, 1])
 
 
-def _score(samples: Mapping[str, Array]) -> dict[str, dict[str, Any]]:
-    """Errors of the estimate against the reference and, where any is known, the truth."""
-    scores = {"reference": _errors(samples["estimate"], samples["reference"])}
+def _score(samples: Mapping[str, Array], calibration: Calibration | None) -> dict[str, dict[str, Any]]:
+    """Errors of the estimate against the reference and, where any is known, the truth, with the coverage of each
+    by the estimate's sigma (and of the truth by the variant with the station discrepancy removed)."""
+    estimate = samples["estimate"]
+    std = samples.get("std", np.full(estimate.shape, np.nan))
+    scores = {"reference": _errors(estimate, samples["reference"]) | coverage(estimate, std, samples["reference"])}
     truth = samples.get("truth")
     if truth is not None and np.isfinite(truth).any():
-        scores["truth"] = _errors(samples["estimate"], truth)
+        removed = coverage(estimate, std if calibration is None else calibration.discrepancy_removed(std), truth)
+        scores["truth"] = (
+            _errors(estimate, truth)
+            | coverage(estimate, std, truth)
+            | {
+                "coverage_1sigma_discrepancy_removed": None if calibration is None else removed["coverage_1sigma"],
+                "coverage_2sigma_discrepancy_removed": None if calibration is None else removed["coverage_2sigma"],
+            }
+        )
     return scores
+
+
+def _uncertainty(
+    calibration: Calibration | None, validation: Mapping[str, Array], test: Mapping[str, Array]
+) -> dict[str, Any]:
+    """``metrics.json``'s ``uncertainty``: the calibration and the observed coverage at each normal level."""
+    curves: dict[str, list[float | None]] = {}
+    for split, samples in (("validation", validation), ("test", test)):
+        if "estimate" not in samples:
+            continue
+        for against in ("reference", "truth"):
+            values = samples.get(against)
+            if values is not None and "std" in samples and np.isfinite(values).any():
+                curve = coverage_curve(samples["estimate"], samples["std"], values)
+                if any(v is not None for v in curve):
+                    curves[f"{split}/{against}"] = curve
+    return {
+        "calibrated": calibration is not None,
+        "calibration": None if calibration is None else calibration.to_dict(),
+        "levels": list(COVERAGE_LEVELS),
+        "curves": curves,
+    }
 
 
 def _concat(parts: Sequence[Mapping[str, Array]]) -> dict[str, Array]:
@@ -386,6 +435,8 @@ def evaluate_estimator(
     windows, validation_rows = load_windows(wh, estimator.columns, split="validation", window=estimator.window)
     validation_rows = validation_rows.with_row_index("i").filter(pl.col("campaign").is_in(list(facts)))
     validation_estimate = estimator.predict_windows(windows) if len(windows) else np.zeros((0, 2))
+    sigma = estimator.uncertainty(windows, validation_estimate) if len(windows) else None
+    validation_std = np.full_like(validation_estimate, np.nan) if sigma is None else sigma
     by_flight = examples.partition_by(["campaign", "flight"], as_dict=True, maintain_order=True)
     for key, rows in sorted(by_flight.items(), key=lambda item: (str(item[0][0]), str(item[0][1]))):
         campaign, flight = str(key[0]), str(key[1])
@@ -426,17 +477,19 @@ def evaluate_estimator(
             validation_parts.append(
                 {
                     "estimate": validation_estimate[index],
+                    "std": validation_std[index],
                     "reference": _turned(_pair(state, f"wind_e_{reference}", f"wind_n_{reference}"), at, alpha),
                     "truth": _turned(_pair(state, "wind_true_e", "wind_true_n"), at, alpha),
                 }
             )
         tests = rows.filter(pl.col("split") == "test")
         if tests.height:
-            estimate = _predict(estimator, state, features)
+            estimate, std = _predict(estimator, state, features)
             at = np.array([row_of.get(int(t), -1) for t in tests["target_utc_ns"].to_numpy()], dtype=np.int64)
             at = at[at >= 0]
             samples = {
                 "estimate": estimate[at],
+                "std": std[at],
                 "reference": _pair(state, f"wind_e_{reference}", f"wind_n_{reference}")[at],
                 "truth": _pair(state, "wind_true_e", "wind_true_n")[at],
             }
@@ -455,6 +508,7 @@ def evaluate_estimator(
                     ground=ground,
                     scored=scored,
                     airborne=airborne,
+                    std=std,
                 )
             )
             name = flight if flight not in test_parts else f"{campaign}/{flight}"
@@ -465,11 +519,11 @@ def evaluate_estimator(
     test = _concat(list(test_parts.values()))
     splits: dict[str, Any] = {}
     if validation_parts:
-        splits["validation"] = _score(validation)
+        splits["validation"] = _score(validation, estimator.calibration)
     if test_parts:
-        splits["test"] = _score(test)
+        splits["test"] = _score(test, estimator.calibration)
         for flight, samples in test_parts.items():
-            splits[f"test/{flight}"] = _score(samples)
+            splits[f"test/{flight}"] = _score(samples, estimator.calibration)
     floor = _floors(test, test_parts, pair_series)
     curves = {"model/reference": ("estimate", "reference")}
     has_truth = any(s.truth is not None for s in series)
@@ -501,6 +555,7 @@ def evaluate_estimator(
         "floor": floor,
         "averaging": averaging,
         "weibull": {d["signal"]: d for d in distributions},
+        "uncertainty": _uncertainty(estimator.calibration, validation, test),
         "seconds": round(time.perf_counter() - started, 2),
     }
     return Evaluation(metrics=metrics, test_series=tuple(series), validation=validation, test=test, rate_hz=rate_hz)
@@ -657,6 +712,11 @@ def evaluate(
     say = progress or (lambda _: None)
     model = load_model(model_dir)
     folder = Path(model_dir).expanduser().resolve()
+    if model.calibration is None:
+        say("no calibration (a model trained before calibrations): fitting one on the validation set")
+        model.calibration = _calibration_on_evaluate(os.fspath(warehouse), model)
+        if model.calibration is not None:
+            model.calibration.save(folder)
     evaluation = evaluate_estimator(
         os.fspath(warehouse), model, model_info(model.config), truth_dir=truth_dir, progress=say
     )
@@ -674,7 +734,12 @@ def evaluate(
         # The test flights were estimated whole above: write those estimates rather than predicting them again.
         known = {
             (s.campaign, s.flight): pl.DataFrame(
-                {"utc_ns": s.utc_ns, "wind_e": s.estimate[:, 0], "wind_n": s.estimate[:, 1]}
+                {
+                    "utc_ns": s.utc_ns,
+                    "wind_e": s.estimate[:, 0],
+                    "wind_n": s.estimate[:, 1],
+                    **({"wind_e_std": s.std[:, 0], "wind_n_std": s.std[:, 1]} if s.std is not None else {}),
+                }
             ).fill_nan(None)
             for s in evaluation.test_series
         }
@@ -686,4 +751,21 @@ def evaluate(
         report=None if page is None else str(page),
         predictions=written,
         metrics=evaluation.metrics,
+    )
+
+
+def _calibration_on_evaluate(warehouse: str, model: Any) -> Calibration | None:
+    """The calibration ``train_model`` would have fitted, for a model trained before calibrations existed: from
+    the same validation set (:func:`~windscope.models.data.learning_sets` of this warehouse's views). None when
+    the views cannot give it (the model then scores no coverage, and says so)."""
+    from windscope.errors import WindscopeError
+    from windscope.models.data import learning_sets
+    from windscope.models.uncertainty import calibrate_model
+
+    try:
+        _, validation, _ = learning_sets(warehouse, model.config)
+    except WindscopeError:
+        return None
+    return calibrate_model(
+        model, validation.windows, validation.wind, validation.examples, warehouse, fitted_at="evaluate"
     )

@@ -58,6 +58,7 @@ class GPREstimator:
         self.precision = precision
         self.workers = workers
         self._mean_terms: dict[torch.dtype, tuple[torch.Tensor, torch.Tensor, torch.Tensor, float, float]] = {}
+        self._covariance_inverse: torch.Tensor | None = None  # (K + noise I)^-1, for the predictive variance
 
     def _features(self, windows: npt.ArrayLike) -> torch.Tensor:
         raw = np.asarray(windows, dtype=np.float64)
@@ -144,6 +145,31 @@ class GPREstimator:
         """The estimator saved by :meth:`save`."""
         state = torch.load(folder / WEIGHTS, map_location="cpu", weights_only=True)
         return cls(config, Normaliser.load(folder / "normaliser.json"), state)
+
+    def predictive_std(self, windows: npt.ArrayLike) -> Array:
+        """(examples, 2) the GP's own one-sigma of each output in m/s (latent variance plus noise); NaN where an
+        input is missing. Used by :mod:`windscope.models.uncertainty`, which recalibrates it on validation data.
+        """
+        x = self._features(windows)
+        finite = torch.isfinite(x).all(dim=1)
+        result = np.full((x.shape[0], 2), np.nan)
+        s = self.state
+        kernel = {k: s[k] for k in ("log_length", "log_alpha", "log_scale")}
+        noise = s["log_noise"].exp() ** 2 + _JITTER
+        with torch.inference_mode():
+            if self._covariance_inverse is None:
+                eye = torch.eye(s["active"].shape[0], dtype=torch.float64)
+                chol = torch.linalg.cholesky(_rq(s["active"], s["active"], kernel) + noise * eye)
+                self._covariance_inverse = torch.cholesky_inverse(chol)
+            rows = torch.nonzero(finite).flatten()
+            parts = []
+            for start in range(0, rows.numel(), _PREDICT_BATCH):
+                k = _rq(x[rows[start : start + _PREDICT_BATCH]], s["active"], kernel)
+                latent = s["log_scale"].exp() ** 2 - ((k @ self._covariance_inverse) * k).sum(dim=1)
+                parts.append((latent.clamp(min=0.0) + noise).sqrt())
+            if parts:
+                result[rows.numpy()] = torch.cat(parts).numpy()[:, None] * self.normaliser.output_std
+        return result
 
     def hyperparameters(self) -> dict[str, float]:
         """Length scale, alpha, signal scale and noise (in z-scored output units)."""

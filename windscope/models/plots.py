@@ -24,6 +24,7 @@ if TYPE_CHECKING:
 __all__ = [
     "COLOURS",
     "plot_averaging",
+    "plot_calibration",
     "plot_history",
     "plot_moving_rmse",
     "plot_scatter",
@@ -165,6 +166,18 @@ def plot_time_series(series: FlightSeries, path: Path) -> Path:
     t = _minutes(series)
     for row, axis in enumerate(("east", "north")):
         ax: Axes = axes[row, 0]
+        if series.std is not None and np.isfinite(series.std[:, row]).any():
+            centre = np.where(series.airborne, series.estimate[:, row], np.nan)
+            spread = 2.0 * series.std[:, row]
+            ax.fill_between(
+                t,
+                centre - spread,
+                centre + spread,
+                color=COLOURS["estimate"],
+                alpha=0.18,
+                lw=0,
+                label="estimate +-2 sigma",
+            )
         for name, values, colour in _signals(series):
             shown = np.where(series.airborne, values[:, row], np.nan)
             ax.plot(t, shown, color=colour, lw=1.0 if name == "estimate" else 0.8, label=name)
@@ -215,6 +228,36 @@ def plot_averaging(metrics: Mapping[str, Any], path: Path) -> Path:
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     ax.set_xlim(min(AVERAGING_WINDOWS_S) * 0.8, max(AVERAGING_WINDOWS_S) * 1.25)
+    return _save(figure, path)
+
+
+def plot_calibration(metrics: Mapping[str, Any], path: Path) -> Path | None:
+    """Observed against expected coverage of the estimate's normal intervals (a calibrated sigma lies on the
+    diagonal; below it the sigma is too small). None when the model has no calibration."""
+    uncertainty = metrics.get("uncertainty") or {}
+    curves = uncertainty.get("curves") or {}
+    if not curves:
+        return None
+    figure, axes = _figure(1, 1, (6.5, 6))
+    ax = axes[0, 0]
+    levels = np.asarray(uncertainty["levels"], dtype=np.float64)
+    for name, values in curves.items():
+        split, against = name.split("/", 1)
+        shown = np.array([np.nan if v is None else v for v in values], dtype=np.float64)
+        style = "-" if split == "test" else ":"
+        ax.plot(100 * levels, 100 * shown, style, marker="o", ms=3, color=COLOURS.get(against), label=name)
+    ax.plot([0, 100], [0, 100], "k--", lw=1, label="calibrated")
+    for k, level in ((1, 68.27), (2, 95.45)):
+        ax.axvline(level, color="#999", lw=0.6)
+        ax.text(level, 2, f" {k} sigma", fontsize=8, color="#555")
+    ax.set_xlim(0, 100)
+    ax.set_ylim(0, 100)
+    ax.set_aspect("equal")
+    ax.set_xlabel("expected coverage of the normal interval (%)")
+    ax.set_ylabel("observed coverage (%)")
+    ax.set_title("calibration of sigma against the station and the true wind", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left")
     return _save(figure, path)
 
 

@@ -32,6 +32,7 @@ class PredictSummary:
         flights: ``campaign/flight`` of every flight predicted.
         rows: rows written (estimates, nulls left out).
         splits: rows per split.
+        uncertainty: where the rows' one-sigma comes from (the calibration), or why they have none.
         table_version: the ``predictions`` table's Delta version after the write.
     """
 
@@ -40,6 +41,7 @@ class PredictSummary:
     rows: int
     splits: dict[str, int]
     table_version: int
+    uncertainty: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able."""
@@ -67,7 +69,8 @@ def _select(
 
 
 def prediction_frame(model: TrainedModel, campaign: str, flight: str, estimate: pl.DataFrame) -> pl.DataFrame:
-    """One flight's estimates as ``predictions`` rows (nulls dropped, ``split`` assigned)."""
+    """One flight's estimates as ``predictions`` rows (nulls dropped, ``split`` assigned, the one-sigma
+    ``wind_e_std, wind_n_std`` null where the model has no calibration)."""
     learned = {tuple(t.split("/", 1)) for t in model.data.get("learning_flights", [])}
     tested = {tuple(t.split("/", 1)) for t in model.data.get("test_flights", [])}
     rows = estimate.drop_nulls(["wind_e", "wind_n"]).with_columns(
@@ -90,8 +93,12 @@ def prediction_frame(model: TrainedModel, campaign: str, flight: str, estimate: 
         )
     else:
         split = pl.lit("none")
-    return rows.with_columns(split.alias("split")).select(
-        "campaign", "flight", "model", "utc_ns", "wind_e", "wind_n", "split"
+    sigmas = [
+        (pl.col(c) if c in rows.columns else pl.lit(None)).cast(pl.Float64).alias(c)
+        for c in ("wind_e_std", "wind_n_std")
+    ]
+    return rows.with_columns(split.alias("split"), *sigmas).select(
+        "campaign", "flight", "model", "utc_ns", "wind_e", "wind_n", "split", "wind_e_std", "wind_n_std"
     )
 
 
@@ -113,7 +120,7 @@ def predict_flights(
         campaign: only this campaign's flights (None: every campaign).
         flights: only these flights (``flight`` or ``campaign/flight``; None: all).
         progress: called with a line per flight.
-        known: estimates this model already made (``utc_ns, wind_e, wind_n`` per state row, as
+        known: estimates this model already made (``utc_ns, wind_e, wind_n`` and their sigmas per state row, as
             :meth:`TrainedModel.predict` returns them), by ``(campaign, flight)``: written as they are instead of
             predicting those flights again (``evaluate`` passes its test flights).
 
@@ -149,4 +156,17 @@ def predict_flights(
         rows=0 if table is None else table.height,
         splits=dict(sorted(splits.items())),
         table_version=version,
+        uncertainty=_uncertainty_note(model),
+    )
+
+
+def _uncertainty_note(model: TrainedModel) -> str:
+    c = model.calibration
+    if c is None:
+        return (
+            "none: the model has no calibration (trained before calibrations); wind_e_std/wind_n_std are null until "
+            "`windscope evaluate` fits one"
+        )
+    return (
+        f"calibration.json (fitted at {c.fitted_at}, conditioner {c.conditioner}, discrepancy {c.discrepancy.method})"
     )

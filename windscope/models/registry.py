@@ -4,8 +4,10 @@ A model folder (DESIGN.md "Model folder") holds ``config.json`` (the :class:`Mod
 from: warehouse, view versions and parameters, flights, examples), the weights (``weights.pt``: a plain
 ``state_dict`` of tensors, loaded with ``torch.load(..., weights_only=True)``; baselines: ``parameters.json``),
 ``normaliser.json`` (networks and GPR), ``history.json`` (one record per epoch), ``splits.parquet`` (which T-1 rows
-of which flights were training or validation targets), ``MODEL_CARD.md`` and, once ``windscope evaluate`` ran,
-``metrics.json``. Folders are written whole: into a sibling temporary folder first, then renamed into place.
+of which flights were training or validation targets), ``calibration.json`` (the uncertainty model of
+:mod:`windscope.models.uncertainty`; models trained before it existed have none until ``windscope evaluate`` fits
+one), ``MODEL_CARD.md`` and, once ``windscope evaluate`` ran, ``metrics.json``. Folders are written whole: into a
+sibling temporary folder first, then renamed into place.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import polars as pl
 
 from windscope.errors import WindscopeError
 from windscope.models.config import BASELINE_KINDS, NETWORK_KINDS, TRIANGLE, ModelConfig, ModelConfigError
+from windscope.models.uncertainty import Calibration, conditioner_values, load_calibration
 
 __all__ = [
     "MODELS_DIR",
@@ -75,6 +78,7 @@ class TrainedModel:
         history: the epoch records (networks).
         directory: the folder it was loaded from or saved to.
         extra: other facts recorded at training (interrupted, seconds, fitted parameters).
+        calibration: the uncertainty model (None: a model trained before calibrations, not yet evaluated).
     """
 
     config: ModelConfig
@@ -83,6 +87,7 @@ class TrainedModel:
     history: list[dict[str, Any]] = field(default_factory=list)
     directory: Path | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    calibration: Calibration | None = None
 
     @property
     def id(self) -> str:
@@ -113,6 +118,24 @@ class TrainedModel:
             out = velocity - out
         return out
 
+    def uncertainty(self, windows: npt.ArrayLike, estimate: npt.ArrayLike) -> Array | None:
+        """One-sigma (east, north; m/s) of each estimate (see :mod:`windscope.models.uncertainty`); NaN where the
+        estimate is; None without a calibration.
+
+        Args:
+            windows: the windows estimated, (n, window, len(columns)).
+            estimate: their estimates (:meth:`predict_windows`).
+        """
+        if self.calibration is None:
+            return None
+        raw = np.asarray(windows, dtype=np.float64)
+        wind = np.asarray(estimate, dtype=np.float64)
+        drivers = conditioner_values(self, raw, wind)
+        missing = ~np.isfinite(wind).all(axis=1)
+        std = self.calibration.std(drivers)
+        std[missing] = np.nan
+        return std
+
     def predict(self, state: pl.DataFrame, features: pl.DataFrame) -> pl.DataFrame:
         """The wind estimate of one flight at every ``state`` row, from its ``state`` and ``features`` frames.
 
@@ -121,7 +144,8 @@ class TrainedModel:
         (``airborne`` false; a flight without rotor speeds has null ``airborne`` and is not filtered).
 
         Returns:
-            ``utc_ns, wind_e, wind_n`` (m/s, ENU), one row per state row, in time order.
+            ``utc_ns, wind_e, wind_n`` (m/s, ENU) and their one-sigma ``wind_e_std, wind_n_std`` (null without a
+            calibration), one row per state row, in time order.
         """
         from numpy.lib.stride_tricks import sliding_window_view
 
@@ -145,12 +169,23 @@ class TrainedModel:
         )
         values[grounded] = np.nan
         estimate = np.full((n, 2), np.nan)
+        std = np.full((n, 2), np.nan)
         if n >= self.window:
             windows = sliding_window_view(values, (self.window, len(self.columns)))[:, 0]
-            estimate[self.window - 2 : n - 1] = self.predict_windows(windows)
-        return pl.DataFrame({"utc_ns": joined["utc_ns"], "wind_e": estimate[:, 0], "wind_n": estimate[:, 1]}).fill_nan(
-            None
-        )
+            rows = slice(self.window - 2, n - 1)
+            estimate[rows] = self.predict_windows(windows)
+            sigma = self.uncertainty(windows, estimate[rows])
+            if sigma is not None:
+                std[rows] = sigma
+        return pl.DataFrame(
+            {
+                "utc_ns": joined["utc_ns"],
+                "wind_e": estimate[:, 0],
+                "wind_n": estimate[:, 1],
+                "wind_e_std": std[:, 0],
+                "wind_n_std": std[:, 1],
+            }
+        ).fill_nan(None)
 
     def streaming(self) -> Any:
         """A :class:`~windscope.models.streaming.StreamingEstimator` of this model."""
@@ -170,6 +205,8 @@ class TrainedModel:
             (staging / HISTORY).write_text(json.dumps(self.history, indent=2) + "\n", encoding="utf-8")
             if splits is not None:
                 splits.write_parquet(staging / SPLITS)
+            if self.calibration is not None:
+                self.calibration.save(staging)
             (staging / CARD).write_text(model_card(self), encoding="utf-8")
             if target.exists():
                 old = target.with_name(f".{target.name}.old")
@@ -239,7 +276,7 @@ def load_model(model_dir: str | os.PathLike[str]) -> TrainedModel:
     config = ModelConfig.from_dict(document, str(path))
     history_path = folder / HISTORY
     history = json.loads(history_path.read_text(encoding="utf-8")) if history_path.is_file() else []
-    return TrainedModel(config, _estimator(folder, config), data, history, folder, extra)
+    return TrainedModel(config, _estimator(folder, config), data, history, folder, extra, load_calibration(folder))
 
 
 def list_models(warehouse: str | os.PathLike[str]) -> list[dict[str, Any]]:
@@ -264,12 +301,15 @@ def list_models(warehouse: str | os.PathLike[str]) -> list[dict[str, Any]]:
             "validation_rmse": (document.get("training") or {}).get("validation_rmse"),
             "test_rmse_reference": None,
             "test_rmse_truth": None,
+            "test_coverage_2sigma_truth": None,
+            "calibrated": (folder / "calibration.json").is_file(),
         }
         metrics_path = folder / METRICS
         if metrics_path.is_file():
             test = (json.loads(metrics_path.read_text(encoding="utf-8")).get("splits") or {}).get("test") or {}
             row["test_rmse_reference"] = (test.get("reference") or {}).get("rmse")
             row["test_rmse_truth"] = (test.get("truth") or {}).get("rmse")
+            row["test_coverage_2sigma_truth"] = (test.get("truth") or {}).get("coverage_2sigma")
         rows.append(row)
     return rows
 
@@ -318,13 +358,14 @@ def model_card(model: TrainedModel) -> str:
         else "- none yet"
     )
     lines.append("- `metrics.json` (after `windscope evaluate`) holds the test-flight and truth figures.")
+    lines += ["", "## Uncertainty", _calibration_card(model.calibration)]
     lines += [
         "",
         "## Use without the windscope CLI",
         "```python",
         "from windscope.models import load_model",
         f"model = load_model('{c.id}')            # this folder",
-        "wind = model.predict(state, features)     # polars frames of one flight -> utc_ns, wind_e, wind_n",
+        "wind = model.predict(state, features)     # one flight -> utc_ns, wind_e, wind_n, wind_e_std, wind_n_std",
         "wind_en = model.predict_windows(windows)  # array (n, window, columns) -> (n, 2)",
         "```",
         f"Without windscope at all: the model is {architecture}. `config.json` lists the window `columns` and the "
@@ -335,3 +376,25 @@ def model_card(model: TrainedModel) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _calibration_card(calibration: Calibration | None) -> str:
+    """The model card's uncertainty paragraph."""
+    if calibration is None:
+        return (
+            "No calibration: this model's estimates carry no uncertainty yet (`windscope evaluate` fits one from the "
+            "validation set and writes `calibration.json`)."
+        )
+    d = calibration.discrepancy
+    taken = (
+        f"the station-to-drone discrepancy ({d.std_e:.3f} / {d.std_n:.3f} m/s E/N from {d.pair}) is recorded, not "
+        "taken out (a model that learned the station is about as far from the true wind as from the station)"
+        if d.method != "none"
+        else "one station only: no station-to-drone discrepancy estimate"
+    )
+    return (
+        f"`calibration.json` (fitted at {calibration.fitted_at} on {calibration.examples} validation residuals of "
+        f"{calibration.flights} flights against the {calibration.against} target): one-sigma per axis as a function "
+        f"of `{calibration.conditioner}` (chosen on held-out flights, scores in `selection`); {taken}. "
+        "`predict` returns it as `wind_e_std, wind_n_std`."
+    )

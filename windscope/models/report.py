@@ -123,6 +123,59 @@ def _weibull_table(metrics: Mapping[str, Any]) -> str:
     )
 
 
+_COVERAGE_COLUMNS = (
+    ("coverage_1sigma", "within 1 sigma (%)", 100.0, 1),
+    ("coverage_2sigma", "within 2 sigma (%)", 100.0, 1),
+    ("std_mean", "mean sigma (m/s)", 1.0, 3),
+    ("z_rms", "RMS error / sigma", 1.0, 2),
+    ("coverage_1sigma_discrepancy_removed", "within 1 sigma, discrepancy removed (%)", 100.0, 1),
+    ("coverage_2sigma_discrepancy_removed", "within 2 sigma, discrepancy removed (%)", 100.0, 1),
+    ("n_coverage", "axis values", 1.0, 0),
+)
+
+
+def _coverage_table(metrics: Mapping[str, Any]) -> str:
+    """Per split and against: how often the station (its sigma) and the truth (the wind sigma) are covered."""
+    head = "".join(f"<th>{html.escape(label)}</th>" for _, label, _, _ in _COVERAGE_COLUMNS)
+    body = []
+    for split, by_against in metrics["splits"].items():
+        for against, errors in by_against.items():
+            cells = "".join(
+                _cell(errors.get(name), ["splits", split, against, name], scale, digits)
+                if name in errors
+                else "<td>&ndash;</td>"
+                for name, _, scale, digits in _COVERAGE_COLUMNS
+            )
+            body.append(f"<tr>{_name(split)}{_name(against)}{cells}</tr>")
+    return f"<table><tr><th>split</th><th>against</th>{head}</tr>{''.join(body)}</table>"
+
+
+def _calibration_note(metrics: Mapping[str, Any]) -> str:
+    """What the uncertainty is and how it was fitted, from metrics.json's ``uncertainty``."""
+    calibration = (metrics.get("uncertainty") or {}).get("calibration")
+    if calibration is None:
+        return (
+            "<p class='note'>This model has no calibration: its estimates carry no uncertainty (the validation set "
+            "could not give one).</p>"
+        )
+    d = calibration["discrepancy"]
+    taken = (
+        f"The station-to-drone discrepancy estimated from {html.escape(str(d['pair']))} ({d['std_e']:.3f} / "
+        f"{d['std_n']:.3f} m/s E/N) is not taken out: a model that learned the station is about as far from the "
+        "true wind as from the station; the last column shows the coverage if it were"
+        if d["method"] != "none"
+        else "One station only: no station-to-drone discrepancy estimate"
+    )
+    return (
+        "<p class='note'>One-sigma per axis fitted at "
+        f"{html.escape(calibration['fitted_at'])} on {calibration['examples']} validation residuals "
+        f"({calibration['flights']} flights) against the {html.escape(calibration['against'])} target, as a function "
+        f"of <code>{html.escape(calibration['conditioner'])}</code> (chosen on held-out flights), the same sigma "
+        f"against the station and the true wind. {taken}. A calibrated normal sigma covers 68.3 % within 1 sigma "
+        "and 95.4 % within 2.</p>"
+    )
+
+
 def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", text)
 
@@ -149,7 +202,8 @@ def _figures(evaluation: Evaluation, folder: Path, history: Any) -> list[tuple[s
             (
                 plots.plot_time_series(s, folder / f"series_{_slug(s.flight)}.png"),
                 f"Test flight {s.flight}",
-                "East and north wind on the state grid while airborne.",
+                "East and north wind on the state grid while airborne; the band is the estimate +-2 sigma (wind at the "
+                "drone).",
             )
         )
         figures.append(
@@ -160,6 +214,12 @@ def _figures(evaluation: Evaluation, folder: Path, history: Any) -> list[tuple[s
             )
         )
     figures += [
+        (
+            plots.plot_calibration(metrics, folder / "calibration.png"),
+            "Calibration of the uncertainty",
+            "Observed coverage of the estimate's normal intervals against the expected (validation dotted, test "
+            "solid).",
+        ),
         (
             plots.plot_averaging(metrics, folder / "averaging.png"),
             "RMSE versus averaging window",
@@ -229,6 +289,9 @@ def write_report(evaluation: Evaluation, folder: str | Path, *, history: Any = N
         "<p class='note'>validation: rotated windows of the learning flights; test: complete, unrotated test "
         "flights. Direction errors only where the true speed is at least 0.5 m/s.</p>",
         _errors_table(_splits_rows(metrics)),
+        "<h2>Uncertainty</h2>",
+        _calibration_note(metrics),
+        _coverage_table(metrics),
         "<h2>Floors</h2>",
         "<p class='note'>On the same test samples: each station, and the convection model (eq 5.10: the reference "
         "station shifted by the drone's along-wind distance), taken as the wind at the drone; and two stations "

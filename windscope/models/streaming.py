@@ -6,7 +6,8 @@ the vehicle (``mass_kg`` and, with rotor speeds, ``thrust_constant``), the raw s
 the drag the same way the ``features`` view does (eqs 2.3, 2.7, 2.8). Each :meth:`StreamingEstimator.update`
 returns the estimate for the second-to-last sample received (T-1, as in training: one sample, 0.25 s at 4 Hz, of
 latency), or None until ``window`` samples have arrived; a sample with a missing value restarts the window, as
-a gap does in the views.
+a gap does in the views. The estimate comes with its one-sigma per axis (:class:`WindEstimate`: the wind at the
+drone's, from the model's calibration; NaN for a model without one), as ``predict`` gives it.
 
 :func:`export_torchscript` writes a GRU/LSTM/ANN with its encoding, normalisation and wind triangle as one
 TorchScript module (no windscope needed to run it: ``torch.jit.load(path)(windows)``, windows of shape
@@ -21,6 +22,7 @@ import os
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -33,7 +35,7 @@ from windscope.models.config import NETWORK_KINDS, TRIANGLE
 from windscope.models.registry import TrainedModel
 from windscope.physics import drag_global, rotation_matrix, thrust_from_rpm, thrust_quasi_static
 
-__all__ = ["StreamingError", "StreamingEstimator", "export_torchscript"]
+__all__ = ["StreamingError", "StreamingEstimator", "WindEstimate", "export_torchscript"]
 
 Array = npt.NDArray[np.float64]
 _ROTORS = ("rpm_1", "rpm_2", "rpm_3", "rpm_4")
@@ -41,6 +43,16 @@ _ROTORS = ("rpm_1", "rpm_2", "rpm_3", "rpm_4")
 
 class StreamingError(WindscopeError):
     """A streamed sample lacks what the model needs, or the model cannot be exported."""
+
+
+class WindEstimate(NamedTuple):
+    """One streamed estimate: the wind (east, north; m/s, ENU, toward) and its one-sigma per axis (NaN: the model
+    has no calibration)."""
+
+    wind_e: float
+    wind_n: float
+    wind_e_std: float
+    wind_n_std: float
 
 
 class StreamingEstimator:
@@ -89,8 +101,8 @@ class StreamingEstimator:
         d = drag_global(R, thrust, acc, self.mass_kg)[0]
         return {"drag_qs_e": float(d[0]), "drag_qs_n": float(d[1])}
 
-    def update(self, sample: Mapping[str, float]) -> tuple[float, float] | None:
-        """Take the next sample; returns the wind (east, north; m/s) at the previous sample, or None.
+    def update(self, sample: Mapping[str, float]) -> WindEstimate | None:
+        """Take the next sample; returns the wind at the previous sample with its one-sigma, or None.
 
         Raises:
             StreamingError: the sample lacks a column the model needs (and it cannot be computed).
@@ -122,9 +134,12 @@ class StreamingEstimator:
         if self._network is not None:
             with torch.inference_mode():
                 out = self._network(latest)[0].tolist()
-            return out[0], out[1]
-        wind = self.model.predict_windows(latest.double().numpy())[0]
-        return float(wind[0]), float(wind[1])
+            wind = np.array([out])
+        else:
+            wind = self.model.predict_windows(latest.double().numpy())
+        sigma = self.model.uncertainty(self._ring_values[at + 1 : at + 1 + window][None], wind)
+        std = (float("nan"), float("nan")) if sigma is None else (float(sigma[0, 0]), float(sigma[0, 1]))
+        return WindEstimate(float(wind[0, 0]), float(wind[0, 1]), *std)
 
 
 class _Exported(nn.Module):

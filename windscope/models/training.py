@@ -123,6 +123,12 @@ def train_model(
         "seconds": {"load": round(loaded - started, 3), "fit": round(trained - loaded, 3)},
         "parameters": getattr(estimator, "parameters", None),
     }
+    say("calibrating the uncertainty")
+    from windscope.models.uncertainty import calibrate_model
+
+    model.calibration = calibrate_model(
+        model, validation.windows, validation.wind, validation.examples, os.fspath(warehouse)
+    )
     say("saving")
     folder = Path(out) if out is not None else models_dir(warehouse) / config.id
     model.save(folder, _splits(train, validation, data["test_flights"]))

@@ -2,7 +2,9 @@
 
 One row per (model, flight, state row) with an estimate. Wind is the velocity the air moves toward, m/s, ENU, as in
 every other windscope table. ``split`` says what the row was to the model: ``train``, ``validation`` or ``test``
-for flights of the campaign it learned from, ``none`` for any other flight.
+for flights of the campaign it learned from, ``none`` for any other flight. ``wind_e_std, wind_n_std`` are the
+estimate's one-sigma uncertainty (windscope.models.uncertainty), null for models without a calibration and in rows
+written before the columns existed.
 """
 
 from __future__ import annotations
@@ -23,6 +25,13 @@ PREDICTION_FIELDS = (
     FieldSpec("wind_e", pa.float64(), "m/s", "ENU", "estimated wind toward east"),
     FieldSpec("wind_n", pa.float64(), "m/s", "ENU", "estimated wind toward north"),
     FieldSpec("split", pa.string(), doc="train | validation | test | none (flights outside the learning set)"),
+    # Added after the first release (DESIGN.md: extend, don't rename): tables written before lack them.
+    FieldSpec(
+        "wind_e_std", pa.float64(), "m/s", "ENU", "one-sigma of wind_e (null: the model has no calibration)", True
+    ),
+    FieldSpec(
+        "wind_n_std", pa.float64(), "m/s", "ENU", "one-sigma of wind_n (null: the model has no calibration)", True
+    ),
 )
 
 

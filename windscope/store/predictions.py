@@ -44,9 +44,12 @@ def write_predictions(warehouse: str | Warehouse, table: pa.Table) -> int:
     """
     wh = open_warehouse(warehouse)
     schema = predictions_schema()
-    missing = [name for name in schema.names if name not in table.column_names]
+    missing = [f.name for f in schema if f.name not in table.column_names and not f.nullable]
     if missing:
         raise WarehouseError(f"predictions: column(s) {', '.join(missing)} missing; give {', '.join(schema.names)}")
+    for f in schema:
+        if f.name not in table.column_names:  # an optional column (the sigmas) a writer did not give: null
+            table = table.append_column(f.name, pa.nulls(table.num_rows, f.type))
     rows = table.select(schema.names).cast(schema)
     bad = set(pc.unique(rows["split"]).to_pylist()) - set(PREDICTION_SPLITS)
     if bad:
@@ -78,6 +81,8 @@ def write_predictions(warehouse: str | Warehouse, table: pa.Table) -> int:
                 partition_by=PARTITION_COLUMNS,
                 mode="overwrite",
                 predicate=f"{flight_predicate(campaign, flight)} AND model = {_quoted(model)}",
+                # A table written before the sigma columns existed gains them (older rows read them as null).
+                schema_mode="merge",
                 storage_options=wh.storage_options or None,
             )
         seal(wh, "predict", tables=(PREDICTIONS,))
@@ -103,7 +108,13 @@ def read_predictions(
         if value is not None:
             term = pc.field(column) == value
             where = term if where is None else where & term
-    table = dt.to_pyarrow_dataset().to_table(columns=schema.names, filter=where)
-    return table.cast(schema).sort_by(
-        [("model", "ascending"), ("campaign", "ascending"), ("flight", "ascending"), ("utc_ns", "ascending")]
+    dataset = dt.to_pyarrow_dataset()
+    table = dataset.to_table(columns=[n for n in schema.names if n in dataset.schema.names], filter=where)
+    for name in schema.names:
+        if name not in table.column_names:  # a column added to the schema after this table was written
+            table = table.append_column(name, pa.nulls(table.num_rows, schema.field(name).type))
+    return (
+        table.select(schema.names)
+        .cast(schema)
+        .sort_by([("model", "ascending"), ("campaign", "ascending"), ("flight", "ascending"), ("utc_ns", "ascending")])
     )
