@@ -28,7 +28,11 @@ Array = npt.NDArray[np.float64]
 
 
 def _counts(points: Array, weight: int, edges: tuple[Array, Array]) -> npt.NDArray[np.int64]:
-    counts, _, _ = np.histogram2d(points[:, 0], points[:, 1], bins=[edges[0], edges[1]])
+    # The grid's last edge, lo + (hi - lo), can round below the largest point, which the reduction puts in the last
+    # cell (grid_cells clips); clipped the same way here, so that no point falls outside the histogram.
+    low, high = [edges[0][0], edges[1][0]], [edges[0][-1], edges[1][-1]]
+    inside = np.clip(points, low, high)
+    counts, _, _ = np.histogram2d(inside[:, 0], inside[:, 1], bins=[edges[0], edges[1]])
     return (counts * weight).astype(np.int64)
 
 
