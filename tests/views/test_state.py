@@ -14,6 +14,7 @@ from views_support import CAMPAIGN, PERIOD, STATIONS, Views
 
 from windscope.schemas.views import state_schema
 from windscope.views import STATE_STREAMS, TRUTH_COLUMNS, flight_state, position_source, read_truth
+from windscope.views.state import interval_sums
 
 
 def _streams(views: Views, flight: str) -> dict[str, pl.DataFrame]:
@@ -83,10 +84,27 @@ def test_flight_state_in_memory_is_the_stored_state(views: Views) -> None:
     assert built.equals(stored)
 
 
-def test_interval_means_add_the_samples_one_by_one_in_time_order(views: Views) -> None:
+def _kahan(samples: np.ndarray) -> float:
+    total, carry = -0.0, 0.0
+    for value in samples:
+        y = value - carry
+        t = total + y
+        carry = (t - total) - y
+        total = t
+    return total
+
+
+def _plain(samples: np.ndarray) -> float:
+    total = -0.0
+    for value in samples:
+        total += value
+    return total
+
+
+def test_interval_means_are_kahan_sums_in_time_order_to_the_bit(views: Views) -> None:
     # A parallel group-by adds partial sums in whatever order its pieces finish, which made two runs of the old
     # views differ in the last bits (benchmarks/RESULTS.md, issue 10). A 1 kHz signal of widely varying magnitudes
-    # puts 250 samples in each interval, where any other summation order (pairwise, partial sums) changes bits.
+    # puts 250 samples in each interval, where any other summation (plain, pairwise, partial sums) changes bits.
     flight = views.flight(0)
     streams = _streams(views, flight)
     start = int(streams["imu"]["utc_ns"].min())
@@ -98,20 +116,39 @@ def test_interval_means_add_the_samples_one_by_one_in_time_order(views: Views) -
     )  # fmt: skip
     state = flight_state(streams, campaign=CAMPAIGN, flight=flight, stations=STATIONS, truth=truth)
     assert state is not None
-    centres = state["utc_ns"].to_numpy()
-    interval = (stamps - centres[0] + PERIOD // 2) // PERIOD
+    interval = (stamps - state["utc_ns"][0] + PERIOD // 2) // PERIOD
     means = state["wind_true_u"].to_numpy()
-    checked = 0
-    for k in np.unique(interval[(interval >= 0) & (interval < centres.size)]):
-        samples = truth["wind_u"].to_numpy()[interval == k]
-        total = 0.0
-        for value in samples:
-            total += value
-        assert means[k] == total / samples.size, k
-        checked += 1
-    assert checked > 100
-    reordered = [float(np.sum(truth["wind_u"].to_numpy()[interval == k])) / 250 for k in range(1, 60)]
-    assert reordered != list(means[1:60])  # numpy's pairwise sum differs here: the check above can fail
+    samples = truth["wind_u"].to_numpy()
+    filled = [k for k in np.unique(interval) if 0 <= k < means.size]
+    assert len(filled) > 100
+    assert [means[k] for k in filled] == [_kahan(samples[interval == k]) / np.sum(interval == k) for k in filled]
+    plain = [_plain(samples[interval == k]) / np.sum(interval == k) for k in filled]
+    assert plain != [means[k] for k in filled]  # the order matters here: the check above can fail
+
+
+def test_interval_sums_are_polars_in_memory_group_means() -> None:
+    # The default campaign's export is byte-identical to the one the views made with polars' in-memory group-by
+    # (benchmarks/compare_exports.py) because both take the same Kahan sums; a change in polars shows here.
+    rng = np.random.default_rng(3)
+    rows = 4000
+    # 400 intervals of about ten rows, then ten of one row each holding -0.0 (a mean that must keep its sign).
+    interval = np.concatenate([np.sort(rng.integers(0, 400, rows - 10)), np.arange(400, 410)])
+    values = rng.normal(size=(rows, 2)) * 10.0 ** rng.uniform(-6, 6, (rows, 2))
+    values[-10:] = -0.0
+    valid = np.column_stack([rng.random(rows) > 0.1, np.ones(rows, bool)])
+    with_nulls = pl.Series(np.where(valid[:, 0], values[:, 0], np.nan)).fill_nan(None)
+    frame = pl.DataFrame({"k": interval, "a": with_nulls, "b": values[:, 1]})
+    expected = (
+        frame.lazy().group_by("k").agg(pl.col("a").mean(), pl.col("b").mean()).sort("k").collect(engine="in-memory")
+    )
+    sums, counts = interval_sums(interval, values, valid, 410)
+    present = expected["k"].to_numpy()
+    for j, name in enumerate(("a", "b")):
+        mine = sums[present, j] / np.maximum(counts[present, j], 1)
+        theirs = expected[name].fill_null(np.nan).to_numpy()
+        both = counts[present, j] > 0
+        np.testing.assert_array_equal(np.isnan(theirs), ~both)
+        assert mine[both].tobytes() == theirs[both].tobytes(), name  # to the bit, the sign of zero included
 
 
 def test_flight_state_is_the_same_to_the_bit_on_one_thread(views: Views, tmp_path: Path) -> None:

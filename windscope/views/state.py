@@ -13,7 +13,8 @@ samples fall in the middle of their interval rather than on an edge. Rules per s
   mean over the interval.
 
 An interval without samples of a source has nulls for that source's columns and ``gap_<source>`` true. Means are
-summed in sample order, so the same samples give the same bits on every run.
+Kahan sums in sample order (:func:`interval_sums`, the sum polars' in-memory group-by takes), so the same samples
+give the same bits on every run and thread count.
 
 :func:`flight_state` works on in-memory frames (no warehouse), so the materialiser, the streaming estimator and the
 replay all resample the same way.
@@ -21,6 +22,7 @@ replay all resample the same way.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -36,7 +38,15 @@ from windscope.views._frames import Array, as_frame
 
 BoolArray = npt.NDArray[np.bool_]
 
-__all__ = ["STATE_STREAMS", "TRUTH_COLUMNS", "flight_state", "grid_period_ns", "position_source", "read_truth"]
+__all__ = [
+    "STATE_STREAMS",
+    "TRUTH_COLUMNS",
+    "flight_state",
+    "grid_period_ns",
+    "interval_sums",
+    "position_source",
+    "read_truth",
+]
 
 _NS = 1_000_000_000
 _GNSS_MAX_GAP_NS = _NS
@@ -120,6 +130,49 @@ def _most_rows(frame: pl.DataFrame) -> str | None:
     return str(counts["source"][0])
 
 
+def interval_sums(
+    interval: npt.NDArray[np.int64], values: Array, valid: BoolArray, n: int
+) -> tuple[Array, npt.NDArray[np.int64]]:
+    """Kahan-compensated sums of each column's valid values per interval, adding each interval's values in row order.
+
+    The order is fixed by the rows alone, so the same samples give the same bits on any thread count. It is also
+    the sum polars' in-memory group-by takes for a mean (Kahan in row order from -0.0; equal to the bit in
+    ``tests/views/test_state.py`` for 100 or more groups; with a few dozen groups polars takes another path), so
+    the default campaign's state is byte for byte the one the views computed with polars' group-by on its
+    in-memory engine before they moved to numpy (``benchmarks/compare_exports.py``). Rows are added in rounds:
+    round ``r`` adds the ``r``-th row of every interval at once, so there is one vector step per row of the
+    busiest interval.
+
+    Args:
+        interval: the interval of each row, in ``[0, n)``.
+        values: shape (rows, columns).
+        valid: shape (rows, columns): which values count (the others are skipped, as polars skips nulls).
+        n: the number of intervals.
+
+    Returns:
+        ``(sums, counts)``, each of shape (n, columns).
+    """
+    order = np.argsort(interval, kind="stable")  # keeps row order within an interval
+    interval, values, valid = interval[order], values[order], valid[order]
+    rows = interval.size
+    first = np.flatnonzero(np.r_[True, interval[1:] != interval[:-1]]) if rows else np.zeros(0, np.int64)
+    rank = np.arange(rows) - np.repeat(first, np.diff(np.r_[first, rows]))
+    by_rank = np.argsort(rank, kind="stable")
+    bounds = np.r_[0, np.cumsum(np.bincount(rank))] if rows else np.zeros(1, np.int64)
+    sums = np.full((n, values.shape[1]), -0.0)  # the additive identity: a sum of -0.0 samples stays -0.0
+    compensation = np.zeros_like(sums)
+    for start, stop in itertools.pairwise(bounds):
+        at = by_rank[start:stop]  # one row of each interval that has this many rows
+        where, take = interval[at], valid[at]
+        total, carry = sums[where], compensation[where]
+        y = values[at] - carry
+        t = total + y
+        sums[where] = np.where(take, t, total)
+        compensation[where] = np.where(take, (t - total) - y, carry)
+    counts = np.stack([np.bincount(interval[valid[:, j]], minlength=n) for j in range(values.shape[1])], axis=1)
+    return sums, counts
+
+
 class _Grid:
     """A flight's grid: ``n`` intervals of ``period`` ns centred on ``t0 + k * period``; columns built on it."""
 
@@ -130,16 +183,14 @@ class _Grid:
     def add_means(self, names: Sequence[str], utc: npt.NDArray[np.int64], values: Array, null: BoolArray) -> None:
         """Each column's mean over each interval, null where the interval has no non-null sample.
 
-        Sums run in row order (``np.bincount``), so the same samples always give the same bits; a parallel
-        group-by adds partial sums in whatever order its threads finish.
+        The sums are Kahan-compensated and add each interval's samples in row order (:func:`interval_sums`), so
+        the same samples always give the same bits, whatever the thread count.
         """
         k = (utc - self.t0 + self.period // 2) // self.period
         inside = (k >= 0) & (k < self.n)
-        k, values, valid = k[inside], values[inside], ~null[inside]
+        sums, counts = interval_sums(k[inside], values[inside], ~null[inside], self.n)
         for j, name in enumerate(names):
-            counts = np.bincount(k[valid[:, j]], minlength=self.n)
-            sums = np.bincount(k, weights=np.where(valid[:, j], values[:, j], 0.0), minlength=self.n)
-            self.columns[name] = pa.array(sums / np.maximum(counts, 1), mask=counts == 0)
+            self.columns[name] = pa.array(sums[:, j] / np.maximum(counts[:, j], 1), mask=counts[:, j] == 0)
 
     def add_frame_means(self, frame: pl.DataFrame, names: Sequence[str], renamed: Sequence[str] | None = None) -> None:
         """:meth:`add_means` of columns of a polars frame (nulls skipped, NaN kept), optionally renamed."""
