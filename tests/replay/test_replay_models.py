@@ -116,3 +116,26 @@ def test_the_demo_replays_the_held_out_flight_with_the_models_predicted_for_it(
     # The quick campaign holds out its first flight (campaign.toml's test_flights), which has no predictions here.
     assert summary.flights == (f"{CAMPAIGN}/{quick_flights[0]}",)
     assert summary.saved == str(tmp_path / f"{quick_flights[0]}.rrd") and verify(Path(summary.saved)).returncode == 0
+
+
+def test_a_model_with_sigmas_gets_a_two_sigma_band(
+    quick_warehouse: str, quick_flights: list[str], predicted: dict[str, pa.Table], tmp_path: Path
+) -> None:
+    flight = quick_flights[1]
+    table = _constant_drag_predictions(quick_warehouse, flight, "constant_drag_sigma", 1.0)
+    sigma = np.linspace(0.2, 0.6, table.num_rows)
+    write_predictions(
+        quick_warehouse, table.append_column("wind_e_std", pa.array(sigma)).append_column("wind_n_std", pa.array(sigma))
+    )
+    path = tmp_path / "band.rrd"
+    replay(quick_warehouse, [flight], models=["constant_drag_sigma", "constant_drag_1m2"], save=path)
+    assert verify(path).returncode == 0
+    store = load(path)
+    paths = entity_paths(store)
+    assert {"plots/wind/east/constant_drag_sigma/band", "plots/wind/north/constant_drag_sigma/band"} <= paths
+    assert "plots/wind/east/constant_drag_1m2/band" not in paths  # no sigmas, no band
+    entity = "plots/wind/north/constant_drag_sigma/band"
+    bounds = rows(store, entity)[f"/{entity}:Scalars:scalars"]
+    k = table.num_rows // 2
+    centre = table["wind_n"][k].as_py()
+    assert bounds[k].as_py() == pytest.approx([centre - 2 * sigma[k], centre + 2 * sigma[k]], abs=1e-6)

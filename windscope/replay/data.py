@@ -6,8 +6,9 @@ Sources, all through the store's public readers:
   map track, rotor speeds (or motor outputs when there is no RPM logger), attitude, ground speed, station winds;
 - the ``state`` view (truth at the drone, when the warehouse was viewed with ``--truth``) and the ``features`` view
   (global and body drag, the body-drag histogram), on the state grid;
-- the ``predictions`` table (DESIGN.md contract: ``campaign, flight, model, utc_ns, wind_e, wind_n, split``): the
-  estimated wind of each requested model.
+- the ``predictions`` table (DESIGN.md contract: ``campaign, flight, model, utc_ns, wind_e, wind_n, split`` and the
+  one-sigma ``wind_e_std, wind_n_std``): the estimated wind of each requested model, with its uncertainty (NaN for
+  a model without a calibration).
 
 Whatever a flight lacks is listed in :attr:`FlightData.missing`, in words, so the viewer can say it.
 """
@@ -31,6 +32,7 @@ from windscope.store.layout import Warehouse
 from windscope.store.tables import open_table, read_table
 
 __all__ = [
+    "SIGMA_COLUMNS",
     "TRUTH",
     "FlightData",
     "Histogram",
@@ -42,6 +44,8 @@ __all__ = [
 ]
 
 TRUTH = "truth"
+# A model's one-sigma columns in its wind series (windscope.models.uncertainty), shown as a +-2 sigma band.
+SIGMA_COLUMNS = ("wind_e_std", "wind_n_std")
 # Clock methods that put a device on GNSS time (windscope.ingest readers); without one, utc is a logger's clock.
 _GNSS_TIME_METHODS = ("gps-week-ms", "gnss-epoch", "gps-utc-usec")
 _MIN_FIX = 2
@@ -242,7 +246,7 @@ def _predictions(wh: Warehouse, campaign: str, flight: str, models: Sequence[str
 
     out = {}
     for model in models:
-        series = _series(read_predictions(wh, campaign, flight, model), ["wind_e", "wind_n"])
+        series = _series(read_predictions(wh, campaign, flight, model), ["wind_e", "wind_n", *SIGMA_COLUMNS])
         if len(series) == 0:
             raise WarehouseError(
                 f"{wh.uri}: model {model!r} has no predictions for flight {campaign}/{flight}; run `windscope predict "

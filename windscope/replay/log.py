@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 from windscope.replay.blueprint import FLIGHT_TIME, UTC
-from windscope.replay.data import TRUTH, FlightData, Series, wind_direction_from
+from windscope.replay.data import SIGMA_COLUMNS, TRUTH, FlightData, Series, wind_direction_from
 from windscope.replay.paths import EntityPaths
 
 if TYPE_CHECKING:
@@ -197,6 +197,18 @@ def _log_wind_plots(log: _Logger) -> None:
         values = {"east": e, "north": n, "speed": np.hypot(e, n), "direction": wind_direction_from(e, n)}
         for plot, column in values.items():
             log.scalars(log.paths.wind_plot(plot, source), wind, column, [source], [colours[source]])
+        if all(c in wind.names for c in SIGMA_COLUMNS) and np.isfinite(wind.column(SIGMA_COLUMNS[0])).any():
+            _log_band(log, source, wind, colours[source])
+
+
+def _log_band(log: _Logger, source: str, wind: Series, colour: tuple[int, int, int]) -> None:
+    """A model's estimate +-2 sigma as two thin lines beside its east and north series (rerun has no filled band)."""
+    faint = (*colour, 110)
+    for plot, axis in (("east", 0), ("north", 1)):
+        centre, sigma = wind.values[:, axis], wind.column(SIGMA_COLUMNS[axis])
+        bounds = np.column_stack([centre - 2.0 * sigma, centre + 2.0 * sigma])
+        names = [f"{source} -2 sigma", f"{source} +2 sigma"]
+        log.scalars(log.paths.wind_plot(plot, f"{source}/band"), wind, bounds, names, [faint, faint])
 
 
 def _log_vehicle_plots(log: _Logger) -> None:
