@@ -4,6 +4,7 @@ views' physics, learning sets built in memory exclude the validation windows."""
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -35,10 +36,11 @@ def test_gru_loss_drops_and_the_folder_is_complete(models_warehouse: Path, tmp_p
     assert "weights_only=True" in card and "drag_e" in card
 
 
-def test_same_seed_same_weights_other_seed_other_weights(models_warehouse: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("kind", ["gru", "lstm"])
+def test_same_seed_same_weights_other_seed_other_weights(models_warehouse: Path, tmp_path: Path, kind: str) -> None:
     weights = []
     for i, seed in enumerate((3, 3, 4)):
-        train_model(models_warehouse, ModelConfig(kind="lstm", seed=seed, **QUICK), out=tmp_path / str(i))
+        train_model(models_warehouse, ModelConfig(kind=kind, seed=seed, **QUICK), out=tmp_path / str(i))
         weights.append(torch.load(tmp_path / str(i) / "weights.pt", weights_only=True))
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
     assert not all(torch.equal(weights[0][k], weights[2][k]) for k in weights[0])
@@ -126,3 +128,18 @@ def test_ctrl_c_keeps_the_best_epoch_so_far(models_warehouse: Path, tmp_path: Pa
     best = min(r["validation_rmse"] for r in model.history)
     assert model.extra["validation_rmse"] == pytest.approx(best, rel=1e-5)
     assert json.loads((tmp_path / "ann" / "config.json").read_text())["training"]["interrupted"] is True
+
+
+def test_gru_epochs_are_reported_in_order_and_the_best_one_is_kept(models_warehouse: Path, tmp_path: Path) -> None:
+    # Each epoch's validation runs beside the next epoch's training: the records still come one per epoch, in order,
+    # and the weights kept are those of the epoch with the lowest validation RMSE.
+    seen: list[int] = []
+    config = ModelConfig(kind="gru", epochs=3, hidden=(16, 8))
+    model = train_model(models_warehouse, config, out=tmp_path / "gru", on_epoch=lambda r: seen.append(r.epoch))
+    assert seen == [1, 2, 3] and [r["epoch"] for r in model.history] == [1, 2, 3]
+    best = min(r["validation_rmse"] for r in model.history)
+    assert [r["best"] for r in model.history] == [
+        r["validation_rmse"] < min([math.inf] + [q["validation_rmse"] for q in model.history[:i]])
+        for i, r in enumerate(model.history)
+    ]
+    assert model.extra["validation_rmse"] == pytest.approx(best, rel=1e-5)

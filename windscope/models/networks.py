@@ -5,8 +5,10 @@ Training (secs 5.4, 6.4): MSE on z-scored outputs, Adam with coupled L2 weight d
 random order. After every epoch the validation RMSE (m/s) is measured and the weights of the best epoch are kept;
 Ctrl-C (KeyboardInterrupt) ends training after the current batch and keeps those best weights. Runs are
 deterministic on CPU: fixed seed, fixed thread count and ``torch.use_deterministic_algorithms``. The GRU's
-training steps go through :mod:`windscope.models.recurrent` (the same arithmetic as ``nn.GRU`` with a hand-written
-backward, a quarter less CPU per step); prediction, export and the saved weights are plain ``nn.GRU``.
+loss and gradients come from :mod:`windscope.models.recurrent` (``nn.GRU``'s arithmetic, forward and back-propagation
+through time in TorchScript without autograd: 0.6x the CPU of a step through autograd); prediction, export and the
+saved weights are plain ``nn.GRU``. The validation pass of each epoch runs on a second thread, on a copy of that
+epoch's weights, while the next epoch trains (the same figures, the same choice of the best epoch).
 
 The ANN sees the whole window flattened (window x features inputs) through dense layers of 90 and 48 units with
 tanh, so that it has the same information as the recurrent networks.
@@ -18,6 +20,7 @@ import copy
 import math
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -34,9 +37,6 @@ __all__ = ["WEIGHTS", "DenseNet", "EpochRecord", "NetworkEstimator", "RecurrentN
 
 Array = npt.NDArray[np.float64]
 WEIGHTS = "weights.pt"
-# Windows per forward pass in prediction and validation: a 1,024 x 270 gate block stays in the L2 cache; 16,384
-# ran the GRU 1.6x slower per window (benchmarks/RESULTS.md).
-_PREDICT_BATCH = 1024
 
 
 @dataclass(frozen=True)
@@ -78,16 +78,6 @@ class RecurrentNet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(batch, window, features) -> (batch, 2)."""
-        if (
-            self.training
-            and isinstance(self.first, nn.GRU)
-            and isinstance(self.second, nn.GRU)
-            and torch.is_grad_enabled()
-        ):
-            # Training steps of the GRU: the same arithmetic with a hand-written backward (models/recurrent.py).
-            from windscope.models.recurrent import gru_layer
-
-            return self.head(gru_layer(self.second, gru_layer(self.first, x))[:, -1])  # type: ignore[no-any-return]
         y, _ = self.first(x)
         y, _ = self.second(y)
         return self.head(y[:, -1])  # type: ignore[no-any-return]
@@ -198,14 +188,33 @@ class NetworkEstimator:
         return cls(config, net, Normaliser.load(folder / "normaliser.json"))
 
 
-def _rmse(net: nn.Module, x: torch.Tensor, y: Array, normaliser: Normaliser) -> float | None:
+def _rmse(
+    forward: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor, y: Array, normaliser: Normaliser, chunk: int
+) -> float | None:
+    """The RMSE in m/s of a network's outputs on scaled inputs ``x`` against ``y``, ``chunk`` examples at a time."""
     if x.shape[0] == 0:
         return None
-    with torch.inference_mode():
-        scaled = np.concatenate(
-            [net(x[i : i + _PREDICT_BATCH]).double().numpy() for i in range(0, x.shape[0], _PREDICT_BATCH)]
-        )
+    scaled = np.concatenate([forward(x[i : i + chunk]).double().numpy() for i in range(0, x.shape[0], chunk)])
     return float(np.sqrt(np.mean((normaliser.restore(scaled) - y) ** 2)))
+
+
+def _gradients(
+    net: nn.Module, optimiser: torch.optim.Optimizer
+) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+    """A function that sets the parameters' gradients of the mini-batch loss (MSE) and returns that loss."""
+    if isinstance(net, RecurrentNet) and isinstance(net.first, nn.GRU) and isinstance(net.second, nn.GRU):
+        from windscope.models.recurrent import GRUTrainingStep
+
+        return GRUTrainingStep((net.first, net.second), net.head)
+    loss_fn = nn.MSELoss()
+
+    def through_autograd(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        optimiser.zero_grad()
+        loss = loss_fn(net(x), y)
+        loss.backward()
+        return loss.detach()  # type: ignore[no-any-return]
+
+    return through_autograd
 
 
 def fit_network(
@@ -227,6 +236,8 @@ def fit_network(
     Returns:
         The estimator with the best epoch's weights, the history, and whether Ctrl-C ended training early.
     """
+    from windscope.models.inference import chunk_size, network_forward
+
     deterministic(config.threads)
     names = encoded_names(config)
     normaliser = Normaliser.fit(names, encode_inputs(train_windows, config), train_outputs)
@@ -238,13 +249,36 @@ def fit_network(
     # The fused CPU kernel updates all parameters in one pass: a third of the per-step optimiser time.
     optimiser = torch.optim.Adam(net.parameters(), lr=config.learning_rate, weight_decay=config.l2, fused=True)
     schedule = torch.optim.lr_scheduler.StepLR(optimiser, step_size=config.lr_every, gamma=config.lr_drop)
+    gradients = _gradients(net, optimiser)
     order = torch.Generator().manual_seed(config.seed)
     history: list[EpochRecord] = []
     best_score = math.inf
     best_state = copy.deepcopy(net.state_dict())
     started = time.perf_counter()
     interrupted = False
-    loss_fn = nn.MSELoss()
+    # An epoch's validation pass runs on this thread while the next epoch trains, on that epoch's weights (copied
+    # when it ends); its record (and ``on_epoch``) follows once the pass is done. The figures and the choice of the
+    # best epoch are those of validating before training on.
+    validating = ThreadPoolExecutor(max_workers=1, thread_name_prefix="validation")
+    pending: tuple[int, float, float, dict[str, torch.Tensor], Future[float | None]] | None = None
+
+    def record_pending(report: bool) -> None:
+        nonlocal pending, best_score, best_state
+        assert pending is not None
+        epoch, train_loss, rate, state, validation = pending
+        rmse = validation.result()
+        pending = None
+        score = rmse if rmse is not None else train_loss
+        best = score < best_score
+        if best:
+            best_score, best_state = score, state
+        record = EpochRecord(
+            epoch, config.epochs, train_loss, rmse, rate, round(time.perf_counter() - started, 3), best
+        )
+        history.append(record)
+        if report and on_epoch is not None:
+            on_epoch(record)
+
     try:
         for epoch in range(1, config.epochs + 1):
             net.train()
@@ -252,29 +286,32 @@ def fit_network(
             # The epoch's order gathered once: every mini-batch is then a contiguous slice, not a gather per step.
             x_epoch, y_epoch = x[permutation], y[permutation]
             losses: list[torch.Tensor] = []
-            rate = optimiser.param_groups[0]["lr"]
+            rate = float(optimiser.param_groups[0]["lr"])
             for start in range(0, x.shape[0], config.batch):
-                optimiser.zero_grad()
-                loss = loss_fn(net(x_epoch[start : start + config.batch]), y_epoch[start : start + config.batch])
-                loss.backward()
+                losses.append(gradients(x_epoch[start : start + config.batch], y_epoch[start : start + config.batch]))
                 optimiser.step()
-                losses.append(loss.detach())
             schedule.step()
             net.eval()
-            rmse = _rmse(net, xv, validation_outputs, normaliser)
             train_loss = float(torch.stack(losses).double().mean()) if losses else 0.0
-            score = rmse if rmse is not None else train_loss
-            best = score < best_score
-            if best:
-                best_score = score
-                best_state = copy.deepcopy(net.state_dict())
-            record = EpochRecord(
-                epoch, config.epochs, train_loss, rmse, float(rate), round(time.perf_counter() - started, 3), best
+            if pending is not None:
+                record_pending(report=True)
+            state = copy.deepcopy(net.state_dict())
+            forward = network_forward(copy.deepcopy(net))  # this epoch's weights, whatever training does next
+            pending = (
+                epoch,
+                train_loss,
+                rate,
+                state,
+                validating.submit(
+                    _rmse, forward, xv, validation_outputs, normaliser, chunk_size(config.kind, "float32")
+                ),
             )
-            history.append(record)
-            if on_epoch is not None:
-                on_epoch(record)
+        record_pending(report=True)
     except KeyboardInterrupt:
         interrupted = True
+        if pending is not None:  # an epoch trained in full before Ctrl-C: its validation is kept, as it was
+            record_pending(report=False)
+    finally:
+        validating.shutdown(wait=True)
     net.load_state_dict(best_state)
     return NetworkEstimator(config, net, normaliser), history, interrupted
