@@ -21,6 +21,7 @@ from windscope.models.evaluate import EvaluateSummary, evaluate, evaluate_estima
 from windscope.models.metrics import experimental_floor, wind_errors
 from windscope.models.registry import load_model
 from windscope.models.training import train_model
+from windscope.models.uncertainty import coverage
 from windscope.store.predictions import read_predictions
 
 ERROR_FIELDS = {"rmse_e", "rmse_n", "rmse", "nrmse", "rmse_speed", "rmse_dir_deg", "n"}
@@ -84,8 +85,15 @@ def test_test_scores_equal_the_predictions_table_against_the_state_view(
         "truth": ("wind_true_e", "wind_true_n"),
     }.items():
         expected = wind_errors(joined["wind_e"], joined["wind_n"], joined[e], joined[n])
-        got = summary.metrics["splits"]["test"][against]
+        got = {k: v for k, v in summary.metrics["splits"]["test"][against].items() if k in ERROR_FIELDS}
         assert got == pytest.approx(expected, rel=1e-9), against
+        # ... and the coverage from the table's sigmas.
+        sigma = np.column_stack([joined["wind_e_std"], joined["wind_n_std"]])
+        estimate = np.column_stack([joined["wind_e"], joined["wind_n"]])
+        covered = coverage(estimate, sigma, np.column_stack([joined[e], joined[n]]))
+        assert summary.metrics["splits"]["test"][against]["coverage_2sigma"] == pytest.approx(
+            covered["coverage_2sigma"]
+        )
 
 
 def test_validation_score_equals_trainings_own(evaluated: tuple[Path, EvaluateSummary]) -> None:
