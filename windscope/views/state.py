@@ -22,7 +22,6 @@ replay all resample the same way.
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -139,9 +138,7 @@ def interval_sums(
     the sum polars' in-memory group-by takes for a mean (Kahan in row order from -0.0; equal to the bit in
     ``tests/views/test_state.py`` for 100 or more groups; with a few dozen groups polars takes another path), so
     the default campaign's state is byte for byte the one the views computed with polars' group-by on its
-    in-memory engine before they moved to numpy (``benchmarks/compare_exports.py``). Rows are added in rounds:
-    round ``r`` adds the ``r``-th row of every interval at once, so there is one vector step per row of the
-    busiest interval.
+    in-memory engine before they moved to numpy (``benchmarks/compare_exports.py``).
 
     Args:
         interval: the interval of each row, in ``[0, n)``.
@@ -152,25 +149,63 @@ def interval_sums(
     Returns:
         ``(sums, counts)``, each of shape (n, columns).
     """
-    order = np.argsort(interval, kind="stable")  # keeps row order within an interval
-    interval, values, valid = interval[order], values[order], valid[order]
-    rows = interval.size
-    first = np.flatnonzero(np.r_[True, interval[1:] != interval[:-1]]) if rows else np.zeros(0, np.int64)
-    rank = np.arange(rows) - np.repeat(first, np.diff(np.r_[first, rows]))
-    by_rank = np.argsort(rank, kind="stable")
-    bounds = np.r_[0, np.cumsum(np.bincount(rank))] if rows else np.zeros(1, np.int64)
-    sums = np.full((n, values.shape[1]), -0.0)  # the additive identity: a sum of -0.0 samples stays -0.0
-    compensation = np.zeros_like(sums)
-    for start, stop in itertools.pairwise(bounds):
-        at = by_rank[start:stop]  # one row of each interval that has this many rows
-        where, take = interval[at], valid[at]
-        total, carry = sums[where], compensation[where]
-        y = values[at] - carry
-        t = total + y
-        sums[where] = np.where(take, t, total)
-        compensation[where] = np.where(take, (t - total) - y, carry)
-    counts = np.stack([np.bincount(interval[valid[:, j]], minlength=n) for j in range(values.shape[1])], axis=1)
+    if interval.size > 1 and not (interval[1:] >= interval[:-1]).all():
+        order = np.argsort(interval, kind="stable")  # keeps row order within an interval
+        interval, values, valid = interval[order], values[order], valid[order]
+    columns = values.shape[1]
+    if valid.all():
+        counts = np.repeat(np.bincount(interval, minlength=n)[:, None], columns, axis=1)
+        return _kahan_in_rounds(interval, values, n), counts
+    sums = np.empty((n, columns))
+    counts = np.empty((n, columns), dtype=np.int64)
+    for j in range(columns):  # each column skips its own invalid rows
+        rows = valid[:, j]
+        sums[:, j] = _kahan_in_rounds(interval[rows], values[rows, j : j + 1], n)[:, 0]
+        counts[:, j] = np.bincount(interval[rows], minlength=n)
     return sums, counts
+
+
+def _kahan_in_rounds(interval: npt.NDArray[np.int64], values: Array, n: int) -> Array:
+    """Kahan sums per interval of ``values`` (rows sorted by ``interval``, all counted), from -0.0.
+
+    Round ``r`` adds the ``r``-th row of every interval that has more than ``r`` rows, all at once. Intervals are
+    ranked by their number of rows, largest first, so those still adding in round ``r`` are a leading slice of the
+    running sums, and the rows are laid out round by round, so each round reads one contiguous block.
+    """
+    rows, columns = values.shape
+    if rows == 0:
+        return np.full((n, columns), -0.0)  # the additive identity: a sum of -0.0 samples stays -0.0
+    first = np.concatenate([[0], np.flatnonzero(interval[1:] != interval[:-1]) + 1])
+    size = np.diff(np.append(first, rows))
+    largest = int(size.max())
+    if largest == 1:  # one row per interval (the 4 Hz streams): -0.0 + x is x, bit for bit
+        sums = np.full((n, columns), -0.0)
+        sums[interval] = values
+        return sums
+    # Largest first, ties in interval order; a small key sorts by radix.
+    key = (largest - size).astype(np.int16 if largest < 2**15 else np.int64)
+    by_size = np.argsort(key, kind="stable")
+    slot = np.empty(first.size, dtype=np.int64)
+    slot[by_size] = np.arange(first.size)
+    still = np.searchsorted(-size[by_size], -np.arange(largest), side="left")  # intervals with more than r rows
+    start = np.concatenate([[0], np.cumsum(still)])
+    rank = np.arange(rows) - np.repeat(first, size)
+    position = np.empty(rows, dtype=np.int64)
+    position[start[rank] + np.repeat(slot, size)] = np.arange(rows)
+    laid_out = np.take(values, position, axis=0)
+    total = np.full((first.size + 1, columns), -0.0)  # the last row stays -0.0: the sum of an empty interval
+    carry = np.zeros_like(total)
+    y, t = np.empty_like(total), np.empty_like(total)
+    for r, m in enumerate(still):
+        s, c, y_r, t_r = total[:m], carry[:m], y[:m], t[:m]
+        np.subtract(laid_out[start[r] : start[r] + m], c, out=y_r)
+        np.add(s, y_r, out=t_r)
+        np.subtract(t_r, s, out=c)
+        np.subtract(c, y_r, out=c)
+        s[...] = t_r
+    row_of = np.full(n, first.size, dtype=np.int64)
+    row_of[interval[first]] = slot
+    return np.take(total, row_of, axis=0)
 
 
 class _Grid:
