@@ -21,6 +21,7 @@ import pyarrow.compute as pc
 from common import Timing, judged, load_average, parse_arguments, peak_rss_bytes, publish, reset_peak_rss, rss_bytes
 from deltalake import DeltaTable, write_deltalake
 
+import windscope
 from windscope.sim.campaign import simulate_campaign
 from windscope.sim.config import load_config
 from windscope.store.catalog import campaigns_facts
@@ -66,6 +67,7 @@ def main() -> None:
     parser.add_argument("--campaign", type=Path, help="an existing simulated campaign folder (default: simulate one)")
     parser.add_argument("--warehouse", type=Path, help="a warehouse already ingested from --campaign (copied)")
     args = parse_arguments(parser, repeats=3, quick_repeats=1)
+    print(f"windscope from {Path(windscope.__file__).parent}")  # a tree on PYTHONPATH can stand in for this one
     if args.warehouse is not None and args.campaign is None:
         parser.error("--warehouse needs the --campaign it was ingested from (for the truth)")
     with tempfile.TemporaryDirectory() as scratch_name:

@@ -5,13 +5,15 @@ included). This script builds the exports with two trees of this repository (``g
 run in its own interpreter with ``PYTHONPATH`` set to the tree, and each run checks that ``windscope.__file__`` is
 inside that tree, since the editable install could shadow it) from one simulated campaign, and compares them:
 
-1. *whole pipeline*: ingest, views (with the truth) and export by the before tree, against the same by the after tree;
+1. *whole pipeline*: ingest, views (with the truth) and export by the before tree (polars' defaults, and again with
+   its in-memory engine), against the same by the after tree;
 2. *views only*: the after tree's warehouse copied, its views written by each tree's views code (several runs, with
-   the default thread pools and with one thread), each copy exported by the after tree's export code, so the
-   streams and the export code are the same and only the views code differs; plus the before tree's export code on
-   one of those warehouses (is the export code's output unchanged?);
+   the default settings, one thread, polars' in-memory engine for lazy queries, and both), each copy exported by the
+   after tree's export code, so the streams and the export code are the same and only the views code differs; plus
+   the before tree's export code on one of those warehouses (is the export code's output unchanged?);
 3. *cause*: the before tree's own interval-mean function (``_interval_means`` of ``store/views.py``) run several
-   times on one flight's simulator truth, against sums in sample order (``np.bincount``, what the after tree does).
+   times on one flight's simulator truth in each setting, against Kahan sums in sample order (the after tree's) and
+   plain sums in sample order.
 
 Usage: ``.venv/bin/python benchmarks/compare_exports.py [--before c360929] [--after HEAD] [--campaign DIR]
 [--work DIR] [--runs 2] [--pipeline-only] [--json FILE]`` (default: simulate the default campaign, seed 1, with the
@@ -41,6 +43,16 @@ import pyarrow.parquet as pq
 REPOSITORY = Path(__file__).resolve().parent.parent
 # Every thread pool the views could use: polars' own, and the BLAS/OpenMP pools numpy may use.
 ONE_THREAD = dict.fromkeys(("POLARS_MAX_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"), "1")
+# polars' engine for lazy queries: "auto" (the default) runs the before tree's group-by on the streaming engine.
+IN_MEMORY = {"POLARS_ENGINE_AFFINITY": "in-memory"}
+# How each tree's views are run: environment settings by name (none: polars' and numpy's defaults).
+SETTINGS: dict[str, dict[str, str]] = {
+    "default": {},
+    "1thread": ONE_THREAD,
+    "in-memory": IN_MEMORY,
+    "in-memory-1thread": {**IN_MEMORY, **ONE_THREAD},
+}
+AFTER_SETTINGS = ("default", "1thread")
 
 # Runs ``windscope`` from the tree in WINDSCOPE_TREE after checking that this tree is what Python imported.
 _RUN_CLI = textwrap.dedent(
@@ -103,8 +115,8 @@ def tree_of(revision: str, work: Path) -> Path:
 def in_tree(tree: Path, code: str, *args: str, threads: dict[str, str] | None = None) -> str:
     """Run ``code`` in a fresh interpreter that imports windscope from ``tree``; its standard output."""
     env = {**os.environ, "PYTHONPATH": str(tree), "WINDSCOPE_TREE": str(tree)}
-    for name in ONE_THREAD:
-        env.pop(name, None)  # the default pools unless one thread is asked for
+    for name in (*ONE_THREAD, *IN_MEMORY):
+        env.pop(name, None)  # the defaults unless a setting asks otherwise
     env.update(threads or {})
     # In the tree's folder: ``python -c`` puts the working folder first on sys.path (this repository's would win).
     done = subprocess.run(
@@ -240,67 +252,60 @@ def describe(comparisons: list[FileComparison]) -> list[str]:
     return lines
 
 
-def _sequential_sum(values: list[float]) -> float:
-    total = 0.0
+def _plain_sum(values: list[float]) -> float:
+    total = -0.0
     for v in values:
         total += v
     return total
 
 
-def cause(
-    before_tree: Path, truth_file: Path, state: pa.Table, runs: int, threads: dict[str, str] | None
-) -> dict[str, Any]:
+def _kahan_sum(values: list[float]) -> float:
+    total, carry = -0.0, 0.0
+    for v in values:
+        y = v - carry
+        t = total + y
+        carry = (t - total) - y
+        total = t
+    return total
+
+
+def cause(before_tree: Path, truth_file: Path, state: pa.Table, runs: int, threads: dict[str, str]) -> dict[str, Any]:
     """The before tree's interval means of one flight's simulator truth, ``runs`` times, against sums in row order.
 
-    For each interval where a run's mean differs from the row-order sum, checks whether it equals the mean of the
-    row-order sums of two parts of the interval's samples (a sum split at one row and the two partial sums added):
-    that is a polars group-by that summed a morsel at a time.
+    Each run's means are compared with the means of Kahan sums in row order (what the after tree takes) and of
+    plain sums in row order; where a mean is neither, it is checked against plain sums split at one row into two
+    partial sums then added (a group-by that summed its rows in two pieces).
     """
     flights = state.select(["campaign", "flight"]).group_by(["campaign", "flight"]).aggregate([])
     campaign, flight = flights["campaign"][0].as_py(), flights["flight"][0].as_py()
     rows = state.filter(pc.and_(pc.equal(state["campaign"], campaign), pc.equal(state["flight"], flight)))
     utc = rows["utc_ns"].to_numpy()
-    out = json.loads(
-        in_tree(
-            before_tree,
-            _CAUSE,
-            str(truth_file),
-            flight,
-            str(int(utc[0])),
-            str(utc.size),
-            str(runs),
-            threads=threads,
-        )
-    )
+    arguments = (str(truth_file), flight, str(int(utc[0])), str(utc.size), str(runs))
+    out = json.loads(in_tree(before_tree, _CAUSE, *arguments, threads=threads))
     bins = np.asarray(out["bins"])
-    report: dict[str, Any] = {
-        "flight": f"{campaign}/{flight}",
-        "threads": out["threads"],
-        "samples": out["samples"],
-        "intervals": 0,
-        "runs": [],
-    }
+    samples = {name: np.asarray(values) for name, values in out["values"].items()}
+    report: dict[str, Any] = {"flight": f"{campaign}/{flight}", "threads": out["threads"], "samples": out["samples"]}
+    report["runs"] = []
     for run in out["runs"]:
         k = np.asarray(run["k"])
         report["intervals"] = int(k.size)
-        differing = split_explained = 0
-        for name, values in out["values"].items():
-            x = np.asarray(values)
-            counts = np.bincount(bins, minlength=utc.size)
-            in_order = np.bincount(bins, weights=x, minlength=utc.size) / np.maximum(counts, 1)
-            old = np.asarray(run[name], dtype=np.float64)
-            for interval in np.flatnonzero(old != in_order[k]):
-                differing += 1
-                samples = x[bins == k[interval]].tolist()
-                mean = old[interval]
-                if any(
-                    (_sequential_sum(samples[:j]) + _sequential_sum(samples[j:])) / len(samples) == mean
-                    for j in range(1, len(samples))
-                ):
-                    split_explained += 1
-        report["runs"].append({"differing_means": differing, "explained_by_one_split": split_explained})
-    first = out["runs"][0]
-    report["runs_identical"] = all(r == first for r in out["runs"])
+        tally = {"means": 0, "not_kahan": 0, "not_plain": 0, "neither": 0, "split_plain": 0}
+        for name, x in samples.items():
+            for interval, mean in zip(k, run[name], strict=True):
+                rows_of = x[bins == interval].tolist()
+                kahan = _kahan_sum(rows_of) / len(rows_of) == mean
+                plain = _plain_sum(rows_of) / len(rows_of) == mean
+                tally["means"] += 1
+                tally["not_kahan"] += not kahan
+                tally["not_plain"] += not plain
+                if not kahan and not plain:
+                    tally["neither"] += 1
+                    tally["split_plain"] += any(
+                        (_plain_sum(rows_of[:j]) + _plain_sum(rows_of[j:])) / len(rows_of) == mean
+                        for j in range(1, len(rows_of))
+                    )
+        report["runs"].append(tally)
+    report["runs_identical"] = all(r == out["runs"][0] for r in out["runs"])
     return report
 
 
@@ -329,23 +334,29 @@ def main() -> None:
 
 def view_pairs(runs: int) -> list[tuple[str, str, str]]:
     """(title, before export, after export) of the views-only comparisons."""
+    reference = "views-after-default-1"
     pairs = [
-        ("export code: before tree's export vs after tree's, same warehouse", "views-after-threads-1-before-export",
-         "views-after-threads-1"),
+        ("export code: before tree's export vs after tree's, same warehouse", "views-after-default-1-before-export",
+         reference),
     ]  # fmt: skip
-    for tree_name in ("before", "after"):
-        for setting in ("threads", "1thread"):
+    for tree_name, settings in (("before", SETTINGS), ("after", AFTER_SETTINGS)):
+        for setting in settings:
             pairs += [
                 (f"views by the {tree_name} tree ({setting}): run 1 vs run {n}",
                  f"views-{tree_name}-{setting}-1", f"views-{tree_name}-{setting}-{n}")
                 for n in range(2, runs + 1)
             ]  # fmt: skip
     pairs += [
-        (f"views: before tree ({setting}, run {n}) vs after tree",
-         f"views-before-{setting}-{n}", "views-after-threads-1")
-        for setting in ("threads", "1thread")
+        (f"views by the after tree: {setting} run {n} vs default run 1", f"views-after-{setting}-{n}", reference)
+        for setting in AFTER_SETTINGS
         for n in range(1, runs + 1)
-    ]  # fmt: skip
+        if (setting, n) != ("default", 1)
+    ]
+    pairs += [
+        (f"views: before tree ({setting}, run {n}) vs after tree (default)", f"views-before-{setting}-{n}", reference)
+        for setting in SETTINGS
+        for n in range(1, runs + 1)
+    ]
     return pairs
 
 
@@ -376,16 +387,22 @@ def run(args: argparse.Namespace, work: Path) -> tuple[dict[str, Any], list[str]
     exports["pipeline-before"] = views_and_export("before", before, warehouses["before"], None, before)
     exports["pipeline-after"] = views_and_export("after", after, warehouses["after"], None, after)
     pairs = [("whole pipeline: before tree vs after tree", "pipeline-before", "pipeline-after")]
-    for tree_name, tree in () if args.pipeline_only else (("before", before), ("after", after)):
-        for setting, threads in (("threads", None), ("1thread", ONE_THREAD)):
+    exports["pipeline-before-in-memory"] = views_and_export(
+        "before-in-memory", before, warehouses["before"], IN_MEMORY, before
+    )
+    pairs.append(
+        ("whole pipeline: before tree (in-memory engine) vs after tree", "pipeline-before-in-memory", "pipeline-after")
+    )
+    for tree_name, tree, settings in (("before", before, tuple(SETTINGS)), ("after", after, AFTER_SETTINGS)):
+        for setting in () if args.pipeline_only else settings:
             for number in range(1, args.runs + 1):
                 label = f"views-{tree_name}-{setting}-{number}"
-                exports[label] = views_and_export(label, tree, warehouses["after"], threads, after)
+                exports[label] = views_and_export(label, tree, warehouses["after"], SETTINGS[setting], after)
     if not args.pipeline_only:
-        old_export = work / "ds-views-after-threads-1-before-export"
+        old_export = work / "ds-views-after-default-1-before-export"
         shutil.rmtree(old_export, ignore_errors=True)
-        windscope(before, "export", "--warehouse", str(work / "wh-views-after-threads-1"), "--out", str(old_export))
-        exports["views-after-threads-1-before-export"] = old_export
+        windscope(before, "export", "--warehouse", str(work / "wh-views-after-default-1"), "--out", str(old_export))
+        exports["views-after-default-1-before-export"] = old_export
         pairs += view_pairs(args.runs)
     report: dict[str, Any] = {"before": args.before, "after": args.after, "campaign": str(campaign), "pairs": []}
     lines = [f"Before: `{args.before}` ({before.name}), after: `{args.after}` ({after.name}); campaign {campaign}."]
@@ -397,18 +414,20 @@ def run(args: argparse.Namespace, work: Path) -> tuple[dict[str, Any], list[str]
         report["pairs"].append({"title": title, "before": a, "after": b, "files": [asdict(c) for c in comparisons]})
     if args.pipeline_only:
         return report, lines
-    state = pq.read_table(exports["views-after-threads-1"] / "data" / "state.parquet")
-    for setting, threads in (("default threads", None), ("one thread", ONE_THREAD)):
-        found = cause(before, campaign / "truth" / "wind.parquet", state, max(args.runs, 3), threads)
+    state = pq.read_table(exports["views-after-default-1"] / "data" / "state.parquet")
+    for setting, environment in SETTINGS.items():
+        found = cause(before, campaign / "truth" / "wind.parquet", state, max(args.runs, 3), environment)
         report.setdefault("cause", {})[setting] = found
         runs = "; ".join(
-            f"run {i + 1}: {r['differing_means']} differ, {r['explained_by_one_split']} of them a split sum"
+            f"run {i + 1}: {r['not_kahan']} not Kahan, {r['not_plain']} not plain, {r['neither']} neither "
+            f"({r['split_plain']} of them a plain sum in two pieces)"
             for i, r in enumerate(found["runs"])
         )
         lines.append(
             f"- cause ({setting}, polars pool {found['threads']}): the before tree's `_interval_means` of "
-            f"{found['flight']}'s truth ({found['samples']:,} samples, {found['intervals']:,} intervals x 9 columns) "
-            f"against row-order sums: {runs}; runs identical to each other: {found['runs_identical']}"
+            f"{found['flight']}'s truth ({found['samples']:,} samples, {found['intervals']:,} intervals x 9 columns "
+            f"= {found['runs'][0]['means']:,} means) against row-order sums: {runs}; runs identical to each other: "
+            f"{found['runs_identical']}"
         )
     return report, lines
 
