@@ -347,6 +347,18 @@ def evaluate(
         _print_json(summary.to_dict())
         return
     _print_scores({summary.model: summary.metrics})
+    test = summary.metrics["splits"].get("test") or {}
+    covered = [
+        f"{'station' if against == 'reference' else against} {100 * entry['coverage_2sigma']:.1f} %"
+        for against, entry in test.items()
+        if entry.get("coverage_2sigma") is not None
+    ]
+    out.print(
+        "uncertainty: test flights within 2 sigma: " + ", ".join(covered) + " (calibrated normal: 95.4 %)"
+        if covered
+        else "uncertainty: none (no calibration could be fitted)",
+        highlight=False,
+    )
     out.print(f"metrics: {summary.metrics_file}", highlight=False)
     if summary.report:
         out.print(f"report: {summary.report}", highlight=False)
@@ -544,12 +556,12 @@ def predict(
         summary = predict_flights(warehouse, model, campaign=campaign, flights=flights, progress=status.update)
     result = summary.to_dict()
     if as_json:
-        _print_json(result)  # {"model", "flights", "rows", "splits", "table_version"}
+        _print_json(result)  # {"model", "flights", "rows", "splits", "table_version", "uncertainty"}
         return
     splits = ", ".join(f"{k} {v:,}" for k, v in result["splits"].items()) or "none"
     out.print(
         f"{result['model']}: {result['rows']:,} estimates of {len(result['flights'])} flights written to "
-        f"predictions (rows per split: {splits})",
+        f"predictions (rows per split: {splits}); uncertainty: {result['uncertainty']}",
         highlight=False,
     )
 

@@ -26,15 +26,19 @@ not from the wind at the drone, and a real user has no truth to calibrate agains
    right. It is estimated (:func:`station_discrepancy`: where the campaign has a second station, from the two
    stations' disagreement over the airborne rows, scaled from their separation to the drone's median distance
    from the reference by Kolmogorov's r^(2/3) structure function) and recorded, but **not** taken out: the terms
-   are not independent. A model that learned the station is pulled toward it, so on the simulated campaigns
-   its error against the true wind is about its error against the station (GPR, seed 1: 0.384 and 0.388 m/s on
-   the test flights) and a sigma with the discrepancy removed covered the true wind at 73 % within 2 sigma
-   instead of 95 (benchmarks/RESULTS.md). The sigma (``std``, what ``predictions`` carries) is therefore the
+   are not independent, and the data say so without any truth: a hybrid GRU's validation sigma against the
+   station (0.25 m/s on the default campaign) is *smaller* than that discrepancy (0.33 m/s), which independence
+   would forbid. A model that learned the station follows it, with the drone's own information, so its error
+   against the true wind is about (or below) its error against the station, and a sigma with the discrepancy
+   removed covered the true wind at only 66-76 % (GRU) and 73 % (GPR) within 2 sigma on the simulated test
+   flights (benchmarks/RESULTS.md). The sigma (``std``, what ``predictions`` carries) is therefore the
    station-calibrated one, for the station's reading and for the wind at the drone alike;
    :meth:`Calibration.discrepancy_removed` gives the other variant, which ``evaluate`` scores beside it.
 
-Validation windows come from the learning flights, so their residuals can be smaller than on new flights; the
-study in ``benchmarks/bench_uncertainty.py`` measures the coverage of the true wind on complete test flights.
+Validation windows come from the learning flights (rotated and grid-reduced, so they over-represent rare, high
+drag conditions; the airspeed conditioner absorbs that for the baselines) and a flexible model may fit them better
+than new flights; ``benchmarks/bench_uncertainty.py`` measures the coverage of the true wind on complete test
+flights over simulator seeds and vehicles.
 
 ``calibration.json`` in the model folder holds the fit (:meth:`Calibration.to_dict`); a model trained before
 calibrations existed has none until ``windscope evaluate`` fits one from the validation set (``fitted_at``
