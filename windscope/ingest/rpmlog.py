@@ -189,13 +189,15 @@ class _Rows:
         if not kept.size:
             return
         body = text if kept.size == len(text) else text.take(pa.array(kept))
-        found_columns = pc.add(pc.count_substring(body, ","), 1).to_numpy(zero_copy_only=False)
+        split = pc.split_pattern(body, ",")  # one split gives both the column counts and the cells
+        found_columns = pc.list_value_length(split).to_numpy(zero_copy_only=False)
         numeric = np.asarray(pc.match_substring_regex(body, self.pattern).to_numpy(zero_copy_only=False), dtype=bool)
         problems = np.where(numeric, 0, _NON_NUMERIC).astype(np.uint8)
         problems[found_columns != self.columns] = _WRONG_COUNT
 
-        cells = pc.list_flatten(pc.split_pattern(body.filter(pa.array(numeric)), ","))
-        values = np.asarray(pc.cast(pc.utf8_trim_whitespace(cells), pa.float64()).to_numpy(), dtype=np.float64)
+        # The pattern lets only ASCII whitespace around a number, so the ASCII trim is the whole trim (and faster).
+        cells = pc.list_flatten(split if numeric.all() else split.filter(pa.array(numeric)))
+        values = np.asarray(pc.cast(pc.ascii_trim_whitespace(cells), pa.float64()).to_numpy(), dtype=np.float64)
         values = values.reshape(-1, self.columns)
         millis = np.zeros(len(body), dtype=np.int64)
         millis[numeric] = values[:, 0].astype(np.int64)
