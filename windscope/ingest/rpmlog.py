@@ -60,8 +60,8 @@ _RTC_START = re.compile(r"^(\d{4}-\d{2}-\d{2})[ T](\d{2}:\d{2}:\d{2})Z?$")
 _NUMBER = r"\s*-?\d+(?:\.\d+)?\s*"
 _STRICT_HINT = "read without strict=True to drop such lines and keep the rest"
 # Lines per block: every line is split into its cells, and a block's Arrow and numpy temporaries take about 40 bytes
-# per cell; 8192 lines of five cells keep them near 2 MB (4x fewer lines than the text helpers' default), without
-# a measurable cost in speed.
+# per cell; 8192 lines of five cells keep them near 2 MB (4x fewer lines than the text helpers' default, at the cost
+# of a few percent of the read time in per-block calls).
 _BLOCK_LINES = 1 << 13
 
 
