@@ -25,8 +25,9 @@ confidence 0.1. Without ``rtc_start`` there is no clock: ``utc_ns`` equals ``dev
 
 Accounting: rows with the wrong column count (``"wrong column count"``), a value that is not a number
 (``"non-numeric"``), a negative rpm (``"negative rpm"``) or a millis stamp below an earlier one
-(``"millis backwards"``) are dropped by reason; a final line cut off without its newline that does not parse is
-``"truncated"``. ``strict=True`` raises on the first such line instead, with its line number.
+(``"millis backwards"``) are dropped by reason; a final line without its newline is ``"truncated"`` even when it
+parses (its last number may have lost digits). ``strict=True`` raises on the first such line instead, with its
+line number.
 """
 
 from __future__ import annotations
