@@ -11,6 +11,10 @@ operations), into buffers through per-step views made once; everything else (the
 derivatives, the weight gradients of all steps) is one operation over all steps at once. At the first step the state
 is zero, so its recurrent product is exactly the bias and is skipped, as is the gradient of that zero state.
 
+The two halves of a mini-batch are computed on two threads (15 windows cost ~0.7x the CPU of 30: the small products
+and the dispatching do not halve) and their gradients summed in a fixed order, so that the result is the same
+whichever thread ran what and on any number of cores.
+
 The arithmetic is ``nn.GRU``'s (gate order r, z, n; ``n = tanh(W_in x + b_in + r * (W_hn h + b_hn))``,
 ``h' = (1 - z) n + z h``), on ``nn.GRU``'s and ``nn.Linear``'s own parameters, so the trained weights are an ordinary
 state_dict; the loss and every gradient agree with autograd's through ``nn.GRU`` to float rounding
@@ -134,11 +138,14 @@ def _layer_backward(
     )
 
 
-def _loss_and_gradients(x: torch.Tensor, y: torch.Tensor, params: list[torch.Tensor]) -> list[torch.Tensor]:
-    """The mean squared error of GRU layers and a linear head on the last state, then its gradient in each parameter.
+def _loss_and_gradients(x: torch.Tensor, y: torch.Tensor, params: list[torch.Tensor], count: int) -> list[torch.Tensor]:
+    """The squared error of GRU layers and a linear head on the last state, summed and divided by ``count``, then its
+    gradient in each parameter.
 
     ``x`` is batch-first (batch, steps, features), ``y`` (batch, outputs); ``params`` are 4 per GRU layer
     (``weight_ih, weight_hh, bias_ih, bias_hh``), then the head's weight and bias, and the gradients come in that order.
+    With ``count`` the number of elements of a whole mini-batch's ``y``, this is the share of (x, y), a part of that
+    mini-batch, in its mean squared error and gradients.
     """
     layers = (len(params) - 2) // 4
     head_w, head_b = params[-2], params[-1]
@@ -152,8 +159,8 @@ def _loss_and_gradients(x: torch.Tensor, y: torch.Tensor, params: list[torch.Ten
         inputs.append(h)
     last = inputs[-1][-1]
     error = torch.addmm(head_b, last, head_w.t()) - y
-    d_prediction = error * (2.0 / y.numel())
-    grads: list[torch.Tensor] = [(error * error).mean()]
+    d_prediction = error * (2.0 / count)
+    grads: list[torch.Tensor] = [(error * error).sum() / count]
     grads.extend([torch.empty(0)] * (4 * layers))
     d_last = d_prediction.mm(head_w)
     d_seq = torch.empty(0)
@@ -177,11 +184,25 @@ def _loss_and_gradients(x: torch.Tensor, y: torch.Tensor, params: list[torch.Ten
     return grads
 
 
+def _mini_batch(x: torch.Tensor, y: torch.Tensor, params: list[torch.Tensor]) -> list[torch.Tensor]:
+    """The mean squared error of a mini-batch and its gradients (as :func:`_loss_and_gradients`), computed as two
+    halves of the batch, the second on another thread (``torch.jit.fork``), and summed in a fixed order: the result
+    does not depend on which thread ran what, nor on how many cores there are."""
+    count = y.numel()
+    half = (x.shape[0] + 1) // 2
+    if half == x.shape[0]:  # a batch of one
+        return _loss_and_gradients(x, y, params, count)
+    second = torch.jit.fork(_loss_and_gradients, x[half:], y[half:], params, count)  # type: ignore[no-untyped-call]
+    first = _loss_and_gradients(x[:half], y[:half], params, count)
+    rest = torch.jit.wait(second)  # type: ignore[no-untyped-call]
+    return [first[i] + rest[i] for i in range(len(first))]
+
+
 @functools.cache
 def _scripted() -> Any:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # see the module docstring: TorchScript on purpose
-        return torch.jit.script(_loss_and_gradients)
+        return torch.jit.script(_mini_batch)
 
 
 class GRUTrainingStep:
