@@ -16,7 +16,7 @@ from windscope.models.config import ModelConfig
 from windscope.models.data import read_flight
 from windscope.models.evaluate import evaluate, evaluate_estimator, model_info
 from windscope.models.predict import predict_flights
-from windscope.models.registry import load_model
+from windscope.models.registry import TrainedModel, load_model
 from windscope.models.streaming import StreamingEstimator
 from windscope.models.training import train_model
 from windscope.models.uncertainty import CALIBRATION, CONDITIONERS, coverage
@@ -24,6 +24,13 @@ from windscope.schemas.predictions import predictions_schema
 from windscope.store.predictions import read_predictions, write_predictions
 
 FLIGHT = "2022-01-28_f1"
+
+
+@pytest.fixture(scope="module")
+def polynomial(models_warehouse: Path, tmp_path_factory: pytest.TempPathFactory) -> TrainedModel:
+    """The polynomial baseline trained once on the quick warehouse (read-only here)."""
+    out = tmp_path_factory.mktemp("uncertainty") / "p"
+    return train_model(models_warehouse, ModelConfig(kind="polynomial", scope="drag_airspeed"), out=out)
 
 
 def _sigmas_follow_estimates(frame: pl.DataFrame) -> None:
@@ -35,21 +42,23 @@ def _sigmas_follow_estimates(frame: pl.DataFrame) -> None:
 
 
 def test_training_saves_a_calibration_that_loads_and_gives_each_estimate_a_sigma(
-    models_warehouse: Path, tmp_path: Path
+    models_warehouse: Path, polynomial: TrainedModel
 ) -> None:
-    model = train_model(models_warehouse, ModelConfig(kind="polynomial", scope="drag_airspeed"), out=tmp_path / "p")
-    assert model.calibration is not None and (tmp_path / "p" / CALIBRATION).is_file()
+    model = polynomial
+    assert model.directory is not None
+    folder = model.directory
+    assert model.calibration is not None and (folder / CALIBRATION).is_file()
     c = model.calibration
     assert c.fitted_at == "train" and c.against == "station" and c.examples > 20 and c.conditioner in CONDITIONERS
     assert set(c.selection) >= {"none", "ground_speed", "estimate_speed", "airspeed"}
     assert c.discrepancy.pair == "sonic_a/sonic_b" and c.discrepancy.rows > 0  # the quick campaign has two stations
-    loaded = load_model(tmp_path / "p")
+    loaded = load_model(folder)
     assert loaded.calibration == c
     state, features = read_flight(models_warehouse, "quick-sim", FLIGHT)
     frame = loaded.predict(state, features)
     assert frame.columns == ["utc_ns", "wind_e", "wind_n", "wind_e_std", "wind_n_std"]
     _sigmas_follow_estimates(frame)
-    assert "Uncertainty" in (tmp_path / "p" / "MODEL_CARD.md").read_text()
+    assert "Uncertainty" in (folder / "MODEL_CARD.md").read_text()
 
 
 def test_predictions_carry_sigmas_and_a_model_without_calibration_says_so(
@@ -86,8 +95,8 @@ def test_predictions_carry_sigmas_and_a_model_without_calibration_says_so(
     _sigmas_follow_estimates(rows)
 
 
-def test_coverage_in_metrics_is_recomputed_from_the_samples(models_warehouse: Path, tmp_path: Path) -> None:
-    model = train_model(models_warehouse, ModelConfig(kind="polynomial", scope="drag_airspeed"), out=tmp_path / "p")
+def test_coverage_in_metrics_is_recomputed_from_the_samples(models_warehouse: Path, polynomial: TrainedModel) -> None:
+    model = polynomial
     evaluation = evaluate_estimator(models_warehouse, model, model_info(model.config))
     for split, samples in (("validation", evaluation.validation), ("test", evaluation.test)):
         for against in ("reference", "truth"):
@@ -117,8 +126,8 @@ def test_the_gpr_sigma_comes_from_its_own_variance_when_that_helps(models_wareho
     assert np.isfinite(own[[0, 2]]).all() and (own[[0, 2]] > 0).all() and np.isnan(own[1]).all()
 
 
-def test_streaming_returns_the_sigma_predict_gives(models_warehouse: Path, tmp_path: Path) -> None:
-    model = train_model(models_warehouse, ModelConfig(kind="polynomial", scope="drag_airspeed"), out=tmp_path / "p")
+def test_streaming_returns_the_sigma_predict_gives(models_warehouse: Path, polynomial: TrainedModel) -> None:
+    model = polynomial
     state, features = read_flight(models_warehouse, "quick-sim", FLIGHT)
     batch = model.predict(state, features).select("wind_e_std", "wind_n_std").to_numpy()
     rows = state.join(features.drop("campaign", "flight"), on="utc_ns").sort("utc_ns").to_dicts()
