@@ -102,9 +102,10 @@ class GPREstimator:
         The predictive mean ``m + k(x, active) @ weights`` for chunks of examples on :attr:`workers` threads
         (:func:`~windscope.models.inference.run_chunks`): the kernel's base ``1 + d^2 / (2 alpha l^2)`` as one matrix
         product, then ``exp(-alpha log(base))`` in place, then one product with the weights. In :attr:`precision`:
-        ``float64`` equals the training kernel's mean to ~1e-12; ``float32`` (default: twice as fast) differs from it
-        by ~5e-4 m/s RMS, the weights ``K^-1 (y - m)`` summing to ~1e4 in magnitude (tests/models/test_inference.py;
-        the figures on the default campaign: benchmarks/RESULTS.md).
+        ``float64`` equals the training kernel's mean to ~1e-12; ``float32`` (default: 1.8x less CPU) differs from it
+        by ~1e-3 m/s RMS, 4e-3 at most on the default campaign, the weights ``K^-1 (y - m)`` summing to ~1e4 in
+        magnitude: negligible against the model's error of tenths of a m/s (tests/models/test_inference.py;
+        benchmarks/RESULTS.md).
         """
         from windscope.models.inference import available_cores, check_precision, chunk_size, run_chunks
 
