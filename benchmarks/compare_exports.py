@@ -366,18 +366,17 @@ def run(args: argparse.Namespace, work: Path) -> tuple[dict[str, Any], list[str]
     campaign = args.campaign.resolve() if args.campaign else work / "campaign"
     if not args.campaign and not (campaign / "campaign.toml").is_file():
         windscope(after, "simulate", str(campaign), "--seed", "1")
-    warehouses = {}
+    warehouses = {}  # as ingested: every views run works on a copy, so every export's table versions are alike
     for name, tree in (("before", before), ("after", after)):
-        warehouse = work / f"wh-{name}"
+        warehouse = work / f"wh-{name}-ingested"
         shutil.rmtree(warehouse, ignore_errors=True)
         windscope(tree, "ingest", str(campaign), "--warehouse", str(warehouse))
         warehouses[name] = warehouse
 
     def views_and_export(label: str, tree: Path, source: Path, threads: dict[str, str] | None, exporter: Path) -> Path:
         warehouse, out = work / f"wh-{label}", work / f"ds-{label}"
-        if source != warehouse:
-            shutil.rmtree(warehouse, ignore_errors=True)
-            shutil.copytree(source, warehouse)
+        shutil.rmtree(warehouse, ignore_errors=True)
+        shutil.copytree(source, warehouse)
         windscope(tree, "views", "--warehouse", str(warehouse), "--truth", str(campaign), threads=threads)
         shutil.rmtree(out, ignore_errors=True)
         windscope(exporter, "export", "--warehouse", str(warehouse), "--out", str(out))
