@@ -6,8 +6,8 @@ random order. After every epoch the validation RMSE (m/s) is measured and the we
 Ctrl-C (KeyboardInterrupt) ends training after the current batch and keeps those best weights. Runs are
 deterministic on CPU: fixed seed, fixed thread count and ``torch.use_deterministic_algorithms``. The GRU's
 loss and gradients come from :mod:`windscope.models.recurrent` (``nn.GRU``'s arithmetic, forward and back-propagation
-through time in TorchScript without autograd: 0.6x the CPU of a step through autograd); prediction, export and the
-saved weights are plain ``nn.GRU``. The validation pass of each epoch runs on a second thread, on a copy of that
+through time in TorchScript without autograd, each mini-batch as two halves on two threads); prediction, export and
+the saved weights are plain ``nn.GRU``. The validation pass of each epoch runs on another thread, on a copy of that
 epoch's weights, while the next epoch trains (the same figures, the same choice of the best epoch).
 
 The ANN sees the whole window flattened (window x features inputs) through dense layers of 90 and 48 units with
