@@ -10,7 +10,8 @@ not from the wind at the drone, and a real user has no truth to calibrate agains
    bins of a conditioner ``c``, interpolated linearly between the bins' medians and held constant beyond them: for
    normal errors that is their standard deviation; for the observers' real residuals, which are not normal (a
    physics baseline's are a bias along the airspeed plus noise: few small, few large), it is the sigma that makes
-   +-2 sigma the 95 % interval users read it as, where the RMS would leave +-2 sigma covering 98-99 %. The
+   +-2 sigma the 95 % interval users read it as, where the RMS left +-2 sigma covering 98.3 % of the true wind
+   (constant drag, seed 1) and +-1 sigma 57 %. The
    conditioners: ``none`` (one sigma per axis), ``ground_speed`` (|p_dot| at T-1: a fast square leaves larger
    errors than a hover), ``estimate_speed`` (|V_w| estimated), ``airspeed`` (|p_dot - V_w| estimated: the drag
    the drone feels, which the examples' grid reduction spreads evenly, so that the validation set over-represents
@@ -28,17 +29,21 @@ not from the wind at the drone, and a real user has no truth to calibrate agains
    from the reference by Kolmogorov's r^(2/3) structure function) and recorded, but **not** taken out: the terms
    are not independent, and the data say so without any truth: a hybrid GRU's validation sigma against the
    station (0.25 m/s on the default campaign) is *smaller* than that discrepancy (0.33 m/s), which independence
-   would forbid. A model that learned the station follows it, with the drone's own information, so its error
-   against the true wind is about (or below) its error against the station, and a sigma with the discrepancy
-   removed covered the true wind at only 66-76 % (GRU) and 73 % (GPR) within 2 sigma on the simulated test
-   flights (benchmarks/RESULTS.md). The sigma (``std``, what ``predictions`` carries) is therefore the
-   station-calibrated one, for the station's reading and for the wind at the drone alike;
-   :meth:`Calibration.discrepancy_removed` gives the other variant, which ``evaluate`` scores beside it.
+   would forbid unless the estimate were 30 % too large. A model that learned the station follows it, with the
+   drone's own information, so its error against the true wind is about (or below) its error against the
+   station, and a sigma with the discrepancy
+   removed covered the true wind at only 66-83 % (GRU) and 58-73 % (GPR) within 2 sigma on the simulated test
+   flights, where the station-calibrated sigma covers 95-99 % (benchmarks/RESULTS.md). The sigma (``std``, what
+   ``predictions`` carries) is therefore the station-calibrated one, for the station's reading and for the wind at
+   the drone alike; :meth:`Calibration.discrepancy_removed` gives the other variant, which ``evaluate`` scores
+   beside it.
 
-Validation windows come from the learning flights (rotated and grid-reduced, so they over-represent rare, high
-drag conditions; the airspeed conditioner absorbs that for the baselines) and a flexible model may fit them better
-than new flights; ``benchmarks/bench_uncertainty.py`` measures the coverage of the true wind on complete test
-flights over simulator seeds and vehicles.
+Validation windows come from the learning flights, rotated and grid-reduced, so they over-represent rare, high
+drag conditions: a baseline's validation residuals are larger than on whole flights (constant drag, seed 1: 1.15 vs
+0.65 m/s RMS against the station). The airspeed conditioner takes part of that out; the rest leaves the sigma
+conservative on whole flights: ``benchmarks/bench_uncertainty.py`` measured the true wind within 2 sigma on the
+complete test flights at 95-99.5 % over simulator seeds and vehicles (hovers near 99 %, the fast square 94-99 %),
+and a user sees the same without truth, against the station on held-out flights.
 
 ``calibration.json`` in the model folder holds the fit (:meth:`Calibration.to_dict`); a model trained before
 calibrations existed has none until ``windscope evaluate`` fits one from the validation set (``fitted_at``
