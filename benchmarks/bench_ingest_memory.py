@@ -4,9 +4,16 @@ Targets: ingesting the default campaign peaks at most 250 MB of RSS (issue 12), 
 largest flight, not by the campaign.
 
 Each measurement is one ingest in a child process (``python -P``, ``PYTHONPATH`` = the code measured) into a fresh
-warehouse, reporting its wall time, process CPU time, peak RSS (VmHWM, imports included) and RSS after imports:
-(a) the whole campaign, (b) a manifest listing only its largest flight (most raw bytes). ``--before DIR`` measures
-the code in DIR the same way, alternately with this tree's, side by side.
+warehouse, reporting its wall time, process CPU time (all its threads), peak RSS (VmHWM, imports included; an ingest
+starts no processes, so that is the whole tree's) and RSS after imports: (a) the whole campaign, (b) a manifest
+listing only its largest flight (most raw bytes). ``--before DIR`` measures the code in DIR the same way, alternately
+with this tree's, side by side.
+
+Each is measured in two environments. *dev*: this virtual environment as it is, pandas included (a ``dev`` extra,
+for the tests): pyarrow imports pandas the first time it converts a Python list, to see whether it was handed pandas
+objects, although windscope never uses pandas. *runtime*: windscope's own dependencies, as ``pip install windscope``
+gives them: the child makes ``import pandas`` fail as it fails where pandas is not installed
+(``ModuleNotFoundError``, which pyarrow and polars expect), before anything is imported.
 
 The read-once figure reads every raw file of the campaign as an ingest does (read and hash the file, then decode
 it), once giving the reader the path (it reads the file again: the old way) and once the bytes already read
@@ -34,6 +41,7 @@ from typing import Any
 
 from common import REPOSITORY, Figure, judged, load_average, parse_arguments, publish, run_child
 
+from windscope import JEMALLOC_CONF, JEMALLOC_CONF_VARIABLE
 from windscope.ingest.common import RawSource
 from windscope.ingest.detect import read_campaign_file
 from windscope.schemas.manifest import MANIFEST_NAME, dumps_toml, load_campaign
@@ -41,21 +49,45 @@ from windscope.store.plan import load_raw
 
 TARGET_MB = 250.0
 
+#: The environments measured: this virtual environment as it is, and one where pandas is not installed.
+ENVIRONMENTS = ("dev", "runtime")
+
+# The child reads its RSS itself rather than through common: that module's imports (argparse, statistics, subprocess,
+# importlib.metadata...) cost about 7 MB that an ingest does not.
 _CHILD = """
-import json, sys, time
-sys.path.insert(0, sys.argv[3])
-from common import peak_rss_bytes, rss_bytes
+import importlib.abc, json, sys, time
+if sys.argv[3] == "runtime":
+    class NotInstalled(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path=None, target=None):
+            if name.split(".")[0] == "pandas":
+                raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+            return None
+    sys.meta_path.insert(0, NotInstalled())
+def status_bytes(key):
+    with open("/proc/self/status", encoding="ascii") as status:
+        return next(int(line.split()[1]) * 1024 for line in status if line.startswith(key))
 from windscope.store.ingest import ingest
-base = rss_bytes()
+base = status_bytes("VmRSS:")
 started, cpu = time.perf_counter(), time.process_time()
 summary = ingest([sys.argv[1]], sys.argv[2])
-print(json.dumps({"s": time.perf_counter() - started, "cpu": time.process_time() - cpu, "peak": peak_rss_bytes(),
-                  "base": base, "flights": len(summary.flights_ingested)}))
+print(json.dumps({"s": time.perf_counter() - started, "cpu": time.process_time() - cpu,
+                  "peak": status_bytes("VmHWM:"), "base": base, "flights": len(summary.flights_ingested),
+                  "pandas": "pandas" in sys.modules}))
 """
 
 
-def _child_ingest(campaign: Path, warehouse: Path, code: Path) -> dict[str, Any]:
-    return run_child(_CHILD, [str(campaign), str(warehouse)], code)
+def _child_ingest(campaign: Path, warehouse: Path, code: Path, environment: str) -> dict[str, Any]:
+    # Children run in the environment this script was started in. Importing windscope here put its jemalloc default
+    # into this process's environment, which the *before* code would inherit: it is taken out for the child (so a
+    # user who had set that very value would see the before code measured without it).
+    own_default = os.environ.get(JEMALLOC_CONF_VARIABLE) == JEMALLOC_CONF
+    if own_default:
+        del os.environ[JEMALLOC_CONF_VARIABLE]
+    try:
+        return run_child(_CHILD, [str(campaign), str(warehouse), environment], code)
+    finally:
+        if own_default:
+            os.environ[JEMALLOC_CONF_VARIABLE] = JEMALLOC_CONF
 
 
 def largest_flight_campaign(campaign: Path, scratch: Path) -> tuple[Path, str, float]:
@@ -83,6 +115,7 @@ class Measured:
     campaign_cpu_s: float
     largest_peak_mb: float
     flights: int
+    pandas_imported: bool
 
 
 def _median(runs: list[dict[str, Any]], key: str, scale: float = 1.0) -> float:
@@ -97,6 +130,7 @@ def _summarise(campaign_runs: list[dict[str, Any]], largest_runs: list[dict[str,
         campaign_cpu_s=_median(campaign_runs, "cpu"),
         largest_peak_mb=_median(largest_runs, "peak", 1e6),
         flights=campaign_runs[0]["flights"],
+        pandas_imported=any(r["pandas"] for r in campaign_runs + largest_runs),
     )
 
 
@@ -156,23 +190,28 @@ def main() -> None:
         raw_mb = sum(p.stat().st_size for p in (campaign / "raw").rglob("*") if p.is_file()) / 1e6
         solo, largest, largest_mb = largest_flight_campaign(campaign, scratch)
         load_at_start = load_average()
-        runs: dict[str, tuple[list[dict[str, Any]], list[dict[str, Any]]]] = {label: ([], []) for label, _ in codes}
+        measures = [(label, code, environment) for label, code in codes for environment in ENVIRONMENTS]
+        runs: dict[tuple[str, str], tuple[list[dict[str, Any]], list[dict[str, Any]]]] = {
+            (label, environment): ([], []) for label, _, environment in measures
+        }
         for repeat in range(args.repeats):
-            for label, code in codes:  # alternately, so that both codes see the same load
-                whole, alone = runs[label]
-                whole.append(_child_ingest(campaign, scratch / f"wh-{len(whole)}-{label[:5]}", code))
-                alone.append(_child_ingest(solo, scratch / f"solo-{len(alone)}-{label[:5]}", code))
+            for label, code, environment in measures:  # alternately, so that every code sees the same load
+                whole, alone = runs[label, environment]
+                tag = f"{len(whole)}-{label[:5]}-{environment}"
+                whole.append(_child_ingest(campaign, scratch / f"wh-{tag}", code, environment))
+                alone.append(_child_ingest(solo, scratch / f"solo-{tag}", code, environment))
                 print(
-                    f"run {repeat + 1}, {label}: {whole[-1]['s']:.1f} s, peak {whole[-1]['peak'] / 1e6:.0f} MB; "
-                    f"largest flight alone peak {alone[-1]['peak'] / 1e6:.0f} MB"
+                    f"run {repeat + 1}, {label}, {environment}: {whole[-1]['s']:.1f} s, peak "
+                    f"{whole[-1]['peak'] / 1e6:.0f} MB; largest flight alone peak {alone[-1]['peak'] / 1e6:.0f} MB"
                 )
         path_cpu, path_s, bytes_cpu, bytes_s, n_files, read_mb = read_once_figures(campaign, args.repeats)
-    measured = {label: _summarise(*runs[label]) for label, _ in codes}
+    measured = {key: _summarise(*value) for key, value in runs.items()}
     figures: list[Figure] = []
-    for label, m in measured.items():
+    for (label, environment), m in measured.items():
+        where = f"{label}, {environment} ({'pandas imported' if m.pandas_imported else 'no pandas'})"
         figures += [
             judged(
-                f"{label}: ingest of the {name}, peak RSS of the process",
+                f"{where}: ingest of the {name}, peak RSS of the process",
                 m.campaign_peak_mb,
                 "MB",
                 op="<=",
@@ -180,36 +219,51 @@ def main() -> None:
                 quick=args.quick,
             ),
             judged(
-                f"{label}: ingest of the {name}, peak RSS growth beyond the imports",
+                f"{where}: ingest of the {name}, peak RSS growth beyond the imports",
                 m.campaign_peak_mb - m.campaign_base_mb,
                 "MB",
             ),
-            judged(f"{label}: ingest of its largest flight alone, peak RSS of the process", m.largest_peak_mb, "MB"),
+            judged(f"{where}: ingest of its largest flight alone, peak RSS of the process", m.largest_peak_mb, "MB"),
             judged(
-                f"{label}: peak RSS, whole campaign / largest flight alone", m.campaign_peak_mb / m.largest_peak_mb, "x"
+                f"{where}: peak RSS, whole campaign / largest flight alone", m.campaign_peak_mb / m.largest_peak_mb, "x"
             ),
-            judged(f"{label}: ingest of the {name}, wall", m.campaign_s, "s"),
-            judged(f"{label}: ingest of the {name}, process CPU", m.campaign_cpu_s, "s"),
+            judged(f"{where}: ingest of the {name}, wall", m.campaign_s, "s"),
+            judged(f"{where}: ingest of the {name}, process CPU", m.campaign_cpu_s, "s"),
         ]
     if args.before is not None:
-        before, after = measured[codes[0][0]], measured[codes[1][0]]
-        figures += [
-            judged("peak RSS of the process, after / before", after.campaign_peak_mb / before.campaign_peak_mb, "x"),
-            judged("ingest process CPU, after / before", after.campaign_cpu_s / before.campaign_cpu_s, "x"),
-            judged("ingest wall, after / before", after.campaign_s / before.campaign_s, "x"),
-        ]
+        for environment in ENVIRONMENTS:
+            before, after = measured[codes[0][0], environment], measured[codes[1][0], environment]
+            figures += [
+                judged(
+                    f"{environment}: peak RSS of the process, after / before",
+                    after.campaign_peak_mb / before.campaign_peak_mb,
+                    "x",
+                ),
+                judged(
+                    f"{environment}: ingest process CPU, after / before",
+                    after.campaign_cpu_s / before.campaign_cpu_s,
+                    "x",
+                ),
+                judged(f"{environment}: ingest wall, after / before", after.campaign_s / before.campaign_s, "x"),
+            ]
     figures += [
         judged(f"reading the {n_files} raw files, path handed to the readers (read twice): CPU", path_cpu, "s"),
         judged(f"reading the {n_files} raw files, bytes handed to the readers (read once): CPU", bytes_cpu, "s"),
         judged("reading the raw files: CPU, bytes / path", bytes_cpu / path_cpu, "x"),
         judged("reading the raw files: wall, bytes / path", bytes_s / path_s, "x"),
     ]
+    flights = measured[codes[-1][0], ENVIRONMENTS[0]].flights
     details = [
-        f"- Input: the {name}, {measured[codes[-1][0]].flights} flights, {raw_mb:.1f} MB of raw files; its largest "
+        f"- Input: the {name}, {flights} flights, {raw_mb:.1f} MB of raw files; its largest "
         f"flight `{largest}` holds {largest_mb:.1f} MB.",
         f"- Medians of {args.repeats} runs; each ingest in a child process (`python -P`, `PYTHONPATH` = the code), "
-        "into a fresh warehouse, the codes alternately. Peak RSS of the process: VmHWM at the end of the ingest, "
-        "imports included; growth: VmHWM minus VmRSS after `import windscope.store.ingest`.",
+        "into a fresh warehouse, the codes and environments alternately. Peak RSS of the process: VmHWM at the end of "
+        "the ingest, imports included (the ingest starts no processes); growth: VmHWM minus VmRSS after "
+        "`import windscope.store.ingest`. CPU: the process's, all threads.",
+        "- Environments: *dev* is this virtual environment as it is (pandas installed, as a `dev` extra for the "
+        "tests; pyarrow imports it the first time it converts a Python list, although windscope never uses it); "
+        "*runtime* has windscope's own dependencies only: `import pandas` fails in the child as where pandas is "
+        "not installed (`ModuleNotFoundError`).",
         f"- Read once: every raw file of the campaign ({read_mb:.1f} MB) read and hashed (`load_raw`), then decoded "
         "with `read_campaign_file`, given the path (the reader reads the file again) or a `RawSource` of the bytes "
         "read; this tree's code, alternately, after one warm-up pass (files in the page cache). ULog and mapped CSV "

@@ -16,14 +16,22 @@ Ingest streams: one flight at a time is in memory, so its peak memory is bounded
 campaign. The order of the writes, and so what a killed ingest leaves, is that of an ingest that held every flight.
 
 Anything a killed writer left is repaired first (:func:`windscope.store.commit.repair`).
+
+While an ingest or a resync runs, pyarrow allocates from the C library's malloc (:func:`_memory_returned`), and the
+jemalloc of deltalake and polars hands freed pages back at once (:data:`windscope.JEMALLOC_CONF`): both allocators'
+defaults keep what every flight freed resident, which added tens of MB to the peak (benchmarks/RESULTS.md).
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
+
+import pyarrow as pa
 
 from windscope.ingest.clock import ClockModel
 from windscope.schemas.book import CATALOG, CLOCKS
@@ -54,6 +62,9 @@ from windscope.store.tables import open_table, read_table
 
 __all__ = ["IngestSummary", "ingest", "resync"]
 
+#: Arrow's own setting of its default allocator; when the user sets it, ingest leaves the allocator alone.
+_ARROW_POOL_VARIABLE = "ARROW_DEFAULT_MEMORY_POOL"
+
 
 @dataclass(frozen=True)
 class IngestSummary:
@@ -71,6 +82,25 @@ class IngestSummary:
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able dict (``windscope ingest --json``)."""
         return asdict(self)
+
+
+@contextmanager
+def _memory_returned() -> Iterator[None]:
+    """pyarrow's allocations go to the C library's malloc while the block runs, then to its previous pool again.
+
+    pyarrow's default pool (mimalloc) keeps the pages an ingest frees flight after flight; glibc's malloc gives
+    large blocks back as they are freed. Buffers allocated before keep their own pool, so switching is safe; the
+    values written do not depend on the allocator.
+    """
+    if os.environ.get(_ARROW_POOL_VARIABLE):
+        yield
+        return
+    previous = pa.default_memory_pool()
+    pa.set_memory_pool(pa.system_memory_pool())
+    try:
+        yield
+    finally:
+        pa.set_memory_pool(previous)
 
 
 def _stored(
@@ -128,7 +158,7 @@ def ingest(
     wh = Warehouse.at(warehouse, storage_options)
     sources_found = collect_sources([Path(s) for s in sources])
     warnings: list[str] = []
-    with writer_lock(wh, wait_s=lock_wait_s, on_wait=say) as locked, spill_folder() as spill:
+    with _memory_returned(), writer_lock(wh, wait_s=lock_wait_s, on_wait=say) as locked, spill_folder() as spill:
         if not locked:
             warnings.append("object-store warehouse: no writer lock; do not run two ingests into it at once")
         if open_table(wh, CATALOG) is not None:
@@ -230,7 +260,7 @@ def resync(
     say = progress or (lambda _message: None)
     wh = open_warehouse(warehouse, storage_options)
     out: dict[str, dict[str, dict[str, Any]]] = {}
-    with writer_lock(wh, wait_s=lock_wait_s, on_wait=say) as locked, spill_folder() as spill:
+    with _memory_returned(), writer_lock(wh, wait_s=lock_wait_s, on_wait=say) as locked, spill_folder() as spill:
         committed = committed_flights(wh)
         repair(wh, committed, locked)
         written = {}
