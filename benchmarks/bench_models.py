@@ -251,14 +251,9 @@ def main() -> None:
             target=TRAIN_TARGET_S,
             quick=quick or epochs != 50,
         ),
-        judged(
-            "GRU training, process CPU time (one thread: the wall time of an idle core)",
-            train_cpu_s,
-            "s",
-            op="<=",
-            target=TRAIN_TARGET_S,
-            quick=quick or epochs != 50,
-        ),
+        # Training runs on two threads (each mini-batch in halves, validation beside the next epoch), so its CPU
+        # time is the work of both cores, not a wall time: the target is judged on the wall time above.
+        judged("GRU training, process CPU time (both threads)", train_cpu_s, "s"),
         judged("GRU training speed-up over the thesis' 324 s (wall)", THESIS_TRAIN_S / train_s * epochs / 50, "x"),
         *(
             judged(
@@ -312,8 +307,8 @@ def main() -> None:
             f"validation {validation.size:,}; inference on {examples:,} validation+test windows.",
             f"- GRU: best validation RMSE against the reference {best:.3f} m/s after {len(gru.history)} epochs; "
             f"training runs {', '.join(f'{r:.1f}' for r in runs)} s wall, "
-            f"{', '.join(f'{r:.1f}' for r in cpu_runs)} s CPU (one torch thread, fused Adam). On a machine shared "
-            "by other jobs the wall time includes waiting for a core; the CPU time does not.",
+            f"{', '.join(f'{r:.1f}' for r in cpu_runs)} s CPU (two threads: mini-batch halves and the validation "
+            "beside the next epoch; fused Adam). On a machine shared by other jobs the wall time includes waiting for a core; the CPU time does not.",
             "- Thesis table 5.3 (MATLAB): LSTM 1.29e-4 s, ANN 1.75e-5 s, GPR 8.17e-4 s per example. A GRU "
             "of 90 and 48 units over a 10-step window is ~0.9 MFLOP per example (the LSTM ~1.2), so 1.3e-6 s on 2 "
             "cores needs ~350 GFLOP/s per core in the products alone; float32 products of these shapes run at "
