@@ -308,7 +308,8 @@ def main() -> None:
             f"- GRU: best validation RMSE against the reference {best:.3f} m/s after {len(gru.history)} epochs; "
             f"training runs {', '.join(f'{r:.1f}' for r in runs)} s wall, "
             f"{', '.join(f'{r:.1f}' for r in cpu_runs)} s CPU (two threads: mini-batch halves and the validation "
-            "beside the next epoch; fused Adam). On a machine shared by other jobs the wall time includes waiting for a core; the CPU time does not.",
+            "beside the next epoch; fused Adam). On a machine shared by other jobs the wall time includes waiting "
+            "for a core; the CPU time does not.",
             "- Thesis table 5.3 (MATLAB): LSTM 1.29e-4 s, ANN 1.75e-5 s, GPR 8.17e-4 s per example. A GRU "
             "of 90 and 48 units over a 10-step window is ~0.9 MFLOP per example (the LSTM ~1.2), so 1.3e-6 s on 2 "
             "cores needs ~350 GFLOP/s per core in the products alone; float32 products of these shapes run at "
