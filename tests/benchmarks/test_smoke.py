@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from windscope.models.inference import available_cores
+
 BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
 
 
@@ -148,3 +150,14 @@ def test_rosbag_compares_both_readers_on_both_storages(tmp_path: Path) -> None:
         ratio = next(f for name, f in figures.items() if f"({storage}," in name and "over rosbags" in name)
         assert ratio["target"] == ">= 0.5 x" and ratio["verdict"] == "not judged (--quick input)"
         assert ratio["value"] > 0  # type: ignore[operator]
+
+
+def test_recurrent_floor_names_both_networks_and_is_not_judged_on_quick(tmp_path: Path) -> None:
+    _run("bench_recurrent_floor.py", "--quick", "--json", tmp_path / "f.json")
+    figures = _figures(tmp_path / "f.json")
+    cores = available_cores()
+    for cell in ("GRU", "LSTM"):
+        floor = figures[f"{cell} floor on {cores} cores: (cheapest products + gate arithmetic) / cores"]
+        assert floor["target"] == "<= 1.3 µs"
+        assert floor["verdict"] == "not judged (--quick input)"
+        assert floor["value"] > 0  # type: ignore[operator]
