@@ -14,7 +14,7 @@ import torch
 from windscope.models.config import ModelConfig, ModelConfigError
 from windscope.models.data import LearningSet, learning_sets
 from windscope.models.gpr import GPREstimator, _rq, fit_gpr
-from windscope.models.inference import CHUNKS, PRECISIONS, run_chunks
+from windscope.models.inference import CHUNKS, GP_BLOCK, PRECISIONS, run_chunks
 from windscope.models.networks import NetworkEstimator
 from windscope.models.registry import Estimator
 from windscope.models.training import fit
@@ -100,13 +100,14 @@ def test_gpr_mean_equals_the_training_kernels_mean(models_warehouse: Path) -> No
     train, validation, _ = learning_sets(models_warehouse, config)
     estimator = fit_gpr(config, train.windows, train.wind)
     assert estimator.precision == "float32"
-    exact = _exact_gpr_outputs(estimator, validation.windows)
-    assert validation.size > CHUNKS["gpr"]  # more than one chunk
+    windows = _windows(validation, 2 * CHUNKS["gpr"])  # three chunks, the last one ending in a partial kernel block
+    assert windows.shape[0] % CHUNKS["gpr"] % GP_BLOCK != 0
+    exact = _exact_gpr_outputs(estimator, windows)
     assert np.abs(exact).max() > 0.1  # the comparison is not between two zeros
-    single = estimator.outputs(validation.windows)
+    single = estimator.outputs(windows)
     np.testing.assert_allclose(single, exact, atol=1e-2, rtol=0)
     estimator.precision = "float64"
-    double = estimator.outputs(validation.windows)
+    double = estimator.outputs(windows)
     np.testing.assert_allclose(double, exact, atol=1e-9, rtol=0)
     assert np.abs(single - double).max() > 1e-9  # float32 really computed in float32
 

@@ -101,39 +101,36 @@ class GPREstimator:
         """(examples, 2) outputs in m/s; NaN where an input is missing.
 
         The predictive mean ``m + k(x, active) @ weights`` for chunks of examples on :attr:`workers` threads
-        (:func:`~windscope.models.inference.run_chunks`): the kernel's base ``1 + d^2 / (2 alpha l^2)`` as one matrix
-        product, then ``exp(-alpha log(base))`` in place, then one product with the weights. In :attr:`precision`:
-        ``float64`` equals the training kernel's mean to ~1e-12; ``float32`` (default: 1.8x less CPU) differs from it
-        by ~1e-3 m/s RMS, 4e-3 at most on the default campaign, the weights ``K^-1 (y - m)`` summing to ~1e4 in
-        magnitude: negligible against the model's error of tenths of a m/s (tests/models/test_inference.py;
-        benchmarks/RESULTS.md).
+        (:func:`~windscope.models.inference.run_chunks`; each thread encodes its own chunks), each chunk by
+        :func:`~windscope.models.inference.gp_forward` in cache-sized blocks: the kernel's base ``1 + d^2 / (2 alpha
+        l^2)`` as one matrix product, then ``exp(-alpha log(base))`` in place, then one product with the weights.
+        Only the mean: the variance is :meth:`predictive_std`'s. In :attr:`precision`: ``float64`` equals the
+        training kernel's mean to ~1e-12; ``float32`` (default: about half the CPU time) differs from it by 4.5e-4
+        m/s RMS, 2.1e-3 at most on the default campaign's validation and test windows, the weights ``K^-1 (y - m)``
+        summing to ~1e4 in magnitude: negligible against the model's error of tenths of a m/s
+        (tests/models/test_inference.py; benchmarks/RESULTS.md).
         """
-        from windscope.models.inference import available_cores, check_precision, chunk_size, run_chunks
+        from windscope.models.inference import available_cores, check_precision, chunk_size, gp_forward, run_chunks
 
         check_precision("gpr", self.precision)
         raw = np.asarray(windows, dtype=np.float64)
         if raw.ndim != 3 or raw.shape[1:] != (self.config.window, len(self.config.columns)):
             encode_inputs(raw, self.config)  # raises the shape error
         dtype = torch.float64 if self.precision == "float64" else torch.float32
-        operand, weights, mean, inverse, alpha = self._predictor(dtype)
+        forward = gp_forward(*self._predictor(dtype))
         result = np.empty((raw.shape[0], 2))
 
         def run(start: int, stop: int) -> None:
             x = self._features(raw[start:stop]).to(dtype)
-            finite = torch.isfinite(x).all(dim=1)
-            complete = bool(finite.all())
-            if not complete:
-                x[~finite] = 0.0  # computed and then discarded: a gap in one example must not touch the others
-            with torch.inference_mode():
-                augmented = torch.cat(
-                    [x, 1.0 + inverse * (x * x).sum(dim=1, keepdim=True), torch.ones_like(x[:, :1])], 1
-                )
-                kernel = torch.mm(augmented, operand).log_().mul_(-alpha).exp_()
-                # weights (2, N) @ kernel^T: the kernel read as a transposed operand runs the two-column product
-                # 4x faster than kernel @ weights (N x 2) on this CPU's BLAS.
-                out = self.normaliser.restore((torch.mm(weights, kernel.t()).t() + mean).double().numpy())
-            if not complete:
-                out[~finite.numpy()] = np.nan
+            missing = None
+            # The chunk's sum is finite unless an input is NaN or infinite (or the sum overflows): one check, and
+            # the per-example test only for a chunk that fails it.
+            if not bool(torch.isfinite(x.sum())):
+                missing = ~torch.isfinite(x).all(dim=1)
+                x[missing] = 0.0  # computed and then discarded: a gap in one example must not touch the others
+            out = self.normaliser.restore(forward(x).double().numpy())
+            if missing is not None:
+                out[missing.numpy()] = np.nan
             result[start:stop] = out
 
         run_chunks(raw.shape[0], chunk_size("gpr", self.precision), run, self.workers or available_cores())

@@ -44,10 +44,12 @@ from windscope.models.config import ModelConfigError
 
 __all__ = [
     "CHUNKS",
+    "GP_BLOCK",
     "PRECISIONS",
     "available_cores",
     "check_precision",
     "chunk_size",
+    "gp_forward",
     "network_forward",
     "run_chunks",
 ]
@@ -56,7 +58,11 @@ __all__ = [
 PRECISIONS = {"gru": ("float32", "bfloat16"), "lstm": ("float32",), "ann": ("float32",), "gpr": ("float32", "float64")}
 # Windows (GPR: examples) per chunk, by model kind: a chunk's gate blocks stay in a core's L2 cache while the
 # per-operation overhead is spread over enough rows (measured: benchmarks/RESULTS.md, "batched inference").
-CHUNKS = {"gru": 256, "lstm": 256, "ann": 1024, "gpr": 256}
+CHUNKS = {"gru": 256, "lstm": 256, "ann": 1024, "gpr": 1024}
+# GP examples per kernel block inside a chunk: a 64 x 2,000 float32 block (512 KB) stays in a core's L2 cache through
+# its product, logarithm, scaling, exponential and the product with the weights; a chunk of 1,024 spreads the
+# encoding's per-call cost over enough examples (benchmarks/RESULTS.md, "GPR inference in cache-sized blocks").
+GP_BLOCK = 64
 # bfloat16 products pay on AMX only for larger blocks (the GRU: 1,024 windows; 256 were no faster than float32).
 BFLOAT16_CHUNK = 1024
 
@@ -172,9 +178,53 @@ def _dense_network(x: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor
     return torch.addmm(weights[5], h, weights[4])
 
 
+def _gp_mean(
+    x: torch.Tensor,
+    operand: torch.Tensor,
+    weights: torch.Tensor,
+    mean: torch.Tensor,
+    inverse: float,
+    alpha: float,
+    block: int,
+) -> torch.Tensor:
+    """The GP's predictive mean of scaled inputs ``x`` (examples, features): see :func:`gp_forward`."""
+    augmented = torch.cat([x, (x * x).sum(dim=1, keepdim=True).mul_(inverse).add_(1.0), torch.ones_like(x[:, :1])], 1)
+    out = torch.empty(weights.shape[0], x.shape[0], dtype=x.dtype)
+    kernel_block = torch.empty(block, operand.shape[1], dtype=x.dtype)
+    for start in range(0, x.shape[0], block):
+        stop = min(start + block, x.shape[0])
+        kernel = torch.mm(augmented[start:stop], operand, out=kernel_block[: stop - start])
+        kernel.log_().mul_(-alpha).exp_()
+        # weights (2, N) @ kernel^T: the kernel read as a transposed operand runs the two-column product 4x faster
+        # than kernel @ weights (N x 2) on this CPU's BLAS.
+        torch.mm(weights, kernel.t(), out=out[:, start:stop])
+    return out.t() + mean
+
+
+def gp_forward(
+    operand: torch.Tensor, weights: torch.Tensor, mean: torch.Tensor, inverse: float, alpha: float
+) -> Callable[[torch.Tensor], torch.Tensor]:
+    """A function from scaled inputs (examples, features) to the GP's predictive mean ``mean + k(x, active) @ W``.
+
+    The rational-quadratic kernel's constants, in the inputs' dtype: ``operand`` (features + 2, N) is
+    ``[-2 c active, 1, c |active|^2]^T`` with ``c = inverse = 1 / (2 alpha l^2)``, so that ``[x, 1 + c |x|^2, 1] @
+    operand`` is the kernel's base ``1 + c d^2`` in one product; ``weights`` (2, N) is ``W = K^-1 (y - m)`` times the
+    signal variance, transposed (:meth:`~windscope.models.gpr.GPREstimator.outputs`). The examples are computed
+    :data:`GP_BLOCK` at a time, each block's ``exp(-alpha log(base))`` in place while it is in the cache, in one
+    TorchScript call (no interpreter between operations). Each output row depends on its own input row only.
+    """
+    scripted = _scripted("gpr")
+
+    def forward(x: torch.Tensor) -> torch.Tensor:
+        with torch.inference_mode():
+            return scripted(x, operand, weights, mean, inverse, alpha, GP_BLOCK)  # type: ignore[no-any-return]
+
+    return forward
+
+
 @functools.cache
 def _scripted(name: str) -> Any:
-    function = {"gru": _gru_network, "ann": _dense_network}[name]
+    function = {"gru": _gru_network, "ann": _dense_network, "gpr": _gp_mean}[name]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # see the module docstring: TorchScript on purpose
         return torch.jit.script(function)
