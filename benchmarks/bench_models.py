@@ -4,7 +4,8 @@ Targets (issue 13): GRU training, 50 epochs on the rotated+reduced training set 
 60 s on 2 cores (thesis: 324 s, MATLAB on a cluster); batched inference at most 1.3e-6 s per example (thesis table
 5.3: LSTM 1.29e-4 s, ANN 1.75e-5 s, GPR 8.17e-4 s); streaming step latency p99 under 1 ms.
 
-Usage: ``.venv/bin/python benchmarks/bench_models.py [--warehouse WH] [--epochs N] [--quick] [--repeats N]``
+Usage: ``.venv/bin/python benchmarks/bench_models.py [--warehouse WH] [--epochs N] [--kinds KIND ...] [--quick]
+[--repeats N]``
 (default: simulate the default campaign, seed 1, or with ``--quick`` the quick one, ingest it and build its views in
 a temporary warehouse first; none of that is timed. ``--warehouse`` is copied, never changed). Training time is the
 fit alone (examples already loaded), with the thesis' settings (Adam, 1e-3 x0.2 every 10 epochs, batch 30, one
@@ -13,7 +14,8 @@ validation and test windows, in each precision the model offers (``windscope.mod
 and on two threads (the estimators' ``workers``), with wall and process CPU time; beside it, the network module
 itself as prediction ran it before (blocks of 1,024, one torch thread), and the difference in m/s between a model's
 two precisions. Streaming feeds a test flight's rows one at a time to a
-:class:`~windscope.models.streaming.StreamingEstimator` of the trained GRU.
+:class:`~windscope.models.streaming.StreamingEstimator` of the trained GRU. ``--kinds`` measures the batched
+inference of those models only; without ``gru`` there is no GRU training, stateful or streaming figure.
 """
 
 from __future__ import annotations
@@ -139,6 +141,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--warehouse", type=Path, help="a warehouse with views of the default campaign (copied)")
     parser.add_argument("--epochs", type=int, help="GRU training epochs (default 50; --quick 2)")
+    parser.add_argument(
+        "--kinds",
+        nargs="+",
+        choices=INFERENCE_KINDS,
+        default=list(INFERENCE_KINDS),
+        metavar="KIND",
+        help=f"models whose batched inference is measured (default all: {', '.join(INFERENCE_KINDS)}); "
+        "without gru: no GRU training, stateful or streaming figures",
+    )
     args = parse_arguments(parser, repeats=1, quick_repeats=1)
     epochs = args.epochs or (2 if args.quick else 50)
     with tempfile.TemporaryDirectory() as scratch_name:
@@ -156,25 +167,27 @@ def main() -> None:
         load_at_start = load_average()
         gru_config = ModelConfig(kind="gru", epochs=epochs)
         train, validation, data = learning_sets(str(warehouse), gru_config)
-        print(f"training a GRU for {epochs} epochs on {train.size:,} examples...")
-        runs, cpu_runs, models = [], [], []
-        for _ in range(args.repeats):
-            started, cpu = time.perf_counter(), time.process_time()
-            estimator, history, _ = fit(gru_config, train, validation)
-            runs.append(time.perf_counter() - started)
-            cpu_runs.append(time.process_time() - cpu)
-            models.append(TrainedModel(gru_config, estimator, data, history))
-        train_s = statistics.median(runs)
-        train_cpu_s = statistics.median(cpu_runs)
-        gru = models[-1]
-        best = min(r["validation_rmse"] for r in gru.history)
+        with_gru = "gru" in args.kinds
+        if with_gru:
+            print(f"training a GRU for {epochs} epochs on {train.size:,} examples...")
+            runs, cpu_runs, models = [], [], []
+            for _ in range(args.repeats):
+                started, cpu = time.perf_counter(), time.process_time()
+                estimator, history, _ = fit(gru_config, train, validation)
+                runs.append(time.perf_counter() - started)
+                cpu_runs.append(time.process_time() - cpu)
+                models.append(TrainedModel(gru_config, estimator, data, history))
+            train_s = statistics.median(runs)
+            train_cpu_s = statistics.median(cpu_runs)
+            gru = models[-1]
+            best = min(r["validation_rmse"] for r in gru.history)
 
         inference: dict[str, float] = {}
         inference_cpu: dict[str, float] = {}
         differences: dict[str, tuple[float, float]] = {}
         reference: dict[str, tuple[float, float]] = {}
         examples = 0
-        for kind in INFERENCE_KINDS:
+        for kind in (k for k in INFERENCE_KINDS if k in args.kinds):
             config = _config(kind, 1)
             if kind == "gru":
                 model = gru
@@ -217,44 +230,70 @@ def main() -> None:
                 wall, cpu = _wall_and_cpu(lambda e=estimator, w=windows: _module_outputs(e, w), max(args.repeats, 3))
                 reference[kind] = (wall / examples, cpu / examples)
 
-        sequences = []
-        for name in data["test_flights"]:
-            c, f = name.split("/", 1)
-            flight_state, flight_features = read_flight(str(warehouse), c, f)
-            windowed = gru.predict(flight_state, flight_features).select("wind_e", "wind_n").to_numpy()
-            sequences.append((_flight_rows(gru, flight_state, flight_features), windowed.astype(np.float64)))
-        torch.set_num_threads(1)
-        stateful_s, stateful_rms, stateful_max, stateful_n = _stateful(gru, sequences)
-        print(f"stateful GRU: {stateful_s:.3g} s per estimate; {stateful_rms:.3f} m/s RMS from the windowed ones")
+        if with_gru:
+            sequences = []
+            for name in data["test_flights"]:
+                c, f = name.split("/", 1)
+                flight_state, flight_features = read_flight(str(warehouse), c, f)
+                windowed = gru.predict(flight_state, flight_features).select("wind_e", "wind_n").to_numpy()
+                sequences.append((_flight_rows(gru, flight_state, flight_features), windowed.astype(np.float64)))
+            torch.set_num_threads(1)
+            stateful_s, stateful_rms, stateful_max, stateful_n = _stateful(gru, sequences)
+            print(f"stateful GRU: {stateful_s:.3g} s per estimate; {stateful_rms:.3f} m/s RMS from the windowed ones")
 
-        test_flight = data["test_flights"][0].split("/", 1)
-        state, features = read_flight(str(warehouse), test_flight[0], test_flight[1])
-        rows = state.join(features.drop("campaign", "flight"), on="utc_ns").sort("utc_ns").to_dicts()
-        stream = StreamingEstimator(gru)
-        latencies, cpu_latencies = [], []
-        for i in range(STREAM_STEPS):
-            row = rows[i % len(rows)]
-            started, cpu = time.perf_counter(), time.thread_time()
-            stream.update(row)
-            latencies.append(time.perf_counter() - started)
-            cpu_latencies.append(time.thread_time() - cpu)
-        steady = np.asarray(latencies[50:]) * 1e3
-        p50, p99 = float(np.percentile(steady, 50)), float(np.percentile(steady, 99))
-        cpu_p99 = float(np.percentile(np.asarray(cpu_latencies[50:]) * 1e3, 99))
+            test_flight = data["test_flights"][0].split("/", 1)
+            state, features = read_flight(str(warehouse), test_flight[0], test_flight[1])
+            rows = state.join(features.drop("campaign", "flight"), on="utc_ns").sort("utc_ns").to_dicts()
+            stream = StreamingEstimator(gru)
+            latencies, cpu_latencies = [], []
+            for i in range(STREAM_STEPS):
+                row = rows[i % len(rows)]
+                started, cpu = time.perf_counter(), time.thread_time()
+                stream.update(row)
+                latencies.append(time.perf_counter() - started)
+                cpu_latencies.append(time.thread_time() - cpu)
+            steady = np.asarray(latencies[50:]) * 1e3
+            p50, p99 = float(np.percentile(steady, 50)), float(np.percentile(steady, 99))
+            cpu_p99 = float(np.percentile(np.asarray(cpu_latencies[50:]) * 1e3, 99))
     quick = args.quick
+    training = (
+        [
+            judged(
+                f"GRU training, {epochs} epochs, rotated+reduced examples ({train.size:,})",
+                train_s,
+                "s",
+                op="<=",
+                target=TRAIN_TARGET_S,
+                quick=quick or epochs != 50,
+            ),
+            # Training runs on two threads (each mini-batch in halves, validation beside the next epoch), so its CPU
+            # time is the work of both cores, not a wall time: the target is judged on the wall time above.
+            judged("GRU training, process CPU time (both threads)", train_cpu_s, "s"),
+            judged("GRU training speed-up over the thesis' 324 s (wall)", THESIS_TRAIN_S / train_s * epochs / 50, "x"),
+        ]
+        if with_gru
+        else []
+    )
+    streaming = (
+        [
+            judged(
+                "stateful GRU over whole flights, per estimate (one step each; not the windowed estimator, see below)",
+                stateful_s * 1e6,
+                "µs",
+                op="<=",
+                target=INFERENCE_TARGET_US,
+                quick=quick,
+            ),
+            judged("stateful GRU vs windowed GRU estimates, RMS difference", stateful_rms, "m/s"),
+            judged("streaming step latency p50 (GRU)", p50, "ms"),
+            judged("streaming step latency p99 (GRU)", p99, "ms", op="<", target=STREAM_P99_TARGET_MS, quick=quick),
+            judged("streaming step CPU time p99 (GRU; no waiting for a core)", cpu_p99, "ms"),
+        ]
+        if with_gru
+        else []
+    )
     figures = [
-        judged(
-            f"GRU training, {epochs} epochs, rotated+reduced examples ({train.size:,})",
-            train_s,
-            "s",
-            op="<=",
-            target=TRAIN_TARGET_S,
-            quick=quick or epochs != 50,
-        ),
-        # Training runs on two threads (each mini-batch in halves, validation beside the next epoch), so its CPU
-        # time is the work of both cores, not a wall time: the target is judged on the wall time above.
-        judged("GRU training, process CPU time (both threads)", train_cpu_s, "s"),
-        judged("GRU training speed-up over the thesis' 324 s (wall)", THESIS_TRAIN_S / train_s * epochs / 50, "x"),
+        *training,
         *(
             judged(
                 f"batched inference per example (wall), {name}",
@@ -288,36 +327,21 @@ def main() -> None:
             for name, (rms, largest) in differences.items()
             for what, value in (("RMS", rms), ("largest", largest))
         ),
-        judged(
-            "stateful GRU over whole flights, per estimate (one step each; not the windowed estimator, see below)",
-            stateful_s * 1e6,
-            "µs",
-            op="<=",
-            target=INFERENCE_TARGET_US,
-            quick=quick,
-        ),
-        judged("stateful GRU vs windowed GRU estimates, RMS difference", stateful_rms, "m/s"),
-        judged("streaming step latency p50 (GRU)", p50, "ms"),
-        judged("streaming step latency p99 (GRU)", p99, "ms", op="<", target=STREAM_P99_TARGET_MS, quick=quick),
-        judged("streaming step CPU time p99 (GRU; no waiting for a core)", cpu_p99, "ms"),
+        *streaming,
     ]
-    details = "\n".join(
+    gru_lines = (
         [
-            f"- Input: {'quick' if quick else 'default'} campaign, seed 1; training {train.size:,} examples, "
-            f"validation {validation.size:,}; inference on {examples:,} validation+test windows.",
             f"- GRU: best validation RMSE against the reference {best:.3f} m/s after {len(gru.history)} epochs; "
             f"training runs {', '.join(f'{r:.1f}' for r in runs)} s wall, "
             f"{', '.join(f'{r:.1f}' for r in cpu_runs)} s CPU (two threads: mini-batch halves and the validation "
             "beside the next epoch; fused Adam). On a machine shared by other jobs the wall time includes waiting "
             "for a core; the CPU time does not.",
-            "- Thesis table 5.3 (MATLAB): LSTM 1.29e-4 s, ANN 1.75e-5 s, GPR 8.17e-4 s per example. A GRU "
-            "of 90 and 48 units over a 10-step window is ~0.9 MFLOP per example (the LSTM ~1.2), so 1.3e-6 s on 2 "
-            "cores needs ~350 GFLOP/s per core in the products alone; float32 products of these shapes run at "
-            "40-110 GFLOP/s per core here, bfloat16 (AMX) at 100-450. The GPR's mean is 2,000 kernel values (a "
-            "logarithm and an exponential each) and a 2,000 x 2 product per example.",
-            "- Rows: `kind, precision, N threads` is `predict_windows` with the estimator's `precision` and "
-            "`workers` = N (the outputs are the same for any N). CPU time counts every thread of the process; on a "
-            "shared machine the wall time also counts waiting for a core.",
+        ]
+        if with_gru
+        else []
+    )
+    stream_lines = (
+        [
             f"- Stateful GRU: the network run once over every complete stretch of the {len(sequences)} test flights "
             f"({stateful_n:,} estimates compared), all stretches in one batch, state carried from the stretch's start: "
             f"RMS {stateful_rms:.3f} m/s, largest {stateful_max:.3f} m/s from the windowed estimates of the same rows. "
@@ -326,10 +350,31 @@ def main() -> None:
             f"- Streaming: {STREAM_STEPS} updates of a StreamingEstimator (TorchScript-traced GRU, one thread, a "
             "preallocated ring buffer), first 50 left out; each update is one window of 10 samples through the "
             "network.",
-            "- Command: `.venv/bin/python benchmarks/bench_models.py" + (" --quick`" if quick else "`"),
+        ]
+        if with_gru
+        else []
+    )
+    details = "\n".join(
+        [
+            f"- Input: {'quick' if quick else 'default'} campaign, seed 1; training {train.size:,} examples, "
+            f"validation {validation.size:,}; inference on {examples:,} validation+test windows.",
+            *gru_lines,
+            "- Thesis table 5.3 (MATLAB): LSTM 1.29e-4 s, ANN 1.75e-5 s, GPR 8.17e-4 s per example. A GRU "
+            "of 90 and 48 units over a 10-step window is ~0.9 MFLOP per example (the LSTM ~1.2), so 1.3e-6 s on 2 "
+            "cores needs ~350 GFLOP/s per core in the products alone; float32 products of these shapes run at "
+            "40-110 GFLOP/s per core here, bfloat16 (AMX) at 100-450. The GPR's mean is 2,000 kernel values (a "
+            "logarithm and an exponential each) and a 2,000 x 2 product per example.",
+            "- Rows: `kind, precision, N threads` is `predict_windows` with the estimator's `precision` and "
+            "`workers` = N (the outputs are the same for any N). CPU time counts every thread of the process; on a "
+            "shared machine the wall time also counts waiting for a core.",
+            *stream_lines,
+            "- Command: `.venv/bin/python benchmarks/bench_models.py"
+            + ("" if args.kinds == list(INFERENCE_KINDS) else f" --kinds {' '.join(args.kinds)}")
+            + (" --quick`" if quick else "`"),
         ]
     )
-    publish(args, "Wind observers (train, batched inference, streaming)", figures, details, load_at_start)
+    title = "Wind observers (train, batched inference, streaming)" if with_gru else "Wind observers (batched inference)"
+    publish(args, title, figures, details, load_at_start)
 
 
 if __name__ == "__main__":
