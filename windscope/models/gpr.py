@@ -72,8 +72,9 @@ class GPREstimator:
 
     def _predictor(self, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float, float]:
         """The predictive mean's constants in ``dtype``, once: the active set as the right operand of the squared
-        distances' product, the weights scaled by the signal variance (transposed: 2 x N), the mean,
-        ``1 / (2 alpha l^2)`` and alpha."""
+        distances' product, the weights scaled by the signal variance and by the outputs' scale (transposed:
+        2 x N), the mean in m/s, ``1 / (2 alpha l^2)`` and alpha. The normaliser's ``restore`` is folded into the
+        weights and the mean, so the product gives m/s."""
         if dtype not in self._mean_terms:
             s = self.state
             active = s["active"]
@@ -88,10 +89,11 @@ class GPREstimator:
                 ],
                 dim=1,
             )
+            output_std = torch.from_numpy(self.normaliser.output_std)
             self._mean_terms[dtype] = (
                 operand.t().contiguous().to(dtype),
-                (s["weights"] * s["log_scale"].exp() ** 2).t().contiguous().to(dtype),
-                s["mean"].to(dtype),
+                (s["weights"] * s["log_scale"].exp() ** 2 * output_std).t().contiguous().to(dtype),
+                torch.from_numpy(self.normaliser.restore(s["mean"].numpy())).to(dtype),
                 inverse,
                 alpha,
             )
@@ -100,14 +102,14 @@ class GPREstimator:
     def outputs(self, windows: npt.ArrayLike) -> Array:
         """(examples, 2) outputs in m/s; NaN where an input is missing.
 
-        The predictive mean ``m + k(x, active) @ weights`` for chunks of examples on :attr:`workers` threads
-        (:func:`~windscope.models.inference.run_chunks`; each thread encodes its own chunks), each chunk by
-        :func:`~windscope.models.inference.gp_forward` in cache-sized blocks: the kernel's base ``1 + d^2 / (2 alpha
-        l^2)`` as one matrix product, then ``exp(-alpha log(base))`` in place, then one product with the weights.
-        Only the mean: the variance is :meth:`predictive_std`'s. In :attr:`precision`: ``float64`` equals the
-        training kernel's mean to ~1e-12; ``float32`` (default: about half the CPU time) differs from it by 4.5e-4
-        m/s RMS, 2.1e-3 at most on the default campaign's validation and test windows, the weights ``K^-1 (y - m)``
-        summing to ~1e4 in magnitude: negligible against the model's error of tenths of a m/s
+        The predictive mean ``m + k(x, active) @ weights``, scaled back to m/s, for chunks of examples on
+        :attr:`workers` threads (:func:`~windscope.models.inference.run_chunks`; each thread encodes its own chunks),
+        each chunk by :func:`~windscope.models.inference.gp_forward` in cache-sized blocks: the kernel's base ``1 +
+        d^2 / (2 alpha l^2)`` as one matrix product, then ``exp(-alpha log(base))`` in place, then one product with
+        the weights. Only the mean: the variance is :meth:`predictive_std`'s. In :attr:`precision`: ``float64``
+        equals the training kernel's mean to ~1e-12; ``float32`` (default: about half the CPU time) differs from it
+        by 4.5e-4 m/s RMS, 1.9e-3 at most on the default campaign's validation and test windows, the weights
+        ``K^-1 (y - m)`` summing to ~1e4 in magnitude: negligible against the model's error of tenths of a m/s
         (tests/models/test_inference.py; benchmarks/RESULTS.md).
         """
         from windscope.models.inference import available_cores, check_precision, chunk_size, gp_forward, run_chunks
@@ -128,10 +130,9 @@ class GPREstimator:
             if not bool(torch.isfinite(x.sum())):
                 missing = ~torch.isfinite(x).all(dim=1)
                 x[missing] = 0.0  # computed and then discarded: a gap in one example must not touch the others
-            out = self.normaliser.restore(forward(x).double().numpy())
+            result[start:stop] = forward(x).numpy()
             if missing is not None:
-                out[missing.numpy()] = np.nan
-            result[start:stop] = out
+                result[start:stop][missing.numpy()] = np.nan
 
         run_chunks(raw.shape[0], chunk_size("gpr", self.precision), run, self.workers or available_cores())
         return result

@@ -209,7 +209,8 @@ def gp_forward(
     The rational-quadratic kernel's constants, in the inputs' dtype: ``operand`` (features + 2, N) is
     ``[-2 c active, 1, c |active|^2]^T`` with ``c = inverse = 1 / (2 alpha l^2)``, so that ``[x, 1 + c |x|^2, 1] @
     operand`` is the kernel's base ``1 + c d^2`` in one product; ``weights`` (2, N) is ``W = K^-1 (y - m)`` times the
-    signal variance, transposed (:meth:`~windscope.models.gpr.GPREstimator.outputs`). The examples are computed
+    signal variance, transposed, and ``mean`` (2) the constant mean, both in the units wanted out (the estimator
+    folds the outputs' scaling in: :meth:`~windscope.models.gpr.GPREstimator.outputs`). The examples are computed
     :data:`GP_BLOCK` at a time, each block's ``exp(-alpha log(base))`` in place while it is in the cache, in one
     TorchScript call (no interpreter between operations). Each output row depends on its own input row only.
     """
