@@ -15,7 +15,10 @@ allow (r and z; ``b_hn`` stays inside ``r * (...)``), the recurrent side one pro
 arithmetic (gates r, z, n; ``n = tanh(W_in x + b_in + r * (W_hn h + b_hn))``) on its own parameters: the outputs agree
 with the module's to float32 rounding (tests/models/test_inference.py). The LSTM keeps ``nn.LSTM`` (oneDNN's fused
 LSTM kernel measured faster than the same hand-written loop: 16 against 28 µs per window), the ANN a scripted pass
-of its three products.
+of its three products. The GP (:func:`gp_forward`) computes a chunk's kernel :data:`GP_BLOCK` examples at a time
+(a 64 x 2,000 float32 block is 512 KB, within a core's L2 cache) through its product, ``exp(-alpha log(.))`` and the
+product with the weights, in one TorchScript call: a whole chunk's block would make each of those passes from
+memory.
 
 Precision (:data:`PRECISIONS`, per model kind; the first is the default): for the GRU ``float32`` (the module's
 arithmetic) or ``bfloat16``: the operands of the products after the first layer's input side are rounded to
