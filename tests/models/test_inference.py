@@ -14,8 +14,8 @@ import torch
 from windscope.models.config import ModelConfig, ModelConfigError
 from windscope.models.data import LearningSet, learning_sets
 from windscope.models.gpr import GPREstimator, _rq, fit_gpr
-from windscope.models.inference import CHUNKS, GP_BLOCK, PRECISIONS, run_chunks
-from windscope.models.networks import NetworkEstimator
+from windscope.models.inference import CHUNKS, GP_BLOCK, PRECISIONS, network_forward, run_chunks
+from windscope.models.networks import NetworkEstimator, RecurrentNet
 from windscope.models.registry import Estimator
 from windscope.models.training import fit
 
@@ -55,6 +55,28 @@ def test_network_fast_path_equals_the_module_to_float32_rounding(models_warehous
     # float32 outputs of a few m/s: rounding is ~1e-6 m/s; a wrong gate or bias would be off by ~0.1.
     np.testing.assert_allclose(fast, exact, atol=2e-5, rtol=0)
     assert np.abs(exact - exact.mean(axis=0)).max() > 0.1  # the outputs vary: not a comparison of constants
+
+
+@pytest.mark.parametrize(("features", "hidden", "steps", "batch"), [(17, (90, 48), 10, 1), (3, (5, 7), 4, 33)])
+def test_gru_pass_equals_nn_gru_in_other_shapes_and_with_large_biases(
+    features: int, hidden: tuple[int, int], steps: int, batch: int
+) -> None:
+    torch.manual_seed(3)
+    net = RecurrentNet("gru", features, hidden).eval()
+    with torch.no_grad():
+        for name, value in net.named_parameters():
+            if "bias" in name:
+                value.uniform_(-2.0, 2.0)  # each bias (b_hn inside r * (...) above all) visibly moves the outputs
+    x = torch.randn(batch, steps, features)
+    with torch.inference_mode():
+        exact = net(x)
+        without_biases = RecurrentNet("gru", features, hidden).eval()
+        without_biases.load_state_dict(net.state_dict())
+        for name, value in without_biases.named_parameters():
+            if "bias" in name:
+                value.zero_()
+        assert (without_biases(x) - exact).abs().max() > 0.05
+    torch.testing.assert_close(network_forward(net)(x), exact, atol=1e-5, rtol=0)
 
 
 @pytest.mark.parametrize("kind", ["gru", "lstm", "ann", "gpr"])

@@ -7,18 +7,26 @@ thread count. Python threads share the chunks, not torch's OpenMP threads: an Op
 for its slowest member, which on a shared machine made two threads 30x slower than one (benchmarks/RESULTS.md,
 run 5); here a thread that is descheduled takes fewer chunks.
 
-The GRU (:func:`network_forward`): ``nn.GRU``'s CPU kernel computes step 0's recurrent product (its state is zero),
-adds the biases of both sides separately and runs a dozen operations per step. Here one TorchScript function runs a
-chunk: the input side of all steps is one product per layer with the biases folded in where the gate equations
-allow (r and z; ``b_hn`` stays inside ``r * (...)``), the recurrent side one product per step for all three gates
-(none at step 0), the gate arithmetic in place and the update ``(1 - z) n + z h`` one ``lerp``. It is ``nn.GRU``'s
-arithmetic (gates r, z, n; ``n = tanh(W_in x + b_in + r * (W_hn h + b_hn))``) on its own parameters: the outputs agree
-with the module's to float32 rounding (tests/models/test_inference.py). The LSTM keeps ``nn.LSTM`` (oneDNN's fused
-LSTM kernel measured faster than the same hand-written loop: 16 against 28 µs per window), the ANN a scripted pass
-of its three products. The GP (:func:`gp_forward`) computes a chunk's kernel :data:`GP_BLOCK` examples at a time
-(a 64 x 2,000 float32 block is 512 KB, within a core's L2 cache) through its product, ``exp(-alpha log(.))`` and the
-product with the weights, in one TorchScript call: a whole chunk's block would make each of those passes from
-memory.
+The GRU (:func:`network_forward`): ``nn.GRU``'s CPU kernel computes step 0's recurrent product (its state is zero), adds
+the biases of both sides separately and runs a dozen operations per step. Here one TorchScript function runs a chunk
+units by batch: a layer's state is (H, batch), so each gate is a contiguous block of rows and every elementwise
+operation (sigmoid of r and z, tanh of n, the update ``(1 - z) n + z h`` as one ``lerp``) runs on contiguous memory; on
+column slices of one (batch, 3H) block, as the pass first did, the same operations measured 2.3x slower. Each step takes
+two products, the input side ``W_i x_t`` and the recurrent side ``W_h h`` (none at step 0), and they add the biases
+themselves: every operand has a row of ones below it and the weights a column of biases (for r and z both sides' sum,
+``b_in`` on the input side, ``b_hn`` on the recurrent side, so that it stays inside ``r * (...)``; in bfloat16 they are
+rounded with the weights), and a layer's states are written with their row of ones where the next step and the next
+layer read them. The input side step by step measured faster than one product for all steps (a step's gates stay in
+cache). It is ``nn.GRU``'s arithmetic (gates r, z, n; ``n = tanh(W_in x + b_in + r * (W_hn h + b_hn))``) on its own
+parameters: the outputs agree with the module's to float32 rounding (tests/models/test_inference.py). Against the
+batch-by-units pass, side by side on the loaded machine, it took 1.7x less CPU per example on one thread (15.3 against
+24.9 µs, float32; benchmarks/RESULTS.md, "GRU pass units by batch"). The LSTM keeps ``nn.LSTM`` (oneDNN's fused LSTM
+kernel measured faster than the same hand-written loop: 16 against 28 µs per window), the ANN a scripted pass of its
+three products.
+
+The GP (:func:`gp_forward`) computes a chunk's kernel :data:`GP_BLOCK` examples at a time (a 64 x 2,000 float32 block is
+512 KB, within a core's L2 cache) through its product, ``exp(-alpha log(.))`` and the product with the weights, in one
+TorchScript call: a whole chunk's block would make each of those passes from memory.
 
 Precision (:data:`PRECISIONS`, per model kind; the first is the default): for the GRU ``float32`` (the module's
 arithmetic) or ``bfloat16``: the operands of the products after the first layer's input side are rounded to
@@ -138,41 +146,57 @@ def _product(a: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     return torch.mm(a, w)
 
 
-def _gru_layer(
-    x: torch.Tensor, w_in: torch.Tensor, bias: torch.Tensor, w_rec: torch.Tensor, every_step: bool
-) -> torch.Tensor:
-    """One GRU layer over (batch, steps, features) from a zero state: every step's output, or the last one's.
+def _units_product(w: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    """``w @ a`` in float32 (weights on the left: the GRU's units-by-batch layout); with bfloat16 weights the
+    operands are rounded to bfloat16 (float32 accumulation)."""
+    if w.dtype == torch.bfloat16:
+        return torch.mm(w, a.to(torch.bfloat16)).float()
+    return torch.mm(w, a)
 
-    ``w_in`` (features, 4H) gives the columns ``[r z | 0 | n]`` of the input side, ``bias`` (4H) ``[b_ir + b_hr,
-    b_iz + b_hz | b_hn | b_in]``, ``w_rec`` (H, 3H) the recurrent ``[r z n]``; so one product per step gives ``[r z
-    pre-activations | W_hn h + b_hn]`` and step 0 (h = 0) needs none.
+
+def _gru_layer(
+    inputs: torch.Tensor, w_in: torch.Tensor, w_rec: torch.Tensor, b_hn: torch.Tensor, states: torch.Tensor
+) -> torch.Tensor:
+    """One GRU layer over a chunk from a zero state, units by batch; returns the last step's state (H, batch).
+
+    ``inputs`` (steps, K + 1, batch) holds each step's inputs above a row of ones; step t's state is written into
+    ``states[t, :H]`` of ``states`` (steps, H + 1, batch, last row ones), so that ``states[t]`` is both the next
+    step's recurrent operand and the next layer's input. ``w_in`` (3H, K + 1) is ``W_i`` (rows r, z, n) with the
+    biases ``b_ir + b_hr, b_iz + b_hz, b_in`` as its last column, ``w_rec`` (3H, H + 1) ``W_h`` with ``0, 0, b_hn``:
+    the row of ones adds the biases in the products, and every gate is a contiguous block of rows.
     """
-    batch, steps = x.shape[0], x.shape[1]
-    hidden = w_rec.shape[0]
-    gates = _product(x.reshape(batch * steps, x.shape[2]), w_in).add_(bias).view(batch, steps, 4 * hidden)
-    first = gates[:, 0]
-    rz = torch.sigmoid(first[:, : 2 * hidden])
-    n = torch.tanh(torch.addcmul(first[:, 3 * hidden :], rz[:, :hidden], first[:, 2 * hidden : 3 * hidden]))
-    h = n - rz[:, hidden:] * n
-    outputs = [h]
+    steps = inputs.shape[0]
+    hidden = w_rec.shape[0] // 3
+    given = _units_product(w_in, inputs[0])
+    rz = given[: 2 * hidden].sigmoid_()
+    # h = 0 at step 0: no recurrent product, and W_hn h + b_hn is b_hn.
+    n = torch.addcmul(given[2 * hidden :], rz[:hidden], b_hn).tanh_()
+    h = torch.sub(n, rz[hidden:] * n, out=states[0, :hidden])
     for t in range(1, steps):
-        g = gates[:, t]
-        if w_rec.dtype == torch.bfloat16:
-            pre = _product(h, w_rec).add_(g[:, : 3 * hidden])
-        else:
-            pre = torch.addmm(g[:, : 3 * hidden], h, w_rec)
-        rz = pre[:, : 2 * hidden].sigmoid_()
-        n = pre[:, 2 * hidden :].mul_(rz[:, :hidden]).add_(g[:, 3 * hidden :]).tanh_()
-        h = torch.lerp(n, h, rz[:, hidden:])
-        if every_step:
-            outputs.append(h)
-    return torch.stack(outputs, 1) if every_step else h
+        given = _units_product(w_in, inputs[t])
+        pre = _units_product(w_rec, states[t - 1])
+        rz = pre[: 2 * hidden].add_(given[: 2 * hidden]).sigmoid_()
+        n = pre[2 * hidden :].mul_(rz[:hidden]).add_(given[2 * hidden :]).tanh_()
+        h = torch.lerp(n, h, rz[hidden:], out=states[t, :hidden])
+    return h
+
+
+def _with_ones_row(rows: int, steps: int, batch: int) -> torch.Tensor:
+    """An uninitialised (steps, rows + 1, batch) block whose last row of every step is ones."""
+    block = torch.empty(steps, rows + 1, batch)
+    block[:, rows] = 1.0
+    return block
 
 
 def _gru_network(x: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
-    first = _gru_layer(x, weights[0], weights[1], weights[2], True)
-    last = _gru_layer(first, weights[3], weights[4], weights[5], False)
-    return torch.addmm(weights[7], last, weights[6])
+    batch, steps, features = x.shape[0], x.shape[1], x.shape[2]
+    inputs = _with_ones_row(features, steps, batch)
+    inputs[:, :features] = x.permute(1, 2, 0)
+    first = _with_ones_row(weights[1].shape[0] // 3, steps, batch)
+    _gru_layer(inputs, weights[0], weights[1], weights[2], first)
+    second = _with_ones_row(weights[4].shape[0] // 3, steps, batch)
+    last = _gru_layer(first, weights[3], weights[4], weights[5], second)
+    return torch.addmm(weights[7], last.t(), weights[6])
 
 
 def _dense_network(x: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
@@ -235,14 +259,15 @@ def _scripted(name: str) -> Any:
 
 
 def _gru_weights(layer: nn.GRU, input_dtype: torch.dtype, recurrent_dtype: torch.dtype) -> list[torch.Tensor]:
+    """``w_in``, ``w_rec`` and ``b_hn`` of :func:`_gru_layer` from an ``nn.GRU`` layer's parameters."""
     hidden = layer.hidden_size
     p = {name: value.detach() for name, value in layer.named_parameters()}
     w_ih, w_hh, b_ih, b_hh = p["weight_ih_l0"], p["weight_hh_l0"], p["bias_ih_l0"], p["bias_hh_l0"]
-    w_in = torch.zeros(w_ih.shape[1], 4 * hidden)
-    w_in[:, : 2 * hidden] = w_ih[: 2 * hidden].t()
-    w_in[:, 3 * hidden :] = w_ih[2 * hidden :].t()
-    bias = torch.cat([b_ih[: 2 * hidden] + b_hh[: 2 * hidden], b_hh[2 * hidden :], b_ih[2 * hidden :]])
-    return [w_in.to(input_dtype), bias, w_hh.t().contiguous().to(recurrent_dtype)]
+    input_bias = torch.cat([b_ih[: 2 * hidden] + b_hh[: 2 * hidden], b_ih[2 * hidden :]])
+    recurrent_bias = torch.cat([torch.zeros(2 * hidden), b_hh[2 * hidden :]])
+    w_in = torch.cat([w_ih, input_bias.unsqueeze(1)], 1)
+    w_rec = torch.cat([w_hh, recurrent_bias.unsqueeze(1)], 1)
+    return [w_in.to(input_dtype), w_rec.to(recurrent_dtype), b_hh[2 * hidden :].unsqueeze(1).clone()]
 
 
 def network_forward(net: nn.Module, precision: str = "float32") -> Callable[[torch.Tensor], torch.Tensor]:
