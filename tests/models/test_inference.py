@@ -1,6 +1,6 @@
-"""Batched inference paths against their plain definitions: the hand-written GRU pass against ``nn.GRU``, the chunked
-LSTM and ANN against their modules, the GP's chunked predictive mean against the kernel of training; outputs that do
-not depend on the thread count; missing inputs; the precision settings."""
+"""Batched inference paths against their plain definitions: the hand-written GRU and LSTM passes against ``nn.GRU`` and
+``nn.LSTM``, the chunked ANN against its module, the GP's chunked predictive mean against the kernel of training;
+outputs that do not depend on the thread count; missing inputs; the precision settings."""
 
 from __future__ import annotations
 
@@ -57,20 +57,21 @@ def test_network_fast_path_equals_the_module_to_float32_rounding(models_warehous
     assert np.abs(exact - exact.mean(axis=0)).max() > 0.1  # the outputs vary: not a comparison of constants
 
 
+@pytest.mark.parametrize("cell", ["gru", "lstm"])
 @pytest.mark.parametrize(("features", "hidden", "steps", "batch"), [(17, (90, 48), 10, 1), (3, (5, 7), 4, 33)])
-def test_gru_pass_equals_nn_gru_in_other_shapes_and_with_large_biases(
-    features: int, hidden: tuple[int, int], steps: int, batch: int
+def test_recurrent_pass_equals_the_module_in_other_shapes_and_with_large_biases(
+    cell: str, features: int, hidden: tuple[int, int], steps: int, batch: int
 ) -> None:
     torch.manual_seed(3)
-    net = RecurrentNet("gru", features, hidden).eval()
+    net = RecurrentNet(cell, features, hidden).eval()
     with torch.no_grad():
         for name, value in net.named_parameters():
             if "bias" in name:
-                value.uniform_(-2.0, 2.0)  # each bias (b_hn inside r * (...) above all) visibly moves the outputs
+                value.uniform_(-2.0, 2.0)  # the biases visibly move the outputs (the GRU's b_hn inside r * (...))
     x = torch.randn(batch, steps, features)
     with torch.inference_mode():
         exact = net(x)
-        without_biases = RecurrentNet("gru", features, hidden).eval()
+        without_biases = RecurrentNet(cell, features, hidden).eval()
         without_biases.load_state_dict(net.state_dict())
         for name, value in without_biases.named_parameters():
             if "bias" in name:

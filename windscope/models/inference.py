@@ -1,4 +1,4 @@
-"""Batched inference of the networks and the GP: chunks of examples on every core, the GRU by a hand-written pass.
+"""Batched inference of the networks and the GP: chunks of examples on every core, GRU and LSTM by hand-written passes.
 
 Chunks are fixed slices of the input; each is encoded, scaled and computed on one thread running torch with one
 thread, and written into its rows of the result. As many threads as the process has cores take the chunks in turn
@@ -20,9 +20,13 @@ layer read them. The input side step by step measured faster than one product fo
 cache). It is ``nn.GRU``'s arithmetic (gates r, z, n; ``n = tanh(W_in x + b_in + r * (W_hn h + b_hn))``) on its own
 parameters: the outputs agree with the module's to float32 rounding (tests/models/test_inference.py). Against the
 batch-by-units pass, side by side on the loaded machine, it took 1.7x less CPU per example on one thread (15.3 against
-24.9 µs, float32; benchmarks/RESULTS.md, "GRU pass units by batch"). The LSTM keeps ``nn.LSTM`` (oneDNN's fused LSTM
-kernel measured faster than the same hand-written loop: 16 against 28 µs per window), the ANN a scripted pass of its
-three products.
+24.9 µs, float32; benchmarks/RESULTS.md, "GRU pass units by batch").
+
+The LSTM is computed the same way, units by batch, its gate rows reordered to i, f, o, g (the three sigmoids one block);
+as all four gates add both sides, each layer takes one product per step, on ``[x_t; 1; h]``, and one block of rows per
+step holds both layers' operands next to each other. It replaced ``nn.LSTM``, whose oneDNN kernel had been faster than a
+first hand-written loop on column slices (16 against 28 µs per window): side by side it took 1.17x less CPU per example
+on one thread (20.2 against 24.7 µs) and 1.3x less wall time on two. The ANN is a scripted pass of its three products.
 
 The GP (:func:`gp_forward`) computes a chunk's kernel :data:`GP_BLOCK` examples at a time (a 64 x 2,000 float32 block is
 512 KB, within a core's L2 cache) through its product, ``exp(-alpha log(.))`` and the product with the weights, in one
@@ -199,6 +203,43 @@ def _gru_network(x: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
     return torch.addmm(weights[7], last.t(), weights[6])
 
 
+def _lstm_update(pre: torch.Tensor, cell: torch.Tensor, state: torch.Tensor) -> None:
+    """One LSTM step of one layer from its pre-activations ``pre`` (rows i, f, o, g): ``cell`` in place, the new
+    state into ``state``."""
+    hidden = cell.shape[0]
+    gates = pre[: 3 * hidden].sigmoid_()
+    cell.mul_(gates[hidden : 2 * hidden]).addcmul_(gates[:hidden], pre[3 * hidden :].tanh_())
+    torch.mul(torch.tanh(cell), gates[2 * hidden :], out=state)
+
+
+def _lstm_network(x: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
+    """Both LSTM layers over a chunk from zero states, units by batch, one product per layer and step.
+
+    ``weights[0]`` (4H1, K + 1 + H1) is ``[W_i | b_i + b_h | W_h]`` of the first layer, rows i, f, o, g; ``weights[1]``
+    (4H2, H1 + 1 + H2) the second's. One block of rows per step holds both layers' operands next to each other:
+    block t + 1 is ``[x_{t+1}; 1; h1_t; 1; h2_{t-1}]``, so layer 1's operand at step t + 1 is its first K + 1 + H1
+    rows and layer 2's at step t its rows from K + 1 on, and each layer writes its state where both read it.
+    """
+    batch, steps, features = x.shape[0], x.shape[1], x.shape[2]
+    w_first, w_second = weights[0], weights[1]
+    first, second = w_first.shape[0] // 4, w_second.shape[0] // 4
+    inputs, first_end = features + 1, features + 1 + first  # layer 1's operand: rows [0, first_end)
+    blocks = torch.empty(steps + 2, first_end + 1 + second, batch)
+    blocks[:steps, :features] = x.permute(1, 2, 0)
+    blocks[:, features] = 1.0
+    blocks[:, first_end] = 1.0
+    first_cell = torch.zeros(first, batch)
+    second_cell = torch.zeros(second, batch)
+    # Step 0 from zero states: only each layer's input side (and bias).
+    _lstm_update(torch.mm(w_first[:, :inputs], blocks[0, :inputs]), first_cell, blocks[1, inputs:first_end])
+    pre = torch.mm(w_second[:, : first + 1], blocks[1, inputs : first_end + 1])
+    _lstm_update(pre, second_cell, blocks[2, first_end + 1 :])
+    for t in range(1, steps):
+        _lstm_update(torch.mm(w_first, blocks[t, :first_end]), first_cell, blocks[t + 1, inputs:first_end])
+        _lstm_update(torch.mm(w_second, blocks[t + 1, inputs:]), second_cell, blocks[t + 2, first_end + 1 :])
+    return torch.addmm(weights[3], blocks[steps + 1, first_end + 1 :].t(), weights[2])
+
+
 def _dense_network(x: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
     h = torch.tanh(weights[1] + _product(x.reshape(x.shape[0], -1), weights[0]))
     h = torch.tanh(weights[3] + _product(h, weights[2]))
@@ -252,7 +293,7 @@ def gp_forward(
 
 @functools.cache
 def _scripted(name: str) -> Any:
-    function = {"gru": _gru_network, "ann": _dense_network, "gpr": _gp_mean}[name]
+    function = {"gru": _gru_network, "lstm": _lstm_network, "ann": _dense_network, "gpr": _gp_mean}[name]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # see the module docstring: TorchScript on purpose
         return torch.jit.script(function)
@@ -270,24 +311,27 @@ def _gru_weights(layer: nn.GRU, input_dtype: torch.dtype, recurrent_dtype: torch
     return [w_in.to(input_dtype), w_rec.to(recurrent_dtype), b_hh[2 * hidden :].unsqueeze(1).clone()]
 
 
+def _lstm_weights(layer: nn.LSTM) -> torch.Tensor:
+    """``[W_i | b_i + b_h | W_h]`` of an ``nn.LSTM`` layer with the gate rows reordered from i, f, g, o to i, f, o, g
+    (the three sigmoids in one block)."""
+    hidden = layer.hidden_size
+    p = {name: value.detach() for name, value in layer.named_parameters()}
+    bias = (p["bias_ih_l0"] + p["bias_hh_l0"]).unsqueeze(1)
+    joined = torch.cat([p["weight_ih_l0"], bias, p["weight_hh_l0"]], 1)
+    return torch.cat([joined[: 2 * hidden], joined[3 * hidden :], joined[2 * hidden : 3 * hidden]])
+
+
 def network_forward(net: nn.Module, precision: str = "float32") -> Callable[[torch.Tensor], torch.Tensor]:
     """A function from scaled float32 inputs (batch, window, features) to the network's (batch, 2) float32 outputs.
 
     ``net`` is a :class:`~windscope.models.networks.RecurrentNet` (GRU or LSTM) or a
-    :class:`~windscope.models.networks.DenseNet`. The GRU's and ANN's weights are read now (rearranged for the
-    products), so a later change to ``net`` needs a new call.
+    :class:`~windscope.models.networks.DenseNet`. Its weights are read now (rearranged for the products), so a later
+    change to ``net`` needs a new call.
     """
     from windscope.models.networks import DenseNet, RecurrentNet
 
-    if isinstance(net, RecurrentNet) and isinstance(net.first, nn.LSTM):
-        check_precision("lstm", precision)
-
-        def lstm(x: torch.Tensor) -> torch.Tensor:
-            with torch.inference_mode():
-                return net(x)  # type: ignore[no-any-return]
-
-        return lstm
-    kind = "ann" if isinstance(net, DenseNet) else "gru"
+    cell = getattr(net, "first", None)
+    kind = "ann" if isinstance(net, DenseNet) else "lstm" if isinstance(cell, nn.LSTM) else "gru"
     check_precision(kind, precision)
     product_dtype = torch.bfloat16 if precision == "bfloat16" else torch.float32
     f32 = torch.float32
@@ -298,6 +342,13 @@ def network_forward(net: nn.Module, precision: str = "float32") -> Callable[[tor
             weights = [
                 *_gru_weights(net.first, f32, product_dtype),
                 *_gru_weights(net.second, product_dtype, product_dtype),
+                net.head.weight.detach().t().contiguous(),
+                net.head.bias.detach().clone(),
+            ]
+        elif isinstance(net, RecurrentNet) and isinstance(net.first, nn.LSTM) and isinstance(net.second, nn.LSTM):
+            weights = [
+                _lstm_weights(net.first),
+                _lstm_weights(net.second),
                 net.head.weight.detach().t().contiguous(),
                 net.head.bias.detach().clone(),
             ]
