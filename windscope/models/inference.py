@@ -18,15 +18,20 @@ themselves: every operand has a row of ones below it and the weights a column of
 rounded with the weights), and a layer's states are written with their row of ones where the next step and the next
 layer read them. The input side step by step measured faster than one product for all steps (a step's gates stay in
 cache). It is ``nn.GRU``'s arithmetic (gates r, z, n; ``n = tanh(W_in x + b_in + r * (W_hn h + b_hn))``) on its own
-parameters: the outputs agree with the module's to float32 rounding (tests/models/test_inference.py). Against the
-batch-by-units pass, side by side on the loaded machine, it took 1.7x less CPU per example on one thread (15.3 against
-24.9 µs, float32; benchmarks/RESULTS.md, "GRU pass units by batch").
+parameters: the outputs agree with the module's to float32 rounding (tests/models/test_inference.py). Side by side with
+the batch-by-units pass on the loaded machine it took 1.6x less CPU per example on one thread (float32, two runs:
+15.0-15.6 against 23.4-27.1 µs) and 1.8-1.9x less wall time on two; the pass now costs about what its products and gate
+arithmetic cost measured alone (benchmarks/bench_recurrent_floor.py). In bfloat16 it is no faster than in float32 here:
+converting each step's operands costs what the AMX products save (benchmarks/RESULTS.md, "GRU and LSTM passes units by
+batch").
 
 The LSTM is computed the same way, units by batch, its gate rows reordered to i, f, o, g (the three sigmoids one block);
 as all four gates add both sides, each layer takes one product per step, on ``[x_t; 1; h]``, and one block of rows per
 step holds both layers' operands next to each other. It replaced ``nn.LSTM``, whose oneDNN kernel had been faster than a
-first hand-written loop on column slices (16 against 28 µs per window): side by side it took 1.17x less CPU per example
-on one thread (20.2 against 24.7 µs) and 1.3x less wall time on two. The ANN is a scripted pass of its three products.
+first hand-written loop on column slices (16 against 28 µs per window): side by side, in two runs, it took 1.12-1.17x
+less CPU per example on one thread (20.2 against 22.3-24.7 µs) and 1.06-1.3x less wall time on two. Both are bound by
+the products: ~1.3 MFLOP per window, ~12 µs at the ~110 GFLOP/s float32 products reach here. The ANN is a scripted pass
+of its three products.
 
 The GP (:func:`gp_forward`) computes a chunk's kernel :data:`GP_BLOCK` examples at a time (a 64 x 2,000 float32 block is
 512 KB, within a core's L2 cache) through its product, ``exp(-alpha log(.))`` and the product with the weights, in one
