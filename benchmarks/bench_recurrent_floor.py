@@ -5,11 +5,12 @@ The target (1.3e-6 s per example) was met by the ANN and the physics baselines; 
 90 and 48 units over a 10-row window) cannot avoid, each alone, on this machine's CPU:
 
 * the **products**: the input side of each layer for every row, and the recurrent side for rows 1-9 (row 0 starts
-  from a zero state), in the exact shapes :func:`windscope.models.inference.network_forward` uses for a chunk, in
-  float32 and in bfloat16 (oneDNN's AMX kernels where the CPU has them);
+  from a zero state), in the shapes :func:`windscope.models.inference.network_forward` uses for a chunk (units by
+  batch), in float32 and in bfloat16 (oneDNN's AMX kernels where the CPU has them; the pass' own bfloat16 path also
+  converts each step's operands, which is not counted here);
 * the **gate arithmetic**: the elementwise part of every step (GRU: sigmoid of r and z, ``tanh(W_in x + r * (W_hn
   h + b_hn))``, the ``lerp``; LSTM: three sigmoids, two tanh, the cell update), each gate in its own contiguous
-  float32 block, in place: the cheapest arrangement (the batched pass works on column slices of one block).
+  float32 block, in place, as the batched pass does it.
 
 Both are timed as process CPU per example on one torch thread (time spent waiting for a core is not counted), beside the
 real batched pass of a GRU and an LSTM built with windscope's own network class and random weights (the weights do
@@ -52,24 +53,27 @@ def _cpu_per_example(action: Callable[[], object], examples: int, repeats: int, 
 
 
 def _products(batch: int, features: int, hidden: tuple[int, int], dtype: torch.dtype) -> Callable[[], object]:
-    """The products of one chunk, in the shapes of the batched GRU pass (an LSTM's are 4/3 of the recurrent ones)."""
+    """The products of one chunk in the batched GRU pass' shapes, units by batch: per step and layer the input side
+    ``(3H, K + 1) @ (K + 1, batch)`` and, from step 1 on, the recurrent side ``(3H, H + 1) @ (H + 1, batch)`` (the
+    row of ones carries the biases). An LSTM's are 4/3 of these, so they are its lower bound too."""
     first, second = hidden
-    rows = torch.randn(batch * WINDOW, features)
-    w_in_first = torch.randn(features, 4 * first)
-    state_first = torch.randn(batch, first).to(dtype)
-    w_rec_first = torch.randn(first, 3 * first).to(dtype)
-    outputs_first = torch.randn(batch * WINDOW, first).to(dtype)
-    w_in_second = torch.randn(first, 4 * second).to(dtype)
-    state_second = torch.randn(batch, second).to(dtype)
-    w_rec_second = torch.randn(second, 3 * second).to(dtype)
+    operands = []
+    for inputs, units in ((features, first), (first, second)):
+        operands.append(
+            (
+                torch.randn(3 * units, inputs + 1).to(dtype),
+                torch.randn(inputs + 1, batch).to(dtype),
+                torch.randn(3 * units, units + 1).to(dtype),
+                torch.randn(units + 1, batch).to(dtype),
+            )
+        )
 
     def run() -> None:
-        torch.mm(rows, w_in_first)  # the measured inputs stay float32 in every precision, as in the pass
-        for _ in range(1, WINDOW):
-            torch.mm(state_first, w_rec_first)
-        torch.mm(outputs_first, w_in_second)
-        for _ in range(1, WINDOW):
-            torch.mm(state_second, w_rec_second)
+        for w_in, x, w_rec, h in operands:
+            torch.mm(w_in, x)
+            for _ in range(1, WINDOW):
+                torch.mm(w_in, x)
+                torch.mm(w_rec, h)
 
     return run
 
@@ -80,11 +84,8 @@ def _blocks(batch: int, units: int, inputs: int, outputs: int) -> tuple[list[tor
 
 
 def _gru_gates(batch: int, hidden: tuple[int, int]) -> Callable[[], object]:
-    """The GRU's elementwise work per step, both layers, each gate in its own contiguous float32 block, in place.
-
-    Contiguous blocks are the cheapest arrangement (the batched pass works on column slices of one block), so this
-    is a lower bound of the gate arithmetic, not a copy of the pass.
-    """
+    """The GRU's elementwise work per step, both layers, each gate in its own contiguous float32 block, in place
+    (contiguous blocks measured 2.3x cheaper than column slices of one block, so this is the cheaper arrangement)."""
     blocks = [_blocks(batch, h, 4, 3) for h in hidden]
 
     def run() -> None:
@@ -102,7 +103,7 @@ def _gru_gates(batch: int, hidden: tuple[int, int]) -> Callable[[], object]:
 
 def _lstm_gates(batch: int, hidden: tuple[int, int]) -> Callable[[], object]:
     """The LSTM's elementwise work per step, both layers: sigmoid of i, f, o, tanh of g and of the cell, each gate
-    in its own contiguous float32 block (the cheapest arrangement, as for the GRU)."""
+    in its own contiguous float32 block, as for the GRU."""
     blocks = [_blocks(batch, h, 4, 5) for h in hidden]
 
     def run() -> None:
