@@ -28,11 +28,14 @@ import re
 
 import numpy as np
 import numpy.typing as npt
-import polars as pl
 import pyarrow as pa
 import pyarrow.compute as pc
 
 from windscope.ingest.common import MAX_UTC_US, MIN_UTC_US, string_buffers
+
+# polars is imported only where a named time zone (an IANA name) is checked or applied: stamps in UTC or at a fixed
+# offset, the default campaign's, never need it, and importing it cost an ingest of that campaign tens of MB of peak
+# RSS (benchmarks/RESULTS.md, issue 12 item 7).
 
 __all__ = ["ACCEPTED_FORMS", "UTC_NAMES", "parse_stamps", "quote", "utc_from_local", "zone_problem"]
 
@@ -63,6 +66,8 @@ def zone_problem(zone: str) -> str | None:
     """Why ``zone`` is not a time zone windscope can apply (``None`` when it is one)."""
     if zone in UTC_NAMES or _FIXED_OFFSET.match(zone):
         return None
+    import polars as pl
+
     try:
         pl.Series([0], dtype=pl.Datetime("ns")).dt.replace_time_zone(zone)
     except pl.exceptions.PolarsError:
@@ -89,6 +94,8 @@ def utc_from_local(local_ns: _Int, zone: str) -> tuple[_Int, _Bool]:
         sign = 1 if fixed.group(1) == "+" else -1
         offset = sign * (int(fixed.group(2)) * 3600 + int(fixed.group(3)) * 60) * _NS
         return local - offset, np.ones(local.shape, dtype=bool)
+    import polars as pl
+
     utc = (
         pl.Series(local, dtype=pl.Int64)
         .cast(pl.Datetime("ns"))

@@ -17,13 +17,15 @@ campaign. The order of the writes, and so what a killed ingest leaves, is that o
 
 Anything a killed writer left is repaired first (:func:`windscope.store.commit.repair`).
 
-While an ingest or a resync runs, pyarrow allocates from the C library's malloc (:func:`_memory_returned`), and the
-jemalloc of deltalake and polars hands freed pages back at once (:data:`windscope.JEMALLOC_CONF`): both allocators'
-defaults keep what every flight freed resident, which added tens of MB to the peak (benchmarks/RESULTS.md).
+While an ingest or a resync runs, pyarrow allocates from the C library's malloc (:func:`_memory_returned`), glibc's
+malloc maps blocks of 1 MiB and more on their own (and keeps doing so after it), and the jemalloc of deltalake and
+polars hands freed pages back at once (:data:`windscope.JEMALLOC_CONF`): the allocators' defaults keep what every
+flight freed resident, which added tens of MB to the peak (benchmarks/RESULTS.md).
 """
 
 from __future__ import annotations
 
+import ctypes
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -64,6 +66,11 @@ __all__ = ["IngestSummary", "ingest", "resync"]
 
 #: Arrow's own setting of its default allocator; when the user sets it, ingest leaves the allocator alone.
 _ARROW_POOL_VARIABLE = "ARROW_DEFAULT_MEMORY_POOL"
+#: glibc's own setting of the size from which malloc maps a block by itself; when the user sets it, ingest keeps it.
+_MMAP_THRESHOLD_VARIABLE = "MALLOC_MMAP_THRESHOLD_"
+_M_MMAP_THRESHOLD = -3  # mallopt's parameter number for it (glibc's malloc.h)
+#: Blocks from this size on are mapped on their own, and so given back to the system as soon as they are freed.
+_MMAP_THRESHOLD_BYTES = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -84,14 +91,36 @@ class IngestSummary:
         return asdict(self)
 
 
+def _large_blocks_mapped() -> None:
+    """glibc's malloc maps every block of :data:`_MMAP_THRESHOLD_BYTES` or more on its own from now on.
+
+    By default glibc raises that threshold to the size of each mapped block that is freed (up to 32 MiB), so from
+    the first flight on every column buffer and raw file came from the heap, where the holes they left kept freed
+    pages resident: the default campaign's peak RSS crept up by about 6 MB over its commits (benchmarks/RESULTS.md,
+    issue 12 item 7). A fixed threshold turns that adjustment off for the rest of the process (glibc has no way to
+    turn it on again); blocks under 1 MiB are served as before. Other C libraries are left alone.
+    """
+    if os.environ.get(_MMAP_THRESHOLD_VARIABLE) is not None:
+        return
+    try:
+        os.confstr("CS_GNU_LIBC_VERSION")  # raises on a C library other than glibc
+        mallopt = ctypes.CDLL(None).mallopt
+    except (ValueError, OSError, AttributeError):
+        return
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    mallopt.restype = ctypes.c_int
+    mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD_BYTES)
+
+
 @contextmanager
 def _memory_returned() -> Iterator[None]:
     """pyarrow's allocations go to the C library's malloc while the block runs, then to its previous pool again.
 
     pyarrow's default pool (mimalloc) keeps the pages an ingest frees flight after flight; glibc's malloc gives
-    large blocks back as they are freed. Buffers allocated before keep their own pool, so switching is safe; the
-    values written do not depend on the allocator.
+    large blocks back as they are freed (:func:`_large_blocks_mapped`). Buffers allocated before keep their own
+    pool, so switching is safe; the values written do not depend on the allocator.
     """
+    _large_blocks_mapped()
     if os.environ.get(_ARROW_POOL_VARIABLE):
         yield
         return
