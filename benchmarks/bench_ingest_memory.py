@@ -15,6 +15,12 @@ objects, although windscope never uses pandas. *runtime*: windscope's own depend
 gives them: the child makes ``import pandas`` fail as it fails where pandas is not installed
 (``ModuleNotFoundError``, which pyarrow and polars expect), before anything is imported.
 
+The peak counts the pages of every shared library the ingest touches, and how many pages one touch maps depends on
+how each file entered the page cache: Linux 6.x maps a whole large folio at a fault, files written by ``pip install``
+(or any write) sit in large folios, and files read from disk in smaller ones. The same code measured 279 MB and
+347 MB on one machine (benchmarks/RESULTS.md). Each run therefore reports the *library residency*: the MB resident
+after reading one byte per MiB of pyarrow's ``libarrow`` (in a fresh process, before and after the runs).
+
 The read-once figure reads every raw file of the campaign as an ingest does (read and hash the file, then decode
 it), once giving the reader the path (it reads the file again: the old way) and once the bytes already read
 (:class:`windscope.ingest.common.RawSource`), alternately in this process; medians of process CPU and wall time.
@@ -27,6 +33,7 @@ Appends a dated section to ``benchmarks/RESULTS.md`` (``--json FILE``: hands it 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import statistics
@@ -74,6 +81,36 @@ print(json.dumps({"s": time.perf_counter() - started, "cpu": time.process_time()
                   "peak": status_bytes("VmHWM:"), "base": base, "flights": len(summary.flights_ingested),
                   "pandas": "pandas" in sys.modules}))
 """
+
+
+# One byte per MiB of a library read through a private mapping; the mapping's Rss in smaps is what those reads mapped.
+_RESIDENCY = """
+import json, mmap, sys
+path = sys.argv[1]
+with open(path, "rb") as handle:
+    mapped = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)
+    touched = sum(mapped[offset] for offset in range(0, len(mapped), 1 << 20))
+    resident, inside = 0, False
+    with open("/proc/self/smaps", encoding="utf-8") as smaps:
+        for line in smaps:
+            if "-" in line.split(" ", 1)[0]:
+                inside = line.rstrip().endswith(path)
+            elif inside and line.startswith("Rss:"):
+                resident += int(line.split()[1]) * 1024
+print(json.dumps({"resident": resident, "size": len(mapped), "touched": touched}))
+"""
+
+
+def library_residency() -> tuple[float, float]:
+    """(MB resident after reading one byte per MiB of pyarrow's libarrow, its size in MB), in a fresh process."""
+    import pyarrow as pa  # only for its location
+
+    library = min(Path(pa.__file__).parent.glob("libarrow.so*"), key=lambda path: len(path.name))
+    done = subprocess.run(
+        [sys.executable, "-P", "-c", _RESIDENCY, str(library)], check=True, capture_output=True, text=True
+    )
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    return result["resident"] / 1e6, result["size"] / 1e6
 
 
 def _child_ingest(campaign: Path, warehouse: Path, code: Path, environment: str) -> dict[str, Any]:
@@ -190,6 +227,7 @@ def main() -> None:
         raw_mb = sum(p.stat().st_size for p in (campaign / "raw").rglob("*") if p.is_file()) / 1e6
         solo, largest, largest_mb = largest_flight_campaign(campaign, scratch)
         load_at_start = load_average()
+        residency_before, library_mb = library_residency()
         measures = [(label, code, environment) for label, code in codes for environment in ENVIRONMENTS]
         runs: dict[tuple[str, str], tuple[list[dict[str, Any]], list[dict[str, Any]]]] = {
             (label, environment): ([], []) for label, _, environment in measures
@@ -204,6 +242,7 @@ def main() -> None:
                     f"run {repeat + 1}, {label}, {environment}: {whole[-1]['s']:.1f} s, peak "
                     f"{whole[-1]['peak'] / 1e6:.0f} MB; largest flight alone peak {alone[-1]['peak'] / 1e6:.0f} MB"
                 )
+        residency_after, _ = library_residency()
         path_cpu, path_s, bytes_cpu, bytes_s, n_files, read_mb = read_once_figures(campaign, args.repeats)
     measured = {key: _summarise(*value) for key, value in runs.items()}
     figures: list[Figure] = []
@@ -246,7 +285,10 @@ def main() -> None:
                 ),
                 judged(f"{environment}: ingest wall, after / before", after.campaign_s / before.campaign_s, "x"),
             ]
+    residency = f"library residency: MB of pyarrow's libarrow ({library_mb:.0f} MB) resident after one read per MiB"
     figures += [
+        judged(f"{residency}, before the runs", residency_before, "MB"),
+        judged(f"{residency}, after the runs", residency_after, "MB"),
         judged(f"reading the {n_files} raw files, path handed to the readers (read twice): CPU", path_cpu, "s"),
         judged(f"reading the {n_files} raw files, bytes handed to the readers (read once): CPU", bytes_cpu, "s"),
         judged("reading the raw files: CPU, bytes / path", bytes_cpu / path_cpu, "x"),
@@ -264,6 +306,10 @@ def main() -> None:
         "tests; pyarrow imports it the first time it converts a Python list, although windscope never uses it); "
         "*runtime* has windscope's own dependencies only: `import pandas` fails in the child as where pandas is "
         "not installed (`ModuleNotFoundError`).",
+        "- Library residency: one byte per MiB of pyarrow's libarrow read through a fresh mapping in a fresh process; "
+        "the more of the library those reads make resident, the larger the page-cache folios the libraries sit in, and "
+        "the larger every peak (files just written, as pip writes them, count almost whole; files the dynamic loader "
+        "read from disk, a small part).",
         f"- Read once: every raw file of the campaign ({read_mb:.1f} MB) read and hashed (`load_raw`), then decoded "
         "with `read_campaign_file`, given the path (the reader reads the file again) or a `RawSource` of the bytes "
         "read; this tree's code, alternately, after one warm-up pass (files in the page cache). ULog and mapped CSV "
