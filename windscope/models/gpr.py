@@ -121,18 +121,10 @@ class GPREstimator:
         dtype = torch.float64 if self.precision == "float64" else torch.float32
         forward = gp_forward(*self._predictor(dtype))
         result = np.empty((raw.shape[0], 2))
+        rows = torch.from_numpy(result)
 
         def run(start: int, stop: int) -> None:
-            x = self._features(raw[start:stop]).to(dtype)
-            missing = None
-            # The chunk's sum is finite unless an input is NaN or infinite (or the sum overflows): one check, and
-            # the per-example test only for a chunk that fails it.
-            if not bool(torch.isfinite(x.sum())):
-                missing = ~torch.isfinite(x).all(dim=1)
-                x[missing] = 0.0  # computed and then discarded: a gap in one example must not touch the others
-            result[start:stop] = forward(x).numpy()
-            if missing is not None:
-                result[start:stop][missing.numpy()] = np.nan
+            forward(self._features(raw[start:stop]), rows[start:stop])
 
         run_chunks(raw.shape[0], chunk_size("gpr", self.precision), run, self.workers or available_cores())
         return result

@@ -252,17 +252,27 @@ def _dense_network(x: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor
 
 
 def _gp_mean(
-    x: torch.Tensor,
+    scaled: torch.Tensor,
+    out: torch.Tensor,
     operand: torch.Tensor,
     weights: torch.Tensor,
     mean: torch.Tensor,
     inverse: float,
     alpha: float,
     block: int,
-) -> torch.Tensor:
-    """The GP's predictive mean of scaled inputs ``x`` (examples, features): see :func:`gp_forward`."""
+) -> None:
+    """The GP's predictive mean of ``scaled`` inputs (examples, features) into ``out``: see :func:`gp_forward`."""
+    x = scaled.to(operand.dtype)
+    # The sum is finite unless an input is NaN or infinite (or the sum overflows): one check, and the per-example
+    # test only for a chunk that fails it. An example with a gap is computed on zeros and then set to NaN, so that
+    # it cannot touch the others.
+    complete = bool(torch.isfinite(x.sum()))
+    missing = torch.zeros(0, dtype=torch.bool)
+    if not complete:
+        missing = ~torch.isfinite(x).all(dim=1, keepdim=True)
+        x = x.masked_fill(missing, 0.0)
     augmented = torch.cat([x, (x * x).sum(dim=1, keepdim=True).mul_(inverse).add_(1.0), torch.ones_like(x[:, :1])], 1)
-    out = torch.empty(weights.shape[0], x.shape[0], dtype=x.dtype)
+    result = torch.empty(weights.shape[0], x.shape[0], dtype=x.dtype)
     kernel_block = torch.empty(block, operand.shape[1], dtype=x.dtype)
     for start in range(0, x.shape[0], block):
         stop = min(start + block, x.shape[0])
@@ -270,28 +280,32 @@ def _gp_mean(
         kernel.log_().mul_(-alpha).exp_()
         # weights (2, N) @ kernel^T: the kernel read as a transposed operand runs the two-column product 4x faster
         # than kernel @ weights (N x 2) on this CPU's BLAS.
-        torch.mm(weights, kernel.t(), out=out[:, start:stop])
-    return out.t() + mean
+        torch.mm(weights, kernel.t(), out=result[:, start:stop])
+    out.copy_(result.t() + mean)
+    if not complete:
+        out.masked_fill_(missing, float("nan"))
 
 
 def gp_forward(
     operand: torch.Tensor, weights: torch.Tensor, mean: torch.Tensor, inverse: float, alpha: float
-) -> Callable[[torch.Tensor], torch.Tensor]:
-    """A function from scaled inputs (examples, features) to the GP's predictive mean ``mean + k(x, active) @ W``.
+) -> Callable[[torch.Tensor, torch.Tensor], None]:
+    """A function writing the GP's predictive mean ``mean + k(x, active) @ W`` of scaled inputs ``x`` (examples,
+    features; any float dtype) into ``out`` (examples, 2; NaN for an example with a NaN or infinite input).
 
-    The rational-quadratic kernel's constants, in the inputs' dtype: ``operand`` (features + 2, N) is
+    The rational-quadratic kernel's constants, in the dtype to compute in: ``operand`` (features + 2, N) is
     ``[-2 c active, 1, c |active|^2]^T`` with ``c = inverse = 1 / (2 alpha l^2)``, so that ``[x, 1 + c |x|^2, 1] @
     operand`` is the kernel's base ``1 + c d^2`` in one product; ``weights`` (2, N) is ``W = K^-1 (y - m)`` times the
     signal variance, transposed, and ``mean`` (2) the constant mean, both in the units wanted out (the estimator
     folds the outputs' scaling in: :meth:`~windscope.models.gpr.GPREstimator.outputs`). The examples are computed
-    :data:`GP_BLOCK` at a time, each block's ``exp(-alpha log(base))`` in place while it is in the cache, in one
-    TorchScript call (no interpreter between operations). Each output row depends on its own input row only.
+    :data:`GP_BLOCK` at a time, each block's ``exp(-alpha log(base))`` in place while it is in the cache, all in one
+    TorchScript call (no interpreter, and no Python lock for another thread to wait on, between operations). Each
+    output row depends on its own input row only.
     """
     scripted = _scripted("gpr")
 
-    def forward(x: torch.Tensor) -> torch.Tensor:
+    def forward(x: torch.Tensor, out: torch.Tensor) -> None:
         with torch.inference_mode():
-            return scripted(x, operand, weights, mean, inverse, alpha, GP_BLOCK)  # type: ignore[no-any-return]
+            scripted(x, out, operand, weights, mean, inverse, alpha, GP_BLOCK)
 
     return forward
 
