@@ -308,13 +308,13 @@ def _score(samples: Mapping[str, Array], calibration: Calibration | None) -> dic
     scores = {"reference": _errors(estimate, samples["reference"]) | coverage(estimate, std, samples["reference"])}
     truth = samples.get("truth")
     if truth is not None and np.isfinite(truth).any():
-        removed = coverage(estimate, std if calibration is None else calibration.discrepancy_removed(std), truth)
+        removed = None if calibration is None else coverage(estimate, calibration.discrepancy_removed(std), truth)
         scores["truth"] = (
             _errors(estimate, truth)
             | coverage(estimate, std, truth)
             | {
-                "coverage_1sigma_discrepancy_removed": None if calibration is None else removed["coverage_1sigma"],
-                "coverage_2sigma_discrepancy_removed": None if calibration is None else removed["coverage_2sigma"],
+                f"coverage_{k}sigma_discrepancy_removed": None if removed is None else removed[f"coverage_{k}sigma"]
+                for k in (1, 2)
             }
         )
     return scores

@@ -26,7 +26,7 @@ import polars as pl
 
 from windscope.errors import WindscopeError
 from windscope.models.config import BASELINE_KINDS, NETWORK_KINDS, TRIANGLE, ModelConfig, ModelConfigError
-from windscope.models.uncertainty import Calibration, conditioner_values, load_calibration
+from windscope.models.uncertainty import CALIBRATION, Calibration, conditioner_values, load_calibration
 
 __all__ = [
     "MODELS_DIR",
@@ -302,7 +302,7 @@ def list_models(warehouse: str | os.PathLike[str]) -> list[dict[str, Any]]:
             "test_rmse_reference": None,
             "test_rmse_truth": None,
             "test_coverage_2sigma_truth": None,
-            "calibrated": (folder / "calibration.json").is_file(),
+            "calibrated": (folder / CALIBRATION).is_file(),
         }
         metrics_path = folder / METRICS
         if metrics_path.is_file():

@@ -57,6 +57,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from statistics import NormalDist
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -115,15 +116,6 @@ class CalibrationError(WindscopeError):
 def normal_coverage(k: float) -> float:
     """The probability that a normal variable is within ``k`` standard deviations of its mean."""
     return math.erf(k / math.sqrt(2.0))
-
-
-def _normal_quantile(probability: float) -> float:
-    """``k`` with ``normal_coverage(k) == probability`` (bisection: monotone, 60 halvings reach 1e-15)."""
-    low, high = 0.0, 10.0
-    for _ in range(60):
-        mid = 0.5 * (low + high)
-        low, high = (mid, high) if normal_coverage(mid) < probability else (low, mid)
-    return 0.5 * (low + high)
 
 
 @dataclass(frozen=True)
@@ -433,7 +425,7 @@ def station_discrepancy(
         if any(c not in state.columns for c in needed) or separation <= 0:
             continue
         joined = state.join(features.select("utc_ns", "airborne"), on="utc_ns", how="left")
-        frame = joined.filter(joined["airborne"].fill_null(False)).drop_nulls(needed).fill_nan(None).drop_nulls(needed)
+        frame = joined.filter(joined["airborne"].fill_null(False)).fill_nan(None).drop_nulls(needed)
         if frame.height == 0:
             continue
         differences.append(
@@ -460,6 +452,13 @@ def station_discrepancy(
     )
 
 
+def _standardised_errors(estimate: npt.ArrayLike, std: npt.ArrayLike, against: npt.ArrayLike) -> tuple[Array, Array]:
+    """``|estimate - against| / std`` and ``std`` over the samples where all three are finite and ``std`` > 0."""
+    e, s, t = (np.asarray(a, dtype=np.float64) for a in (estimate, std, against))
+    ok = np.isfinite(e) & np.isfinite(s) & np.isfinite(t) & (s > 0)
+    return np.abs(e[ok] - t[ok]) / s[ok], s[ok]
+
+
 def coverage(estimate: npt.ArrayLike, std: npt.ArrayLike, against: npt.ArrayLike) -> dict[str, Any]:
     """How often ``against`` lies within 1 and 2 sigma of the estimate, both axes pooled (finite samples only).
 
@@ -468,28 +467,25 @@ def coverage(estimate: npt.ArrayLike, std: npt.ArrayLike, against: npt.ArrayLike
         ``std_mean`` (m/s, the mean sigma: how sharp), ``z_rms`` (RMS of error / sigma: 1 when calibrated) and
         ``n_coverage`` (axis values counted); None values without samples.
     """
-    e, s, t = (np.asarray(a, dtype=np.float64) for a in (estimate, std, against))
-    ok = np.isfinite(e) & np.isfinite(s) & np.isfinite(t) & (s > 0)
-    if not ok.any():
+    z, sigma = _standardised_errors(estimate, std, against)
+    if not z.size:
         return {"coverage_1sigma": None, "coverage_2sigma": None, "std_mean": None, "z_rms": None, "n_coverage": 0}
-    z = np.abs(e[ok] - t[ok]) / s[ok]
     return {
         "coverage_1sigma": float(np.mean(z <= 1.0)),
         "coverage_2sigma": float(np.mean(z <= 2.0)),
-        "std_mean": float(np.mean(s[ok])),
+        "std_mean": float(np.mean(sigma)),
         "z_rms": float(np.sqrt(np.mean(z**2))),
-        "n_coverage": int(ok.sum()),
+        "n_coverage": int(z.size),
     }
 
 
 def coverage_curve(estimate: npt.ArrayLike, std: npt.ArrayLike, against: npt.ArrayLike) -> list[float | None]:
     """Observed coverage at each of :data:`COVERAGE_LEVELS`' normal intervals (the calibration plot's points)."""
-    e, s, t = (np.asarray(a, dtype=np.float64) for a in (estimate, std, against))
-    ok = np.isfinite(e) & np.isfinite(s) & np.isfinite(t) & (s > 0)
-    if not ok.any():
+    z, _ = _standardised_errors(estimate, std, against)
+    if not z.size:
         return [None for _ in COVERAGE_LEVELS]
-    z = np.abs(e[ok] - t[ok]) / s[ok]
-    return [float(np.mean(z <= _normal_quantile(p))) for p in COVERAGE_LEVELS]
+    # The two-sided interval holding probability p reaches the normal's (1 + p) / 2 quantile.
+    return [float(np.mean(z <= NormalDist().inv_cdf((1.0 + p) / 2.0))) for p in COVERAGE_LEVELS]
 
 
 def _learning_discrepancy(warehouse: str, model: TrainedModel) -> Discrepancy:

@@ -47,10 +47,7 @@ def write_predictions(warehouse: str | Warehouse, table: pa.Table) -> int:
     missing = [f.name for f in schema if f.name not in table.column_names and not f.nullable]
     if missing:
         raise WarehouseError(f"predictions: column(s) {', '.join(missing)} missing; give {', '.join(schema.names)}")
-    for f in schema:
-        if f.name not in table.column_names:  # an optional column (the sigmas) a writer did not give: null
-            table = table.append_column(f.name, pa.nulls(table.num_rows, f.type))
-    rows = table.select(schema.names).cast(schema)
+    rows = _in_schema(table, schema)  # an optional column (the sigmas) a writer did not give: null
     bad = set(pc.unique(rows["split"]).to_pylist()) - set(PREDICTION_SPLITS)
     if bad:
         raise WarehouseError(
@@ -110,11 +107,15 @@ def read_predictions(
             where = term if where is None else where & term
     dataset = dt.to_pyarrow_dataset()
     table = dataset.to_table(columns=[n for n in schema.names if n in dataset.schema.names], filter=where)
-    for name in schema.names:
-        if name not in table.column_names:  # a column added to the schema after this table was written
-            table = table.append_column(name, pa.nulls(table.num_rows, schema.field(name).type))
-    return (
-        table.select(schema.names)
-        .cast(schema)
-        .sort_by([("model", "ascending"), ("campaign", "ascending"), ("flight", "ascending"), ("utc_ns", "ascending")])
+    # A column added to the schema after this table was written reads as null.
+    return _in_schema(table, schema).sort_by(
+        [("model", "ascending"), ("campaign", "ascending"), ("flight", "ascending"), ("utc_ns", "ascending")]
     )
+
+
+def _in_schema(table: pa.Table, schema: pa.Schema) -> pa.Table:
+    """``table``'s columns in ``schema``'s order and types, a column of the schema it lacks as nulls."""
+    for f in schema:
+        if f.name not in table.column_names:
+            table = table.append_column(f.name, pa.nulls(table.num_rows, f.type))
+    return table.select(schema.names).cast(schema)
