@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from windscope.errors import SimulationError
+from windscope.ingest import rpmlog
 from windscope.sim.rpm_writer import write_rpm_log
 
 
@@ -47,3 +48,11 @@ def test_input_errors(tmp_path: Path) -> None:
     with pytest.raises(SimulationError, match="window_ms and pulses_per_rev must be positive"):
         write_rpm_log(path, 0, np.array([1]), np.array([[1]]), window_ms=0)
     assert not list(tmp_path.iterdir())
+
+
+def test_a_log_without_rows_is_its_header_and_reads_back_empty(tmp_path: Path) -> None:
+    path = tmp_path / "rpm.csv"
+    write_rpm_log(path, 1_626_890_531, np.zeros(0, dtype=np.int64), np.zeros((0, 4), dtype=np.int64))
+    assert path.read_text().splitlines()[-1] == "millis,rpm_1,rpm_2,rpm_3,rpm_4"
+    result = rpmlog.read(path, strict=True)
+    assert result.streams["rotors"].num_rows == 0

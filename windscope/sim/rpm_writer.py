@@ -52,12 +52,13 @@ def write_rpm_log(
     # rpm = edges * 60 / (pulses_per_rev * window_s), written with 2 decimals, built in hundredths so that
     # the text is exact and the formatting vectorises.
     hundredths = np.rint(counts * (60.0 * 100.0 * 1000.0 / (pulses_per_rev * window_ms))).astype(np.int64)
-    rpm_text = np.strings.add(
-        np.strings.add((hundredths // 100).astype(str), "."), np.strings.zfill((hundredths % 100).astype(str), 2)
-    )
     rows = stamps.astype(str)
-    for rotor in range(counts.shape[1]):
-        rows = np.strings.add(np.strings.add(rows, ","), rpm_text[:, rotor])
+    if rows.size:  # np.strings.zfill reduces over its input and fails on an empty one
+        rpm_text = np.strings.add(
+            np.strings.add((hundredths // 100).astype(str), "."), np.strings.zfill((hundredths % 100).astype(str), 2)
+        )
+        for rotor in range(counts.shape[1]):
+            rows = np.strings.add(np.strings.add(rows, ","), rpm_text[:, rotor])
     start = np.datetime_as_string(np.datetime64(int(rtc_start_s), "s")).replace("T", " ")
     header = [
         BANNER,
