@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import re
 import sqlite3
-import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -33,6 +32,7 @@ import numpy as np
 from windscope.errors import UnknownFormatError
 from windscope.ingest.common import MAPPING_SUFFIX, MAX_UTC_US, MIN_UTC_US, RawSource
 from windscope.ingest.dataflash import FMT_ID, HEADER
+from windscope.ingest.mapped_source import is_bundle, is_mapping_text
 from windscope.ingest.registry import READERS, call_reader
 from windscope.ingest.report import ReadResult
 from windscope.ingest.rosbag import BAG_FORMAT, MCAP_FORMAT, MCAP_MAGIC, SQLITE_MAGIC, is_bag_folder, mcap_header
@@ -89,14 +89,6 @@ def _has_ubx_frame(head: bytes) -> bool:
     return False
 
 
-def _is_mapping(head: bytes, size: int) -> bool:
-    try:
-        config = tomllib.loads(head.decode("utf-8"))
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError):
-        return False
-    return size <= _HEAD_BYTES and "file" in config and "stream" in config
-
-
 def _folder_format(folder: Path) -> str:
     if is_bag_folder(folder):
         return BAG_FORMAT
@@ -149,6 +141,8 @@ def detect(path: str | Path | RawSource) -> str:
     if folder.is_dir():
         return _folder_format(folder)
     if isinstance(path, RawSource):
+        if is_bundle(path.data):
+            return "mapped-csv"
         head, size, path = path.data[:_HEAD_BYTES], len(path.data), path.path
     else:
         path = Path(path)
@@ -169,7 +163,7 @@ def detect(path: str | Path | RawSource) -> str:
         return "rpm"
     if _GILL_LINE.search(head):
         return "gill"
-    if _is_mapping(head, size) or path.with_name(path.name + MAPPING_SUFFIX).is_file():
+    if is_mapping_text(head, size) or path.with_name(path.name + MAPPING_SUFFIX).is_file():
         return "mapped-csv"
     shown = head[:16]
     text = shown.decode("ascii", errors="replace").encode("unicode_escape").decode()

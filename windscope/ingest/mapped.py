@@ -101,6 +101,7 @@ from windscope.ingest.common import (
     ends_with_newline,
     read_source,
 )
+from windscope.ingest.mapped_source import is_bundle, unbundle
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
 from windscope.ingest.timestamps import ACCEPTED_FORMS, parse_stamps, quote, utc_from_local, zone_problem
@@ -214,9 +215,16 @@ def _inside(mapping: Path, relative: str, key: str) -> Path:
 
 def _load(mapping: Path) -> dict[str, Any]:
     try:
-        with open(mapping, "rb") as handle:
-            return tomllib.load(handle)
-    except tomllib.TOMLDecodeError as err:
+        text = mapping.read_bytes()
+    except OSError as err:
+        raise ManifestError(mapping, "(file)", f"cannot be read ({err.strerror or err})") from None
+    return _parse(mapping, text)
+
+
+def _parse(mapping: Path, text: bytes) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text.decode("utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
         raise ManifestError(mapping, "(file)", f"not valid TOML: {err}") from err
 
 
@@ -704,7 +712,9 @@ def read(path: str | Path | RawSource, *, strict: bool = False, timezone: str = 
 
     Args:
         path: the mapping file, or the CSV with ``<csv name>.mapping.toml`` next to it; a
-            :class:`~windscope.ingest.common.RawSource` of the CSV already read is decoded from its bytes.
+            :class:`~windscope.ingest.common.RawSource` of the CSV already read, or of the pair bundled by
+            :func:`~windscope.ingest.mapped_source.bundle_bytes` (as an ingest archives it), is decoded from its
+            bytes.
         strict: raise on the first row whose time or a required value does not parse.
         timezone: the campaign's zone (its ``site.timezone``), for stamps without an offset when the
             mapping gives no ``time.timezone``.
@@ -722,14 +732,20 @@ def read(path: str | Path | RawSource, *, strict: bool = False, timezone: str = 
         ReaderOptionError: ``timezone`` is not a time zone.
     """
     given = path.path if isinstance(path, RawSource) else Path(path)
-    mapping = _find_mapping(given)
-    config = _load(mapping)
+    # An ingest hands on the pair as one bundle (mapping and CSV, read and hashed once): both are decoded from it.
+    bundle = unbundle(path.data, given) if isinstance(path, RawSource) and is_bundle(path.data) else None
+    if bundle is None:
+        mapping = _find_mapping(given)
+        config = _load(mapping)
+    else:
+        mapping = given if given.name.endswith(".toml") else given.with_name(bundle.mapping_name)
+        config = _parse(mapping, bundle.mapping)
     stream = config.get("stream")
     if stream not in STREAMS:
         raise ManifestError(mapping, "stream", f"unknown stream {stream!r} (streams: {', '.join(STREAMS)})")
     if not isinstance(config.get("file"), str):
         raise ManifestError(mapping, "file", "the CSV file name is missing")
-    csv = _inside(mapping, config["file"], "file")
+    csv = _inside(mapping, config["file"], "file") if bundle is None else mapping.parent / bundle.csv_name
     frame = config.get("frame", {})
     global_frame, body_frame = str(frame.get("global", "ENU")), str(frame.get("body", "FLU"))
     if global_frame not in {"ENU", "NED"}:
@@ -748,8 +764,10 @@ def read(path: str | Path | RawSource, *, strict: bool = False, timezone: str = 
     schema = reader_schema(stream)
     _check_required(mapping, stream, columns, attitude)
 
-    # An ingest hands on the CSV's bytes, already read and hashed, so the file is not read a second time.
-    _, data = read_source(path if isinstance(path, RawSource) and given.resolve() == csv else csv)
+    if bundle is not None:
+        data = bundle.csv
+    else:
+        _, data = read_source(path if isinstance(path, RawSource) and given.resolve() == csv else csv)
     skip_rows = int(config.get("skip_rows", 0))
     report = IngestReport(path=str(csv), format=FORMAT, size_bytes=len(data))
     rows = _Rows(report)

@@ -9,6 +9,7 @@ grouped by time).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import re
@@ -19,9 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from windscope.errors import UnknownFormatError, WarehouseError
+from windscope.errors import ManifestError, UnknownFormatError, WarehouseError
 from windscope.ingest.common import Progress, RawSource
 from windscope.ingest.detect import read_any
+from windscope.ingest.mapped_source import bundle_bytes, data_file, mapping_for
 from windscope.ingest.report import ReadResult
 from windscope.ingest.rosbag import bag_bytes, is_bag_folder
 from windscope.schemas.campaign import LOOSE_SOURCE, CampaignFacts
@@ -56,8 +58,18 @@ class RawBytes:
 
 
 def load_raw(path: Path) -> RawBytes:
-    """Read a raw file once and hash it (a ROS 2 bag folder as one tar of its files, :func:`bag_bytes`)."""
-    data = bag_bytes(path) if path.is_dir() else path.read_bytes()
+    """Read a raw file once and hash it.
+
+    A ROS 2 bag folder is one tar of its files (:func:`bag_bytes`), and a mapped CSV one tar of its mapping and its
+    CSV (:func:`~windscope.ingest.mapped_source.bundle_bytes`), whichever of the two ``path`` is.
+    """
+    mapping = None if path.is_dir() else mapping_for(path)
+    if path.is_dir():
+        data = bag_bytes(path)
+    elif mapping is not None:
+        data = bundle_bytes(mapping)
+    else:
+        data = path.read_bytes()
     return RawBytes(hashlib.sha256(data).hexdigest(), data)
 
 
@@ -128,7 +140,26 @@ def collect_sources(sources: Sequence[Path]) -> Sources:
         else:
             raise WarehouseError(f"{source}: no such file or folder to ingest")
     root = sources[0] if len(sources) == 1 and sources[0].is_dir() else None
-    return Sources(tuple(manifests), tuple(loose), root)
+    return Sources(tuple(manifests), _mapped_pairs_once(loose), root)
+
+
+def _mapped_pairs_once(paths: Sequence[Path]) -> tuple[Path, ...]:
+    """The loose sources with each mapped CSV once, as its mapping file, whichever of its files were given.
+
+    A CSV with a sibling mapping and that mapping are one source (read both, and every row would come twice); so
+    are a mapping and the CSV its ``file`` names.
+    """
+    sources: dict[Path, Path] = {}
+    named: set[Path] = set()
+    for path in paths:
+        mapping = None if path.is_dir() else mapping_for(path)
+        if mapping is None:
+            sources.setdefault(path.resolve(), path)
+            continue
+        sources.setdefault(mapping.resolve(), mapping)
+        with contextlib.suppress(ManifestError):  # a broken mapping is the reader's to report, with its key
+            named.add(data_file(mapping))
+    return tuple(path for key, path in sources.items() if key not in named)
 
 
 def _loose_sources(folder: Path) -> list[Path]:
