@@ -388,7 +388,9 @@ def commit_flight(
     rows: dict[str, int] = {}
     files_rows: list[dict[str, Any]] = []
     for stream, parts in per_stream.items():
-        table = pa.concat_tables(parts) if parts else stored_schema(stream).empty_table()
+        # One chunk, not one per device: the Delta writer's threads take chunks in their own order, and the data
+        # files would then change from run to run.
+        table = pa.concat_tables(parts).combine_chunks() if parts else stored_schema(stream).empty_table()
         if table.num_rows:
             write_partition(warehouse, stream, table, c, f)
             rows[stream] = table.num_rows
