@@ -67,9 +67,14 @@ class _Run:
 
 
 def _spawn(campaign: Path, warehouse: Path, name: str = "") -> tuple[subprocess.Popen[str], float]:
+    """An ingest child whose temporary folder is beside the warehouse: the spill folders the kills leave stay in
+    the test's own folder, not in the machine's /tmp."""
     start = time.monotonic()
     command = [sys.executable, "-c", _DRIVER, str(campaign), str(warehouse), name, repr(start)]
-    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), start
+    scratch = warehouse.with_name(f"{warehouse.name}-tmp")
+    scratch.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, "TMPDIR": str(scratch)}
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env), start
 
 
 def _finish(process: subprocess.Popen[str]) -> _Run:

@@ -8,11 +8,27 @@ memory is that of the largest flight, not of the campaign, and every raw file is
 
 The tables come back memory-mapped and exactly as they were set aside (IPC keeps values, types and schema
 metadata), so what is committed is bit for bit what the reader gave. The spill folder is a temporary folder on the
-local disk, also when the warehouse is an object store.
+local disk (``tempfile.gettempdir()``, so ``TMPDIR`` moves it), also when the warehouse is an object store.
+
+**Folders of killed ingests.** A SIGKILLed or OOM-killed ingest cannot delete its folder, which holds a copy of the
+flights it was reading. So each folder is named ``windscope-ingest-<pid>-<random>`` (the pid says whose it is, for
+a person looking at the temporary folder) and holds ``owner.lock``, on which its ingest keeps an exclusive
+``flock`` for the folder's whole life. The kernel drops that lock when the process ends, however it ends, and a
+reused pid does not inherit it, so the lock is what tells a dead owner from a live one: every :func:`spill_folder`
+first removes the folders whose lock it can take, and never one whose lock is held (another ingest, running). The
+lock file is created and locked while the folder still has a hidden staging name
+(``.windscope-ingest-new-<pid>-<random>``) and only then is the folder renamed to its swept name, so no sweep can see
+a folder whose lock is not yet held; a process killed in that instant leaves an empty staging folder, removed once
+its pid is gone. Folders of older windscope versions (``windscope-ingest-<random>``, no lock) carry no owner and are
+left alone.
 """
 
 from __future__ import annotations
 
+import errno
+import fcntl
+import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -24,7 +40,7 @@ import pyarrow as pa
 from windscope.store.archive import RawFile
 from windscope.store.commit import FlightData
 
-__all__ = ["Spill", "spill_folder"]
+__all__ = ["OWNER_LOCK", "PREFIX", "Spill", "remove_stale_spill_folders", "spill_folder"]
 
 
 @dataclass(frozen=True)
@@ -78,8 +94,67 @@ class Spill:
         return replace(data, devices=devices, raw=raw)
 
 
+PREFIX = "windscope-ingest-"
+#: The name a folder has until its owner holds its lock (see the module docstring).
+_STAGING_PREFIX = f".{PREFIX}new-"
+OWNER_LOCK = "owner.lock"
+
+
 @contextmanager
 def spill_folder() -> Iterator[Spill]:
-    """A :class:`Spill` in a temporary folder of the local disk, deleted on exit."""
-    with tempfile.TemporaryDirectory(prefix="windscope-ingest-") as folder:
-        yield Spill(Path(folder))
+    """A :class:`Spill` in a new folder of the local temporary folder, deleted on exit; folders that killed
+    ingests left there are removed first (see the module docstring)."""
+    root = Path(tempfile.gettempdir())
+    remove_stale_spill_folders(root)
+    staging = Path(tempfile.mkdtemp(prefix=f"{_STAGING_PREFIX}{os.getpid()}-", dir=root))
+    lock = os.open(staging / OWNER_LOCK, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+    folder = staging
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # a new file: nobody else holds it, this does not wait
+        named = root / staging.name.replace(_STAGING_PREFIX, PREFIX, 1)
+        staging.rename(named)
+        folder = named
+        yield Spill(folder)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+        os.close(lock)
+
+
+def remove_stale_spill_folders(root: Path) -> list[Path]:
+    """Delete the spill folders under ``root`` whose ingest is no longer running; returns them."""
+    removed = []
+    for folder in sorted(root.glob(f"{PREFIX}*")) + sorted(root.glob(f"{_STAGING_PREFIX}*")):
+        if folder.is_dir() and not folder.is_symlink() and _owner_is_gone(folder):
+            shutil.rmtree(folder, ignore_errors=True)
+            removed.append(folder)
+    return removed
+
+
+def _owner_is_gone(folder: Path) -> bool:
+    """True when no live process holds ``folder``'s lock (a staging folder: when its pid is not running either)."""
+    try:
+        lock = os.open(folder / OWNER_LOCK, os.O_RDONLY | os.O_CLOEXEC | os.O_NOFOLLOW)
+    except FileNotFoundError:
+        # No lock file: an older windscope's folder (no owner to ask), or a staging folder killed before it made one.
+        return folder.name.startswith(_STAGING_PREFIX) and not _pid_running(folder.name)
+    except OSError:
+        return False  # another user's folder, or not ours to judge
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    finally:
+        os.close(lock)  # closing drops the lock taken just above, if any
+    return not folder.name.startswith(_STAGING_PREFIX) or not _pid_running(folder.name)
+
+
+def _pid_running(name: str) -> bool:
+    """Whether the pid a staging folder's name starts with is a running process (unknown: assume it is)."""
+    pid = name.removeprefix(_STAGING_PREFIX).split("-", 1)[0]
+    if not pid.isdigit():
+        return True
+    try:
+        os.kill(int(pid), 0)
+    except OSError as err:
+        return err.errno != errno.ESRCH
+    return True
