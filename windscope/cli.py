@@ -216,7 +216,8 @@ def check(
     warehouse: Annotated[str, typer.Option(help="warehouse path or URL")],
     as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
 ) -> None:
-    """Verify every file of the warehouse against its seals; exit 1 with the list when anything is wrong."""
+    """Verify every file of the warehouse against its seals, and every model folder against its SHA256SUMS; exit 1
+    with the list when anything is wrong."""
     from windscope.store.check import check as run_check
 
     result = run_check(warehouse)
@@ -224,15 +225,30 @@ def check(
         _print_json(result.to_dict())
     elif result.ok:
         out.print(f"ok: {result.files} files verified")
+        if result.models:
+            out.print(
+                f"ok: {len(result.models)} model folders verified: {escape(', '.join(result.models))}",
+                highlight=False,
+                soft_wrap=True,
+            )
+        if result.unverified_models:
+            out.print(
+                f"[yellow]unverified:[/yellow] {escape(', '.join(result.unverified_models))} (no SHA256SUMS: "
+                "written before model folders had checksums; `windscope evaluate` writes one)",
+                highlight=False,
+                soft_wrap=True,
+            )
         if result.seal:
             out.print(f"last seal: sha256 {result.seal} (keep it elsewhere to notice a rewritten warehouse)")
         if result.leftovers:
-            out.print(f"{len(result.leftovers)} leftovers of interrupted ingests (the next ingest removes them):")
+            out.print(
+                f"{len(result.leftovers)} leftovers of interrupted writes (the next ingest removes those of ingests):"
+            )
             for leftover in result.leftovers:
                 out.print(f"  {leftover}", highlight=False)
     else:
         for problem in result.problems:
-            out.print(f"[red]problem:[/red] {problem}", highlight=False)
+            out.print(f"[red]problem:[/red] {escape(problem)}", highlight=False, soft_wrap=True)
     if not result.ok:
         raise typer.Exit(1)
 
@@ -589,9 +605,20 @@ def models(
 
     # Model ids are copied into --model paths: never wrapped.
     table = Table(
-        Column("model", no_wrap=True), "kind", "scope", "rpm", "target", "val RMSE", "test RMSE ref", "test RMSE truth"
+        Column("model", no_wrap=True),
+        "kind",
+        "scope",
+        "rpm",
+        "target",
+        "val RMSE",
+        "test RMSE ref",
+        "test RMSE truth",
+        "files",
     )
     for r in rows:
+        if r["files"] == "damaged":
+            table.add_row(r["model"], *["-"] * 7, "[red]damaged[/red]")
+            continue
         table.add_row(
             r["model"],
             str(r["kind"]),
@@ -601,9 +628,23 @@ def models(
             shown(r["validation_rmse"]),
             shown(r["test_rmse_reference"]),
             shown(r["test_rmse_truth"]),
+            r["files"] if r["files"] == "verified" else "[yellow]unverified[/yellow]",
         )
     out.print(table)
     out.print("RMSE in m/s; test figures appear once `windscope evaluate` wrote metrics.json", highlight=False)
+    for r in rows:
+        if r["files"] == "damaged":
+            out.print(
+                f"[red]damaged:[/red] {escape(r['path'])}: {escape(r['problem'])}; restore it from a backup or train "
+                "it again",
+                highlight=False,
+                soft_wrap=True,
+            )
+    if any(r["files"] == "unverified" for r in rows):
+        out.print(
+            "unverified: no SHA256SUMS (written before model folders had checksums); `windscope evaluate` writes one",
+            highlight=False,
+        )
 
 
 @app.command()

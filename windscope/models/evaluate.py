@@ -707,28 +707,39 @@ def evaluate(
         WarehouseError, CampaignError: as :func:`evaluate_estimator`.
     """
     from windscope.models.predict import predict_flights
-    from windscope.models.registry import load_model
+    from windscope.models.registry import load_model, rewrite_model_folder
+    from windscope.models.report import REPORT_PAGE, write_report
 
     say = progress or (lambda _: None)
     model = load_model(model_dir)
     folder = Path(model_dir).expanduser().resolve()
-    if model.calibration is None:
+    fitted = model.calibration is None
+    if fitted:
         say("no calibration (a model trained before calibrations): fitting one on the validation set")
         model.calibration = _calibration_on_evaluate(os.fspath(warehouse), model)
-        if model.calibration is not None:
-            model.calibration.save(folder)
     evaluation = evaluate_estimator(
         os.fspath(warehouse), model, model_info(model.config), truth_dir=truth_dir, progress=say
     )
-    metrics_file = write_metrics(folder, evaluation.metrics)
+    page_dir = Path(report_dir).expanduser().resolve() if report_dir is not None else folder / "report"
+    inside = page_dir.is_relative_to(folder)
     page = None
-    if report:
-        from windscope.models.report import write_report
 
-        say("writing the report")
-        page = write_report(
-            evaluation, Path(report_dir) if report_dir is not None else folder / "report", history=model.history or None
-        )
+    def add_to_folder(copy: Path) -> None:
+        # Everything evaluate adds to the model folder changes in one swap, together with its SHA256SUMS.
+        if fitted and model.calibration is not None:
+            model.calibration.save(copy)
+        write_metrics(copy, evaluation.metrics)
+        if report and inside:
+            say("writing the report")
+            write_report(evaluation, copy / page_dir.relative_to(folder), history=model.history or None)
+
+    rewrite_model_folder(folder, add_to_folder)
+    metrics_file = folder / METRICS_FILE
+    if report:
+        if not inside:
+            say("writing the report")
+            write_report(evaluation, page_dir, history=model.history or None)
+        page = page_dir / REPORT_PAGE
     written = None
     if predictions:
         # The test flights were estimated whole above: write those estimates rather than predicting them again.

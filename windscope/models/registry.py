@@ -6,8 +6,21 @@ from: warehouse, view versions and parameters, flights, examples), the weights (
 ``normaliser.json`` (networks and GPR), ``history.json`` (one record per epoch), ``splits.parquet`` (which T-1 rows
 of which flights were training or validation targets), ``calibration.json`` (the uncertainty model of
 :mod:`windscope.models.uncertainty`; models trained before it existed have none until ``windscope evaluate`` fits
-one), ``MODEL_CARD.md`` and, once ``windscope evaluate`` ran, ``metrics.json``. Folders are written whole: into a
-sibling temporary folder first, then renamed into place.
+one), ``MODEL_CARD.md``, once ``windscope evaluate`` ran, ``metrics.json`` and (by default) ``report/``, and
+``SHA256SUMS``.
+
+``SHA256SUMS`` (:mod:`windscope.store.sums`) lists the sha256 of every other file of the folder, subfolders
+included, in the format of ``sha256sum -c``: the folder carries its own checksums, so a copy of it verifies
+wherever it goes, with or without windscope, and deleting an old model folder touches nothing else.
+:func:`load_model` verifies it before it reads any file and refuses a folder that differs (a changed, truncated,
+missing or added file); ``windscope check`` verifies every model folder of a warehouse. A folder written before
+model folders had checksums has no ``SHA256SUMS``: it loads, with a :class:`UnverifiedModelWarning` (a warning
+rather than a refusal, so that earlier models keep working; ``windscope models`` and ``check`` show it as
+unverified), until ``windscope evaluate`` rewrites it with one.
+
+Folders are written whole: into a sibling temporary folder first, then renamed into place. Later writers
+(``windscope evaluate``) go through :func:`rewrite_model_folder`, which changes a copy and swaps it in the same way,
+so that the folder and its ``SHA256SUMS`` always change together.
 """
 
 from __future__ import annotations
@@ -16,6 +29,8 @@ import json
 import os
 import shutil
 import tempfile
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -27,15 +42,18 @@ import polars as pl
 from windscope.errors import WindscopeError
 from windscope.models.config import BASELINE_KINDS, NETWORK_KINDS, TRIANGLE, ModelConfig, ModelConfigError
 from windscope.models.uncertainty import CALIBRATION, Calibration, conditioner_values, load_calibration
+from windscope.store.sums import SUMS, SumProblem, verify_sums, write_sums
 
 __all__ = [
     "MODELS_DIR",
     "Estimator",
     "ModelNotFoundError",
     "TrainedModel",
+    "UnverifiedModelWarning",
     "list_models",
     "load_model",
     "models_dir",
+    "rewrite_model_folder",
 ]
 
 Array = npt.NDArray[np.float64]
@@ -49,6 +67,10 @@ CARD = "MODEL_CARD.md"
 
 class ModelNotFoundError(WindscopeError):
     """No model folder (no ``config.json``) where one was expected."""
+
+
+class UnverifiedModelWarning(UserWarning):
+    """A model folder without ``SHA256SUMS`` (written before model folders had checksums) was loaded unverified."""
 
 
 class Estimator(Protocol):
@@ -208,14 +230,8 @@ class TrainedModel:
             if self.calibration is not None:
                 self.calibration.save(staging)
             (staging / CARD).write_text(model_card(self), encoding="utf-8")
-            if target.exists():
-                old = target.with_name(f".{target.name}.old")
-                shutil.rmtree(old, ignore_errors=True)
-                target.rename(old)
-                staging.rename(target)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                staging.rename(target)
+            write_sums(staging)
+            _swap_into_place(staging, target)
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)
             raise
@@ -239,6 +255,80 @@ class TrainedModel:
         return dict(json.loads(path.read_text(encoding="utf-8")))
 
 
+def _swap_into_place(staging: Path, target: Path) -> None:
+    """Rename a complete folder over ``target``: the old one goes aside first, and is removed after."""
+    if not target.exists():
+        staging.rename(target)
+        return
+    old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
+    old.rmdir()  # a fresh name to rename to: two writers of one model must not share it
+    target.rename(old)
+    staging.rename(target)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def rewrite_model_folder(model_dir: str | os.PathLike[str], write: Callable[[Path], None]) -> Path:
+    """Add or replace files of a model folder as one change: the folder is copied to a sibling temporary folder,
+    ``write`` changes the copy, ``SHA256SUMS`` is written for it, and it is swapped in (as :meth:`TrainedModel.save`
+    does). Killed at any moment, the folder is the old one or the new one, each with its own ``SHA256SUMS``.
+
+    Args:
+        model_dir: the model folder.
+        write: called with the copy's path; writes the new files into it (never into ``model_dir``).
+
+    Raises:
+        ModelConfigError: the copy differs from the folder's ``SHA256SUMS`` (verified on the copy, so that a file
+            changed after the caller loaded the model is not listed as if windscope had written it).
+    """
+    target = Path(model_dir).expanduser().resolve()
+    staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    try:
+        shutil.copytree(target, staging, symlinks=True, dirs_exist_ok=True)
+        problems = verify_sums(staging)
+        if problems:
+            raise _differs(target, problems)
+        write(staging)
+        write_sums(staging)
+        _swap_into_place(staging, target)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return target
+
+
+def _folder_state(folder: Path) -> tuple[str, list[SumProblem]]:
+    """``("verified" | "unverified" | "damaged", problems)`` of a model folder against its ``SHA256SUMS``
+    (``unverified``: it has none)."""
+    problems = verify_sums(folder)
+    if problems is None:
+        return "unverified", []
+    return ("damaged" if problems else "verified"), problems
+
+
+def _verified(folder: Path) -> None:
+    """Refuse a model folder that differs from its ``SHA256SUMS``; warn about one without."""
+    state, problems = _folder_state(folder)
+    if state == "unverified":
+        warnings.warn(
+            f"{folder}: no {SUMS} (a model folder written before windscope checksummed them), so its files are "
+            "loaded unverified; `windscope evaluate` on it writes one",
+            UnverifiedModelWarning,
+            stacklevel=3,
+        )
+    elif problems:
+        raise _differs(folder, problems)
+
+
+def _differs(folder: Path, problems: list[SumProblem]) -> ModelConfigError:
+    """The one-line error of a model folder that differs from its ``SHA256SUMS``: the first difference."""
+    first = problems[0]
+    more = f" (and {len(problems) - 1} more difference(s))" if len(problems) > 1 else ""
+    return ModelConfigError(
+        f"{folder / first.path}: {first.what}{more}; the model folder changed after it was written: restore it "
+        f"from a backup or train the model again (`sha256sum -c {SUMS}` in the folder lists every difference)"
+    )
+
+
 def _estimator(folder: Path, config: ModelConfig) -> Estimator:
     if config.kind in NETWORK_KINDS:
         from windscope.models.networks import NetworkEstimator
@@ -257,16 +347,21 @@ def _estimator(folder: Path, config: ModelConfig) -> Estimator:
 def load_model(model_dir: str | os.PathLike[str]) -> TrainedModel:
     """A model folder written by ``windscope train`` (or :meth:`TrainedModel.save`).
 
+    The folder is verified against its ``SHA256SUMS`` before any of its files is read (a folder without one
+    loads with an :class:`UnverifiedModelWarning`).
+
     Raises:
         ModelNotFoundError: no ``config.json`` there.
-        ModelConfigError: a damaged config, normaliser or parameters file.
+        ModelConfigError: a file of the folder differs from its ``SHA256SUMS`` (changed, truncated, missing or
+            added), or a damaged config, normaliser or parameters file in a folder without one.
     """
     folder = Path(model_dir).expanduser().resolve()
     path = folder / CONFIG
-    if not path.is_file():
+    if not path.is_file() and not (folder / SUMS).is_file():
         raise ModelNotFoundError(
             f"{folder}: no model here (no {CONFIG}); `windscope models --warehouse WH` lists trained models"
         )
+    _verified(folder)
     try:
         document = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as err:
@@ -280,7 +375,9 @@ def load_model(model_dir: str | os.PathLike[str]) -> TrainedModel:
 
 
 def list_models(warehouse: str | os.PathLike[str]) -> list[dict[str, Any]]:
-    """Every model folder under ``WAREHOUSE/models``: id, kind, scope, rpm, target, path, headline metrics.
+    """Every model folder under ``WAREHOUSE/models``: id, kind, scope, rpm, target, path, headline metrics, and
+    ``files``: ``verified``, ``unverified`` (no ``SHA256SUMS``) or ``damaged`` (``problem`` says how; its other
+    fields are then None: nothing is read from a damaged folder).
 
     Headline metrics come from ``metrics.json`` when ``windscope evaluate`` wrote it: the test RMSE against the
     reference station and against the truth; else the best validation RMSE of training.
@@ -288,7 +385,11 @@ def list_models(warehouse: str | os.PathLike[str]) -> list[dict[str, Any]]:
     root = models_dir(warehouse)
     rows = []
     for folder in sorted(root.iterdir() if root.is_dir() else []):
-        if not (folder / CONFIG).is_file() or folder.name.startswith("."):
+        if folder.name.startswith(".") or not ((folder / CONFIG).is_file() or (folder / SUMS).is_file()):
+            continue
+        state, problems = _folder_state(folder)
+        if state == "damaged":
+            rows.append(_damaged_row(folder, problems[0]))
             continue
         document = json.loads((folder / CONFIG).read_text(encoding="utf-8"))
         row: dict[str, Any] = {
@@ -303,6 +404,8 @@ def list_models(warehouse: str | os.PathLike[str]) -> list[dict[str, Any]]:
             "test_rmse_truth": None,
             "test_coverage_2sigma_truth": None,
             "calibrated": (folder / CALIBRATION).is_file(),
+            "files": state,
+            "problem": None,
         }
         metrics_path = folder / METRICS
         if metrics_path.is_file():
@@ -312,6 +415,22 @@ def list_models(warehouse: str | os.PathLike[str]) -> list[dict[str, Any]]:
             row["test_coverage_2sigma_truth"] = (test.get("truth") or {}).get("coverage_2sigma")
         rows.append(row)
     return rows
+
+
+def _damaged_row(folder: Path, first: SumProblem) -> dict[str, Any]:
+    """A :func:`list_models` row of a folder that differs from its ``SHA256SUMS``."""
+    row: dict[str, Any] = dict.fromkeys(
+        ("kind", "scope", "rpm", "target", "validation_rmse", "test_rmse_reference", "test_rmse_truth"), None
+    )
+    return {
+        **row,
+        "model": folder.name,
+        "path": str(folder),
+        "test_coverage_2sigma_truth": None,
+        "calibrated": None,
+        "files": "damaged",
+        "problem": f"{first.path}: {first.what}",
+    }
 
 
 def model_card(model: TrainedModel) -> str:
@@ -373,6 +492,9 @@ def model_card(model: TrainedModel) -> str:
         "`inputs` columns with yaw replaced by its cosine and sine, scaled by `normaliser.json`; outputs are scaled "
         "back by its output mean and std (drag->airspeed models give the airspeed; wind = ground velocity - "
         "airspeed). Networks also export to TorchScript (`windscope.models.streaming.export_torchscript`).",
+        "",
+        f"`{SUMS}` lists the sha256 of every other file of this folder: `sha256sum --check {SUMS}` in the folder "
+        "verifies them (`load_model` does before it reads any).",
         "",
     ]
     return "\n".join(lines)

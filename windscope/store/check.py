@@ -36,6 +36,14 @@ listed in ``leftovers``, and the next ``windscope ingest`` deletes them, or seal
   flight whose rewrite marker (``rewrites/<campaign>/<flight>.json``) is present. The next ingest rolls the first
   back and completes the second (see :mod:`windscope.store.commit`).
 
+3. **Model folders** (local warehouses). Each folder of ``WH/models`` carries its own ``SHA256SUMS``
+   (:mod:`windscope.store.sums`, written by ``windscope train`` and rewritten by ``windscope evaluate``): every file
+   in it is re-hashed against that list, so a changed, truncated, missing or added file is a problem naming it.
+   Model folders are outside the seal chain on purpose: they are copied elsewhere and deleted on their own. A
+   folder without ``SHA256SUMS`` (written before model folders had one) is listed as *unverified*, not a problem.
+   The hidden siblings a killed model write leaves (its staging copy, or the old version renamed aside) are
+   leftovers, unless the model itself is gone: then the old version is the model, and a problem says so.
+
 The rule follows from the write order (data before commit, every table before the catalog, seals after what they
 cover, temporary names before renames): a kill can add files and unsealed commits, never remove or change a sealed
 file, so anything a reader of committed flights would see and that does not verify is a problem.
@@ -48,6 +56,7 @@ import json
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, TypeVar
 from urllib.parse import unquote
 
@@ -72,6 +81,7 @@ from windscope.store.commit import (
 )
 from windscope.store.layout import CATALOG, CLOCKS, FILES, Warehouse
 from windscope.store.seal import SEALS, SealChain, delta_log_version, is_transient, read_chain, sha256_of
+from windscope.store.sums import SUMS, verify_sums
 from windscope.store.tables import (
     committed_versions,
     file_sha256,
@@ -84,13 +94,15 @@ from windscope.store.tables import (
     unlogged_files,
 )
 
-__all__ = ["CheckResult", "check"]
+__all__ = ["CheckResult", "check", "check_models"]
 
 _T = TypeVar("_T")
 #: What damaged table, log, archive or JSON bytes raise from the libraries that read them.
 _DAMAGE = (OSError, ValueError, KeyError, TypeError, IndexError, pa.ArrowException, DeltaError, WarehouseError)
 _LAST_CHECKPOINT = "/_delta_log/_last_checkpoint"
 _RESTORE = "restore it from a backup, or ingest the raw files into a new warehouse"
+#: The warehouse's folder of model folders (windscope.models.registry.MODELS_DIR; the store cannot import models).
+_MODELS = "models"
 
 
 @dataclass(frozen=True)
@@ -99,7 +111,8 @@ class CheckResult:
 
     ``leftovers`` lists what interrupted ingests left of uncommitted flights (see the module docstring): harmless,
     and removed by the next ingest. ``seal`` is the sha256 of the last seal: keep a copy elsewhere to notice a
-    warehouse whose seals were all rewritten.
+    warehouse whose seals were all rewritten. ``models`` names the model folders (``models/<id>``) whose every file
+    matched their ``SHA256SUMS``; ``unverified_models`` those without one (``files`` counts neither).
     """
 
     ok: bool
@@ -107,6 +120,8 @@ class CheckResult:
     files: int
     leftovers: tuple[str, ...] = field(default=())
     seal: str | None = None
+    models: tuple[str, ...] = field(default=())
+    unverified_models: tuple[str, ...] = field(default=())
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able dict (``windscope check --json``)."""
@@ -116,6 +131,7 @@ class CheckResult:
             "files": self.files,
             "leftovers": list(self.leftovers),
             "seal": self.seal,
+            "models": {"verified": list(self.models), "unverified": list(self.unverified_models)},
         }
 
 
@@ -529,6 +545,76 @@ def _meaning(wh: Warehouse, first_ingest_killed: bool, problems: list[str], left
     return _guarded("the archives", archives, problems, 0)
 
 
+# -- pass 3: model folders against their own SHA256SUMS --------------------------------------------------------------
+
+
+@dataclass
+class _ModelFolders:
+    verified: list[str] = field(default_factory=list)
+    unverified: list[str] = field(default_factory=list)
+
+
+def _check_models(wh: Warehouse, problems: list[str], leftovers: list[str]) -> _ModelFolders:
+    """Verify every model folder of a local warehouse (see the module docstring)."""
+    found = _ModelFolders()
+    root = f"{wh.root}/{_MODELS}"
+    if not wh.is_local or not os.path.isdir(root):
+        return found
+    try:
+        entries = sorted(os.scandir(root), key=lambda e: e.name)
+    except OSError as err:
+        problems.append(f"unreadable: {_MODELS}/ ({type(err).__name__}: {err}); restore it from a backup")
+        return found
+    names = {e.name for e in entries}
+    for entry in entries:
+        where = f"{_MODELS}/{entry.name}"
+        if entry.name.startswith("."):
+            if entry.is_dir(follow_symlinks=False):
+                _model_leftover(entry.name, where, names, problems, leftovers)
+            continue
+        if not entry.is_dir(follow_symlinks=False):
+            continue  # the comparison matrix's tables (comparison.md, comparison.json) live beside the folders
+        folder_problems = verify_sums(Path(entry.path))
+        if folder_problems is None:
+            found.unverified.append(where)
+        elif not folder_problems:
+            found.verified.append(where)
+        for problem in folder_problems or ():
+            problems.append(
+                f"model: {where}/{problem.path} {problem.what}; restore the model folder from a backup or train "
+                f"the model again (`sha256sum -c {SUMS}` in {where} lists every difference)"
+            )
+    return found
+
+
+def _model_leftover(name: str, where: str, names: set[str], problems: list[str], leftovers: list[str]) -> None:
+    """A hidden sibling of model folders: ``.<id>.old-*`` (an old version renamed aside) or ``.<id>.*`` (staging)."""
+    model, marker, _ = name[1:].rpartition(".old-")
+    if marker and model not in names:
+        problems.append(
+            f"model: {_MODELS}/{model} is missing and {where} is its previous version, renamed aside by a model "
+            f"write killed before it completed; rename {where} to {_MODELS}/{model}"
+        )
+        return
+    leftovers.append(f"{where}: the copy an interrupted model write (train or evaluate) left; delete it")
+
+
+def check_models(warehouse: str | Warehouse, storage_options: dict[str, str] | None = None) -> CheckResult:
+    """The model folders' pass of :func:`check` alone (``files`` is 0: the warehouse's own files are not hashed)."""
+    wh = warehouse if isinstance(warehouse, Warehouse) else Warehouse.at(warehouse, storage_options)
+    problems: list[str] = []
+    leftovers: list[str] = []
+    models = _check_models(wh, problems, leftovers)
+    return CheckResult(
+        ok=not problems,
+        problems=tuple(problems),
+        files=0,
+        leftovers=tuple(leftovers),
+        models=tuple(models.verified),
+        unverified_models=tuple(models.unverified),
+    )
+
+
 def check(warehouse: str | Warehouse, storage_options: dict[str, str] | None = None) -> CheckResult:
     """Verify every file of a warehouse against its seals, and its tables against its archives.
 
@@ -559,6 +645,13 @@ def check(warehouse: str | Warehouse, storage_options: dict[str, str] | None = N
     legacy = has_catalog and ctx is not None and bool(ctx.committed) and not sealed
     hashed = _verify_seals(wh, chain, ctx, legacy, problems, leftovers)
     hashed += _meaning(wh, first_ingest_killed, problems, leftovers)
+    models = _check_models(wh, problems, leftovers)
     return CheckResult(
-        ok=not problems, problems=tuple(problems), files=hashed, leftovers=tuple(leftovers), seal=chain.head
+        ok=not problems,
+        problems=tuple(problems),
+        files=hashed,
+        leftovers=tuple(leftovers),
+        seal=chain.head,
+        models=tuple(models.verified),
+        unverified_models=tuple(models.unverified),
     )

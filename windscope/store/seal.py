@@ -15,8 +15,10 @@ What a writer seals (:func:`seal`):
 - the other files it names (``keys``): archives, campaign facts; a named file that is gone is recorded as removed.
 
 Not sealed, because they are transient and never read as data: the writer lock, rewrite markers
-(``rewrites/``), ``*.partial`` files and Delta's temporary commit files. Model folders (``models/``) are not
-covered either.
+(``rewrites/``), ``*.partial`` files and Delta's temporary commit files. Not sealed either, because they are
+portable (copied elsewhere and loaded without the warehouse, deleted on their own): model folders
+(``models/<id>/``). Each carries its own ``SHA256SUMS`` (:mod:`windscope.store.sums`), which ``load_model`` and
+``check`` verify; the comparison tables beside them (``models/comparison.*``) are covered by neither.
 
 The chain detects damage and edits made by anyone who does not also rewrite the seals. Someone who can write the
 whole warehouse can rewrite the chain too: compare :attr:`SealChain.head` (printed by ``windscope check``) with a
