@@ -22,6 +22,7 @@ from windscope.models.training import train_model
 from windscope.models.uncertainty import CALIBRATION, CONDITIONERS, coverage
 from windscope.schemas.predictions import predictions_schema
 from windscope.store.predictions import read_predictions, write_predictions
+from windscope.store.sums import SUMS
 
 FLIGHT = "2022-01-28_f1"
 
@@ -72,8 +73,9 @@ def test_predictions_carry_sigmas_and_a_model_without_calibration_says_so(
     assert isinstance(rows, pl.DataFrame) and rows.height == summary.rows
     _sigmas_follow_estimates(rows)
 
-    # A model trained before calibrations existed: its folder has none.
+    # A model trained before calibrations existed: its folder has none (nor checksums, which came later).
     (folder / CALIBRATION).unlink()
+    (folder / SUMS).unlink()
     old = load_model(folder)
     assert old.calibration is None
     assert old.uncertainty(np.zeros((1, old.window, len(old.columns))), np.zeros((1, 2))) is None
