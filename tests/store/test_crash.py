@@ -9,6 +9,7 @@ stamp, so every kill is attributed to the phase it interrupted.
 from __future__ import annotations
 
 import fcntl
+import itertools
 import json
 import os
 import random
@@ -18,6 +19,7 @@ import subprocess
 import sys
 import time
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -137,14 +139,14 @@ def timing(quick_campaign: Path, tmp_path_factory: pytest.TempPathFactory) -> tu
     return working[1], writing[1]
 
 
-def _kill_moments(count: int, working: float, writing: float) -> list[tuple[str, float]]:
-    """Seeded (anchor, delay) pairs: a few right at the start and just before the end, the others spread over
+def _kill_moments(working: float, writing: float) -> Iterator[tuple[str, float]]:
+    """Seeded (anchor, delay) pairs: a few right at the start and just before the end, then ever more spread over
     the whole locked run and (every other one) over its writes, where the interesting states are."""
     rng = random.Random(_SEED)
-    edges = [("", 0.0), ("started", 0.0), ("reading", 0.0), ("writing", writing * 0.97), ("writing", writing * 0.99)]
+    yield from [("", 0.0), ("started", 0.0), ("reading", 0.0), ("writing", writing * 0.97), ("writing", writing * 0.99)]
     spans = [("reading", working), ("writing", writing)]
-    spread = [(spans[i % 2][0], rng.uniform(0.0, spans[i % 2][1])) for i in range(count - len(edges))]
-    return edges + spread
+    for i in itertools.count():
+        yield spans[i % 2][0], rng.uniform(0.0, spans[i % 2][1])
 
 
 def _leftover_kind(leftover: str) -> str:
@@ -157,13 +159,34 @@ def _leftover_kind(leftover: str) -> str:
     return "archive or facts file of an uncommitted flight"
 
 
+def _inside(phases: Counter[str]) -> int:
+    """Kills that landed inside an ingest: after its start, before its end."""
+    outside = ("starting python", "started", "finished before the kill")
+    return sum(n for phase, n in phases.items() if phase not in outside)
+
+
 def _crash_and_recover(
-    quick_campaign: Path, reference: dict[str, Any], tmp_path: Path, timing: tuple[float, float], kills: int
+    quick_campaign: Path,
+    reference: dict[str, Any],
+    tmp_path: Path,
+    timing: tuple[float, float],
+    inside: int,
+    writing: int = 0,
 ) -> tuple[Counter[str], Counter[str]]:
-    """Kill, check, re-ingest and compare, once per delay; returns kills per phase and leftovers per kind."""
+    """Kill, check, re-ingest and compare, once per moment, until ``inside`` kills landed inside an ingest and
+    ``writing`` of them in its writes.
+
+    The moments come from uninterrupted runs timed beforehand; on a machine whose load changes, an ingest may end
+    before its kill, so moments are drawn until enough kills hit (at most three times as many as wanted).
+    Returns kills per phase and leftovers per kind.
+    """
     phases: Counter[str] = Counter()
     kinds: Counter[str] = Counter()
-    for index, (anchor, delay) in enumerate(_kill_moments(kills, *timing)):
+    moments = _kill_moments(*timing)
+    for index in range(3 * inside + 5):
+        if _inside(phases) >= inside and phases["writing"] >= writing:
+            break
+        anchor, delay = next(moments)
         root = tmp_path / f"wh{index}"
         run = _killed_after(quick_campaign, root, anchor, delay)
         phases["finished before the kill" if run.returncode == 0 else run.phase] += 1
@@ -177,16 +200,15 @@ def _crash_and_recover(
         after = check(root)
         assert after.ok and not after.leftovers, (delay, run.phase, after)
         assert _logical(root) == reference, (delay, run.phase)
-    print(f"\n{kills} kills by phase: {dict(phases)}; leftovers found by check: {dict(kinds)}")
+    print(f"\n{sum(phases.values())} kills by phase: {dict(phases)}; leftovers found by check: {dict(kinds)}")
     return phases, kinds
 
 
 def test_ingest_killed_at_random_moments_recovers_to_the_uninterrupted_tables(
     quick_campaign: Path, reference: dict[str, Any], tmp_path: Path, timing: tuple[float, float]
 ) -> None:
-    phases, kinds = _crash_and_recover(quick_campaign, reference, tmp_path, timing, kills=28)
-    inside = sum(n for phase, n in phases.items() if phase not in ("starting python", "started"))
-    assert inside - phases["finished before the kill"] >= 20
+    phases, kinds = _crash_and_recover(quick_campaign, reference, tmp_path, timing, inside=20, writing=8)
+    assert _inside(phases) >= 20
     assert phases["writing"] >= 8
     assert kinds["uncommitted rows"] >= 3
 
@@ -195,9 +217,8 @@ def test_ingest_killed_at_random_moments_recovers_to_the_uninterrupted_tables(
 def test_ingest_killed_fifty_times_recovers(
     quick_campaign: Path, reference: dict[str, Any], tmp_path: Path, timing: tuple[float, float]
 ) -> None:
-    phases, _ = _crash_and_recover(quick_campaign, reference, tmp_path, timing, kills=64)
-    inside = sum(n for phase, n in phases.items() if phase not in ("starting python", "started"))
-    assert inside - phases["finished before the kill"] >= 50
+    phases, _ = _crash_and_recover(quick_campaign, reference, tmp_path, timing, inside=50)
+    assert _inside(phases) >= 50
 
 
 def test_two_ingests_of_one_campaign_at_once_equal_one_ingest(
