@@ -2,11 +2,11 @@
 
 pyarrow imports pandas, when it is installed, the first time it is handed anything that is not already Arrow
 (``pa.array``, ``pa.scalar``, a Python value given to a compute function, ``Table.from_pylist``,
-``Schema.empty_table``, ``to_numpy``...), to see whether it was handed pandas objects: peak RSS for an ingest that never
-uses pandas (34-39 MB, benchmarks/RESULTS.md, issue 12). Everything the ingest builds goes through here instead, and hands
-pyarrow buffers: fixed-width values zero-copy (the Arrow buffer keeps the ndarray alive), booleans and validity as
-little-endian bitmaps, strings as offsets and UTF-8 bytes. The values are those ``pa.array`` gives; types that are
-not fixed-width numbers, booleans or strings are refused rather than guessed.
+``Schema.empty_table``...) and on any ``to_numpy``, to see whether it was handed pandas objects: 34-39 MB of peak
+RSS for an ingest that never uses pandas (benchmarks/RESULTS.md, issue 12). Everything the ingest builds goes through
+here instead, and hands pyarrow buffers: fixed-width values zero-copy (the Arrow buffer keeps the ndarray alive),
+booleans and validity as little-endian bitmaps, strings as offsets and UTF-8 bytes. The values are those
+``pa.array`` gives; types that are not fixed-width numbers, booleans or strings are refused rather than guessed.
 
 It lives in ``schemas``, the lowest layer that builds Arrow data: its MCAP encoder uses it, and every layer above.
 """
