@@ -38,6 +38,7 @@ from windscope.ingest.gpstime import SECONDS_PER_WEEK, gps_to_utc_ns
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
 from windscope.physics import enu_flu_euler_from_ned_frd
+from windscope.schemas import arrowcols
 from windscope.schemas.streams import MAX_ROTORS, reader_schema
 
 __all__ = [
@@ -379,16 +380,16 @@ def _column(fmt: _Format, index: int, raw: npt.NDArray[Any]) -> pa.Array:
             fixed = pa.FixedSizeBinaryArray.from_buffers(pa.binary(size), len(raw), [None, pa.py_buffer(whole)])
             return fixed.cast(pa.binary())
         unique, inverse = np.unique(raw, return_inverse=True)
-        texts = pa.array([_text(b) for b in unique.tolist()], type=pa.string())
-        return texts.take(pa.array(inverse.reshape(-1).astype(np.int64)))
+        texts = arrowcols.strings(_text(b) for b in unique.tolist())
+        return texts.take(arrowcols.from_numpy(inverse.reshape(-1).astype(np.int64)))
     if char == "a":
         flat = np.ascontiguousarray(raw).reshape(-1)
-        return pa.FixedSizeListArray.from_arrays(pa.array(flat), 32)
+        return pa.FixedSizeListArray.from_arrays(arrowcols.from_numpy(flat), 32)
     if divisor is not None:
-        return pa.array(raw.astype(np.float64) / divisor)
+        return arrowcols.from_numpy(raw.astype(np.float64) / divisor)
     if char == "g":
-        return pa.array(raw.astype(np.float32))
-    return pa.array(np.ascontiguousarray(raw))
+        return arrowcols.from_numpy(raw.astype(np.float32))
+    return arrowcols.from_numpy(raw)
 
 
 def _instance_fields(fmtu_tables: list[pa.Table], formats: dict[int, _Format]) -> dict[int, int]:
@@ -582,11 +583,11 @@ def _usable(tables: dict[str, pa.Table], report: IngestReport) -> dict[str, pa.T
             continue
         if "TimeUS" in times:
             # Beyond this a boot time in ns overflows int64: only damaged bytes give such a TimeUS.
-            stamps = table.column("TimeUS").to_numpy()
+            stamps = arrowcols.to_numpy(table.column("TimeUS"))
             in_range = (stamps >= 0) & (stamps <= MAX_DEVICE_US)
             if not in_range.all():
                 report.drop(f"{key} TimeUS out of range", int(np.count_nonzero(~in_range)))
-                usable[key] = table.filter(pa.array(in_range))
+                usable[key] = table.filter(arrowcols.from_numpy(in_range))
                 continue
         usable[key] = table
     return usable
@@ -608,15 +609,15 @@ def _instances(tables: dict[str, pa.Table], name: str) -> list[tuple[int, pa.Tab
 
 
 def _f64(table: pa.Table, column: str) -> npt.NDArray[np.float64]:
-    return np.asarray(table.column(column).to_numpy(), dtype=np.float64)
+    return np.asarray(arrowcols.to_numpy(table.column(column)), dtype=np.float64)
 
 
 def _device_ns(table: pa.Table, boot_ms_column: str = "TimeMS", untimed_ns: int = 0) -> npt.NDArray[np.int64]:
     """The logging time of each row in ns: TimeUS (ArduPilot >= 3.3 style) or boot milliseconds (older logs)."""
     if "TimeUS" in table.column_names:
-        return np.asarray(table.column("TimeUS").to_numpy(), dtype=np.int64) * 1000
+        return np.asarray(arrowcols.to_numpy(table.column("TimeUS")), dtype=np.int64) * 1000
     if boot_ms_column in table.column_names:
-        return np.asarray(table.column(boot_ms_column).to_numpy(), dtype=np.int64) * 1_000_000
+        return np.asarray(arrowcols.to_numpy(table.column(boot_ms_column)), dtype=np.int64) * 1_000_000
     return np.full(table.num_rows, untimed_ns, dtype=np.int64)
 
 
@@ -634,11 +635,11 @@ def _fit_clock(tables: dict[str, pa.Table], d0_ns: int) -> ClockModel | None:
         device_ns, week, ms = _gps_columns(table)
         if week not in table.column_names or ms not in table.column_names:
             continue
-        weeks = table.column(week).to_numpy().astype(np.int64)
-        ms_of_week = table.column(ms).to_numpy()
+        weeks = arrowcols.to_numpy(table.column(week)).astype(np.int64)
+        ms_of_week = arrowcols.to_numpy(table.column(ms))
         # Week numbers beyond _MAX_GPS_WEEK (year 2172) and ms beyond a week are damage, not time.
         good = (weeks > 0) & (weeks <= _MAX_GPS_WEEK) & (ms_of_week >= 0) & (ms_of_week < _MS_PER_WEEK)
-        good &= table.column("Status").to_numpy() >= 3
+        good &= arrowcols.to_numpy(table.column("Status")) >= 3
         if good.any():
             device.append(device_ns[good])
             utc.append(gps_to_utc_ns(weeks[good], ms_of_week[good]))
@@ -680,8 +681,8 @@ def _concat(parts: list[dict[str, Any]], stream: str) -> dict[str, Any]:
             count = len(part["device_ns"])
             value = part.get(name)
             field_type = reader_schema(stream).field(name).type
-            pieces.append(pa.nulls(count, field_type) if value is None else pa.array(value).cast(field_type))
-        out[name] = pa.concat_arrays(pieces) if pieces else pa.array([], reader_schema(stream).field(name).type)
+            pieces.append(pa.nulls(count, field_type) if value is None else arrowcols.column(value, field_type))
+        out[name] = pa.concat_arrays(pieces) if pieces else pa.nulls(0, reader_schema(stream).field(name).type)
     if not parts:
         out["device_ns"] = np.zeros(0, dtype=np.int64)
     else:
@@ -726,7 +727,7 @@ def _gnss(tables: dict[str, pa.Table]) -> list[dict[str, Any]]:
     for instance, table in _instances(tables, "GPS"):
         device_ns, _, _ = _gps_columns(table)
         speed, course = _f64(table, "Spd"), np.radians(_f64(table, "GCrs"))
-        status = table.column("Status").to_numpy().astype(np.uint8)
+        status = arrowcols.to_numpy(table.column("Status")).astype(np.uint8)
         part: dict[str, Any] = {
             "device_ns": device_ns,
             "instance": np.full(table.num_rows, instance, dtype=np.uint8),
@@ -738,18 +739,20 @@ def _gnss(tables: dict[str, pa.Table]) -> list[dict[str, Any]]:
             "vel_u": -_f64(table, "VZ"),
             # ArduPilot 0 (no GPS) and 1 (no fix) both mean no fix; 2.. are the canonical codes already.
             "fix_type": np.where(status <= 1, 0, status).astype(np.uint8),
-            "num_sv": table.column("NSats").to_numpy().astype(np.uint8) if "NSats" in table.column_names else None,
+            "num_sv": (
+                arrowcols.to_numpy(table.column("NSats")).astype(np.uint8) if "NSats" in table.column_names else None
+            ),
         }
         gpa = accuracy.get(instance)
         if gpa is not None and "TimeUS" in gpa.column_names and "TimeUS" in table.column_names:
-            gps_time = table.column("TimeUS").to_numpy()
-            gpa_time = gpa.column("TimeUS").to_numpy()
+            gps_time = arrowcols.to_numpy(table.column("TimeUS"))
+            gpa_time = arrowcols.to_numpy(gpa.column("TimeUS"))
             where = np.clip(np.searchsorted(gpa_time, gps_time), 0, len(gpa_time) - 1)
             matched = gpa_time[where] == gps_time
             for ours, theirs in (("h_acc", "HAcc"), ("v_acc", "VAcc"), ("s_acc", "SAcc")):
                 if theirs in gpa.column_names:
                     values = _f64(gpa, theirs)[where]
-                    part[ours] = pa.array(values, mask=~matched)
+                    part[ours] = arrowcols.from_numpy(values, null=~matched)
         parts.append(part)
     return parts
 
@@ -775,7 +778,8 @@ def _events(tables: dict[str, pa.Table], d0_ns: int) -> list[dict[str, Any]]:
     parts = []
     mode = tables.get("MODE")
     if mode is not None:
-        codes = mode.column("ModeNum" if "ModeNum" in mode.column_names else "Mode").to_numpy().astype(np.int64)
+        number = mode.column("ModeNum" if "ModeNum" in mode.column_names else "Mode")
+        codes = arrowcols.to_numpy(number).astype(np.int64)
         names = [COPTER_MODE_NAMES.get(code, str(code)) for code in codes.tolist()]
         parts.append(
             {
@@ -796,15 +800,15 @@ def _events(tables: dict[str, pa.Table], d0_ns: int) -> list[dict[str, Any]]:
         )
     ev = tables.get("EV")
     if ev is not None:
-        ids = ev.column("Id").to_numpy().astype(np.int64)
+        ids = arrowcols.to_numpy(ev.column("Id")).astype(np.int64)
         texts = [f"event {i}" for i in ids.tolist()]
         parts.append(
             {"device_ns": _device_ns(ev, untimed_ns=d0_ns), "kind": ["event"] * len(texts), "text": texts, "code": ids}
         )
     err = tables.get("ERR")
     if err is not None:
-        subsys = err.column("Subsys").to_numpy().astype(np.int64)
-        ecode = err.column("ECode").to_numpy().astype(np.int64)
+        subsys = arrowcols.to_numpy(err.column("Subsys")).astype(np.int64)
+        ecode = arrowcols.to_numpy(err.column("ECode")).astype(np.int64)
         texts = [f"error subsystem {s} code {e}" for s, e in zip(subsys.tolist(), ecode.tolist(), strict=True)]
         parts.append(
             {

@@ -74,6 +74,7 @@ from windscope.ingest.common import (
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
 from windscope.ingest.timestamps import ACCEPTED_FORMS, parse_stamps, quote, zone_problem
+from windscope.schemas import arrowcols
 
 __all__ = ["ETX", "LAYOUTS", "STX", "read", "sentence_checksums"]
 
@@ -206,17 +207,18 @@ def read(
         rows = np.flatnonzero(sound)
         if not rows.size:
             continue
-        fields = pc.extract_regex(sentences.bodies.take(pa.array(rows)), LAYOUTS[layout_name])
+        fields = pc.extract_regex(sentences.bodies.take(arrowcols.from_numpy(rows)), LAYOUTS[layout_name])
         status = fields.field("status")
-        faulty = pc.invert(pc.is_in(status, pa.array(sorted(_OK_STATUS)))).to_numpy(zero_copy_only=False)
-        for entry in pc.value_counts(status.filter(pa.array(faulty))).to_pylist():
+        faulty = arrowcols.to_numpy(pc.invert(pc.is_in(status, arrowcols.strings(sorted(_OK_STATUS)))))
+        for entry in pc.value_counts(status.filter(arrowcols.from_numpy(faulty))).to_pylist():
             report.drop(f"status {entry['values']}", int(entry["counts"]))
         keep = rows[~faulty]
         if scan.stamped or rate_hz is None:  # unstamped lines get this far only with a rate (checked above)
             device_ns = sentences.stamp_ns[keep]
         else:
             device_ns = np.rint(sentences.sample_index[keep] * (1e9 / rate_hz)).astype(np.int64)
-        parts.append((_wind_columns(fields.filter(pa.array(~faulty)), layout_name, north_offset_deg), device_ns))
+        kept = fields.filter(arrowcols.from_numpy(~faulty))
+        parts.append((_wind_columns(kept, layout_name, north_offset_deg), device_ns))
     report.count(layout_name, layout_lines)
     columns = {name: np.concatenate([part[0][name] for part in parts]) for name in _WIND_COLUMNS}
     device_ns = np.concatenate([part[1] for part in parts])
@@ -303,11 +305,11 @@ def _scan(data: bytes, timezone: str) -> _Scan:
     cut_line_start = -1 if ends_with_newline(data) else data.rfind(b"\n") + 1
     for block in line_blocks(data):
         scan.line_count = block.first_line + len(block.text) - 1
-        content = pc.not_equal(pc.utf8_trim_whitespace(block.text), "").to_numpy(zero_copy_only=False)
+        content = arrowcols.to_numpy(pc.not_equal(pc.utf8_trim_whitespace(block.text), arrowcols.EMPTY_STRING))
         rows = np.flatnonzero(content)
         if not rows.size:
             continue
-        raw = block.text.take(pa.array(rows))
+        raw = block.text.take(arrowcols.from_numpy(rows))
         lines, starts = block.first_line + rows, block.starts[rows]
         sample_index = scan.content_lines + np.arange(rows.size)
         scan.content_lines += int(rows.size)
@@ -315,23 +317,25 @@ def _scan(data: bytes, timezone: str) -> _Scan:
             scan.first_content = int(lines[0])
 
         parts = pc.extract_regex(raw, _LINE)
-        framed_ok = parts.is_valid().to_numpy(zero_copy_only=False)
-        parts = parts.fill_null({"stamp": "", "body": "", "cs": "", "nbody": "", "ncs": ""})
-        framed = pa.array(pc.not_equal(parts.field("cs"), "").to_numpy(zero_copy_only=False))
+        framed_ok = arrowcols.to_numpy(parts.is_valid())
+        line_fields = list(parts.type)
+        blanks = pa.StructArray.from_arrays([arrowcols.column([""], f.type) for f in line_fields], fields=line_fields)
+        parts = parts.fill_null(blanks[0])
+        framed = pc.not_equal(parts.field("cs"), arrowcols.EMPTY_STRING)
         body = pc.if_else(framed, parts.field("body"), parts.field("nbody"))
         stated = _hex_value(pc.if_else(framed, parts.field("cs"), parts.field("ncs")))
         checksum_ok = framed_ok & (sentence_checksums(body) == stated)
         stamp = parts.field("stamp")
-        has_stamp = pc.not_equal(stamp, "").to_numpy(zero_copy_only=False)
+        has_stamp = arrowcols.to_numpy(pc.not_equal(stamp, arrowcols.EMPTY_STRING))
         stamp_ns, stamp_ok = parse_stamps(stamp, timezone=timezone)
         stamp_ok &= has_stamp
         scan.stamped |= bool(np.any(stamp_ok & framed_ok))
 
         good = np.flatnonzero(checksum_ok)
-        bodies = body.take(pa.array(good))
+        bodies = body.take(arrowcols.from_numpy(good))
         layouts = np.zeros(good.size, dtype=np.uint8)
         for bit, (name, regex) in enumerate(LAYOUTS.items()):
-            matches = np.asarray(pc.match_substring_regex(bodies, regex).to_numpy(zero_copy_only=False), dtype=bool)
+            matches = np.asarray(arrowcols.to_numpy(pc.match_substring_regex(bodies, regex)), dtype=bool)
             layouts |= matches.astype(np.uint8) << np.uint8(bit)
             scan.layout_counts[name] += int(np.count_nonzero(matches))
         # A sentence of no layout at all is malformed whatever the file's layout: judged now, not kept.
@@ -352,7 +356,7 @@ def _scan(data: bytes, timezone: str) -> _Scan:
             k = int(bad_stamps[0])
             scan.first_bad_stamp = _Line(int(lines[k]), int(starts[k]), _BAD_STAMP)
         fits = layouts != 0
-        good, bodies, layouts = good[fits], bodies.filter(pa.array(fits)), layouts[fits]
+        good, bodies, layouts = good[fits], bodies.filter(arrowcols.from_numpy(fits)), layouts[fits]
         scan.sentences.append(
             _Sentences(
                 lines=lines[good],
@@ -414,16 +418,18 @@ def _wind_columns(fields: pa.StructArray, layout: str, north_offset: float) -> d
     names = {fields.type.field(i).name for i in range(fields.type.num_fields)}
 
     def column(name: str) -> _Float:
-        values = pc.cast(pc.if_else(pc.equal(fields.field(name), ""), None, fields.field(name)), pa.float64())
-        return np.asarray(values.to_numpy(zero_copy_only=False), dtype=np.float64)
+        text = fields.field(name)
+        empty = pc.equal(text, arrowcols.EMPTY_STRING)
+        values = pc.cast(pc.if_else(empty, pa.nulls(1, text.type)[0], text), pa.float64())
+        return np.asarray(arrowcols.to_numpy(values), dtype=np.float64)
 
-    units = fields.field("unit").to_numpy(zero_copy_only=False).astype(str)
+    units = arrowcols.to_numpy(fields.field("unit")).astype(str)
     to_mps = np.ones(n)
     for unit, factor in _TO_MPS.items():
         to_mps[units == unit] = factor
     rotation = np.full(n, np.radians(north_offset))
     if "ref" in names:
-        rotation[fields.field("ref").to_numpy(zero_copy_only=False).astype(str) == "T"] = 0.0
+        rotation[arrowcols.to_numpy(fields.field("ref")).astype(str) == "T"] = 0.0
 
     if "speed" in names:
         speed = column("speed") * to_mps

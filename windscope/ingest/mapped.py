@@ -111,6 +111,7 @@ from windscope.physics import (
     euler_from_matrix,
     euler_from_quaternion,
 )
+from windscope.schemas import arrowcols
 from windscope.schemas.streams import STREAMS, reader_schema
 
 __all__ = ["MAPPING_SUFFIX", "UNITS", "read"]
@@ -397,7 +398,7 @@ def _start_ns(mapping: Path, time: dict[str, Any], zone: str) -> int:
         return 0
     start = time["start"]
     text = start.isoformat() if isinstance(start, datetime.datetime) else str(start)
-    utc_ns, ok = parse_stamps(pa.array([text]), timezone=zone, unix=False)
+    utc_ns, ok = parse_stamps(arrowcols.strings([text]), timezone=zone, unix=False)
     if not ok[0]:
         raise ManifestError(mapping, "time.start", f"{text!r} is not a date and time (accepted: {ACCEPTED_FORMS})")
     return int(utc_ns[0])
@@ -579,7 +580,7 @@ class _Kept:
     def add(self, device_ns: npt.NDArray[np.int64], values: dict[str, Any], keep: _Bool) -> None:
         self.device_ns.append(device_ns[keep])
         for name, value in values.items():
-            kept = value[keep] if isinstance(value, np.ndarray) else value.filter(pa.array(keep))
+            kept = value[keep] if isinstance(value, np.ndarray) else value.filter(arrowcols.from_numpy(keep))
             self.values.setdefault(name, []).append(kept)
 
     def joined(self) -> tuple[npt.NDArray[np.int64], dict[str, Any]]:
@@ -654,7 +655,7 @@ def _chunk_values(
         field = schema.field(column.field)
         if pa.types.is_string(field.type):
             if column.column is None:
-                values[column.field] = pa.array([str(column.constant)] * n, type=pa.string())
+                values[column.field] = arrowcols.repeated_strings(str(column.constant), n)
             else:
                 text = chunk[column.column]
                 if not field.nullable:

@@ -45,6 +45,7 @@ from windscope.ingest.clock import ClockModel
 from windscope.ingest.common import RawSource, ends_with_newline, last_line_cut, line_blocks, read_source
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
+from windscope.schemas import arrowcols
 from windscope.schemas.streams import MAX_ROTORS
 
 __all__ = ["BANNER", "RTC_START", "STAMP_COLUMN", "read"]
@@ -119,8 +120,8 @@ def _scan(path: Path, data: bytes) -> tuple[tuple[str, int] | None, _Rows]:
         text, first_line, starts = block.text, block.first_line, block.starts
         if rows is None:
             trimmed = pc.utf8_trim_whitespace(text)
-            comment = pc.starts_with(trimmed, "#").to_numpy(zero_copy_only=False)
-            blank = pc.equal(trimmed, "").to_numpy(zero_copy_only=False)
+            comment = arrowcols.to_numpy(pc.starts_with(trimmed, "#"))
+            blank = arrowcols.to_numpy(pc.equal(trimmed, arrowcols.EMPTY_STRING))
             header = np.flatnonzero(~comment & ~blank)
             before = len(text) if not header.size else int(header[0])
             rtc_start = _last_rtc_start(text.slice(0, before), first_line) or rtc_start
@@ -155,8 +156,9 @@ _COMMENT_KEY = r"^\s*#*\s*(?P<key>[^:]*?)\s*:\s*(?P<value>.*?)\s*$"
 def _last_rtc_start(comments: pa.Array, first_line: int) -> tuple[str, int] | None:
     """The value and line number of the last ``rtc_start`` comment among lines before the header."""
     fields = pc.extract_regex(comments, _COMMENT_KEY)
-    keys = pc.utf8_lower(fields.field("key").fill_null(""))
-    found = np.flatnonzero(pc.equal(keys, RTC_START).to_numpy(zero_copy_only=False))
+    key = fields.field("key")
+    keys = pc.utf8_lower(key.fill_null(arrowcols.scalar("", key.type)))
+    found = np.flatnonzero(arrowcols.to_numpy(pc.equal(keys, arrowcols.scalar(RTC_START, pa.string()))))
     if not found.size:
         return None
     last = int(found[-1])
@@ -185,20 +187,21 @@ class _Rows:
     def add(self, text: pa.Array, first_line: int, starts: npt.NDArray[np.int64], cut_line_start: int) -> None:
         """Judge the lines ``text`` (the first is line ``first_line``, starting at the byte ``starts[0]``)."""
         trimmed = pc.utf8_trim_whitespace(text)
-        content = pc.and_(pc.not_equal(trimmed, ""), pc.invert(pc.starts_with(trimmed, "#")))
-        kept = np.flatnonzero(content.to_numpy(zero_copy_only=False))
+        content = pc.and_(pc.not_equal(trimmed, arrowcols.EMPTY_STRING), pc.invert(pc.starts_with(trimmed, "#")))
+        kept = np.flatnonzero(arrowcols.to_numpy(content))
         if not kept.size:
             return
-        body = text if kept.size == len(text) else text.take(pa.array(kept))
+        body = text if kept.size == len(text) else text.take(arrowcols.from_numpy(kept))
         split = pc.split_pattern(body, ",")  # one split gives both the column counts and the cells
-        found_columns = pc.list_value_length(split).to_numpy(zero_copy_only=False)
-        numeric = np.asarray(pc.match_substring_regex(body, self.pattern).to_numpy(zero_copy_only=False), dtype=bool)
+        found_columns = arrowcols.to_numpy(pc.list_value_length(split))
+        numeric = np.asarray(arrowcols.to_numpy(pc.match_substring_regex(body, self.pattern)), dtype=bool)
         problems = np.where(numeric, 0, _NON_NUMERIC).astype(np.uint8)
         problems[found_columns != self.columns] = _WRONG_COUNT
 
         # The pattern lets only ASCII whitespace around a number, so the ASCII trim is the whole trim (and faster).
-        cells = pc.list_flatten(split if numeric.all() else split.filter(pa.array(numeric)))
-        values = np.asarray(pc.cast(pc.ascii_trim_whitespace(cells), pa.float64()).to_numpy(), dtype=np.float64)
+        cells = pc.list_flatten(split if numeric.all() else split.filter(arrowcols.from_numpy(numeric)))
+        numbers = pc.cast(pc.ascii_trim_whitespace(cells), pa.float64())
+        values = np.asarray(arrowcols.to_numpy(numbers), dtype=np.float64)
         values = values.reshape(-1, self.columns)
         millis = np.zeros(len(body), dtype=np.int64)
         millis[numeric] = values[:, 0].astype(np.int64)

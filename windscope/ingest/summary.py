@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from windscope.ingest.detect import detect, read_any
+from windscope.schemas import arrowcols
 
 __all__ = ["summarize"]
 
@@ -29,8 +30,8 @@ def summarize(path: str | Path, *, strict: bool = False) -> dict[str, Any]:
         rows = table.num_rows
         entry: dict[str, Any] = {"rows": rows}
         if rows:
-            device = table.column("device_ns").to_numpy()
-            utc = table.column("utc_ns").to_numpy()
+            device = arrowcols.to_numpy(table.column("device_ns"))
+            utc = arrowcols.to_numpy(table.column("utc_ns"))
             span = (int(device.max()) - int(device.min())) / 1e9
             entry.update(
                 device_start_s=int(device.min()) / 1e9,

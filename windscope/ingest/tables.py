@@ -18,6 +18,7 @@ import pyarrow.compute as pc
 
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.report import IngestReport
+from windscope.schemas import arrowcols
 from windscope.schemas.streams import MAX_ROTORS, reader_schema
 
 __all__ = ["VALUE_LIMITS", "EventRows", "drop_out_of_range", "stream_table"]
@@ -73,7 +74,10 @@ def stream_table(
         A table with exactly ``reader_schema(stream)``.
     """
     schema = reader_schema(stream)
-    stamps = np.asarray(device_ns, dtype=np.int64)
+    stamps = np.asarray(
+        arrowcols.to_numpy(device_ns) if isinstance(device_ns, pa.Array | pa.ChunkedArray) else device_ns,
+        dtype=np.int64,
+    )
     # Readers give their rows in time order nearly always: checking costs a byte per row, a sort's order eight.
     in_order = bool(np.all(stamps[1:] >= stamps[:-1]))
     order = np.zeros(0, dtype=np.intp) if in_order else np.argsort(stamps, kind="stable")
@@ -94,18 +98,14 @@ def stream_table(
                 nulls[field.type] = pa.nulls(len(stamps), type=field.type)
             arrays.append(nulls[field.type])
         elif isinstance(value, pa.Array | pa.ChunkedArray):
-            sorted_value = value if in_order else value.take(pa.array(order))
-            arrays.append(
-                pa.array(sorted_value, type=field.type)
-                if isinstance(value, pa.ChunkedArray)
-                else sorted_value.cast(field.type)
-            )
+            sorted_value = value if in_order else value.take(arrowcols.from_numpy(order))
+            arrays.append(arrowcols.column(sorted_value, field.type))
         elif isinstance(value, np.ndarray):
             sorted_np = value if in_order else value[order]
-            arrays.append(pa.array(sorted_np, type=field.type, from_pandas=field.nullable))
+            arrays.append(arrowcols.column(sorted_np, field.type, nan_is_null=field.nullable))
         else:
             rows = range(len(stamps)) if in_order else order
-            arrays.append(pa.array([value[i] for i in rows], type=field.type))
+            arrays.append(arrowcols.column([value[i] for i in rows], field.type))
     return pa.Table.from_arrays(arrays, schema=schema)
 
 
@@ -148,13 +148,16 @@ def _in_range(stream: str, table: pa.Table, report: IngestReport) -> pa.Table:
     keep = np.ones(table.num_rows, dtype=bool)
     for name, (low, high) in VALUE_LIMITS.get(stream, {}).items():
         values = table.column(name)
-        finite = pc.is_finite(values).fill_null(True)
-        inside = pc.and_(pc.greater_equal(values, low), pc.less_equal(values, high)).fill_null(True)
-        not_finite = ~np.asarray(finite.to_numpy(zero_copy_only=False), dtype=bool) & keep
-        outside = ~np.asarray(inside.to_numpy(zero_copy_only=False), dtype=bool) & keep & ~not_finite
+        finite = pc.is_finite(values).fill_null(arrowcols.TRUE)
+        inside = pc.and_(
+            pc.greater_equal(values, arrowcols.scalar(low, pa.float64())),
+            pc.less_equal(values, arrowcols.scalar(high, pa.float64())),
+        ).fill_null(arrowcols.TRUE)
+        not_finite = ~np.asarray(arrowcols.to_numpy(finite), dtype=bool) & keep
+        outside = ~np.asarray(arrowcols.to_numpy(inside), dtype=bool) & keep & ~not_finite
         for reason, bad in ((f"{name} not finite", not_finite), (f"{name} out of range", outside)):
             count = int(np.count_nonzero(bad))
             if count:
                 report.drop(reason, count)
                 keep &= ~bad
-    return table if keep.all() else table.filter(pa.array(keep))
+    return table if keep.all() else table.filter(arrowcols.from_numpy(keep))

@@ -69,6 +69,7 @@ from windscope.errors import ClockSyncError
 from windscope.ingest.clock import ClockModel
 from windscope.ingest.common import Progress
 from windscope.physics import GRAVITY, RPM_TO_RAD_S, rotation_matrix
+from windscope.schemas import arrowcols
 from windscope.schemas.manifest import Campaign, ClockOverride, Vehicle
 
 __all__ = [
@@ -227,16 +228,16 @@ def _confidence(uncertainty_s: float) -> float:
 
 
 def _column(table: pa.Table, name: str) -> Array:
-    return np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=np.float64)
+    return np.asarray(arrowcols.to_numpy(table.column(name)), dtype=np.float64)
 
 
 def _stamps(table: pa.Table) -> IntArray:
-    return np.asarray(table.column("device_ns").to_numpy(), dtype=np.int64)
+    return np.asarray(arrowcols.to_numpy(table.column("device_ns")), dtype=np.int64)
 
 
 def _first_instance(imu: pa.Table) -> pa.Table:
-    instances = imu.column("instance").to_numpy()
-    return imu.filter(pa.array(instances == instances.min())) if len(instances) else imu
+    instances = arrowcols.to_numpy(imu.column("instance"))
+    return imu.filter(arrowcols.from_numpy(instances == instances.min())) if len(instances) else imu
 
 
 @dataclass(frozen=True)
@@ -592,9 +593,9 @@ def _slow_basis(t_s: Array, knot_s: float) -> Array:
 
 def _lag_vs_gnss(fc: DeviceData, clock: ClockModel, inertial: _Inertial, gnss: pa.Table, prior: _Prior) -> _Match:
     """Correction (s) of the flight controller's clock from IMU vs GNSS velocity, scanned over the prior."""
-    fixed = gnss.filter(pc.greater_equal(gnss.column("fix_type"), 3))
+    fixed = gnss.filter(pc.greater_equal(gnss.column("fix_type"), arrowcols.scalar(3, pa.int64())))
     epoch_ns = _epoch_ns(fc, clock)
-    t_gnss = (np.asarray(fixed.column("utc_ns").to_numpy(), dtype=np.int64) - epoch_ns) / 1e9
+    t_gnss = (np.asarray(arrowcols.to_numpy(fixed.column("utc_ns")), dtype=np.int64) - epoch_ns) / 1e9
     vel = np.stack([_column(fixed, f"vel_{a}") for a in "enu"], -1)
     inside = (t_gnss > inertial.t_s[0] + 1.0) & (t_gnss < inertial.t_s[-1] - 1.0) & np.all(np.isfinite(vel), axis=1)
     t_gnss, vel = t_gnss[inside], vel[inside]

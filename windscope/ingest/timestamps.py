@@ -32,6 +32,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from windscope.ingest.common import MAX_UTC_US, MIN_UTC_US, string_buffers
+from windscope.schemas import arrowcols
 
 # polars is imported only where a named time zone (an IANA name) is checked or applied: stamps in UTC or at a fixed
 # offset, the default campaign's, never need it, and importing it cost an ingest of that campaign tens of MB of peak
@@ -160,12 +161,13 @@ def parse_stamps(stamps: pa.Array | pa.ChunkedArray, *, timezone: str = "UTC", u
         text = text.combine_chunks()
     # The patterns only say which form a stamp has (a match is much cheaper than capturing groups); once the
     # form is known every field stands at a known position, read straight from the bytes.
-    is_iso = np.asarray(pc.match_substring_regex(text, _ISO_ONLY).fill_null(False).to_numpy(zero_copy_only=False))
+    is_iso = np.asarray(arrowcols.to_numpy(pc.match_substring_regex(text, _ISO_ONLY).fill_null(arrowcols.FALSE)))
     is_unix = np.zeros(len(text), dtype=bool)
     others = np.flatnonzero(~is_iso)
     if unix and others.size:
-        unix_shaped = pc.match_substring_regex(text.take(pa.array(others)), _UNIX_ONLY).fill_null(False)
-        is_unix[others] = np.asarray(unix_shaped.to_numpy(zero_copy_only=False))
+        candidates = text.take(arrowcols.from_numpy(others))
+        unix_shaped = pc.match_substring_regex(candidates, _UNIX_ONLY).fill_null(arrowcols.FALSE)
+        is_unix[others] = np.asarray(arrowcols.to_numpy(unix_shaped))
     utc_ns = np.zeros(len(text), dtype=np.int64)
     ok = np.zeros(len(text), dtype=bool)
     data, offsets = string_buffers(text)

@@ -17,6 +17,8 @@ import numpy.typing as npt
 import pyarrow as pa
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory  # type: ignore[import-untyped]
 
+from windscope.schemas import arrowcols
+
 __all__ = ["MESSAGES", "PACKAGE", "PROTO_FILE", "encode_rows", "message_class"]
 
 PACKAGE = "windscope"
@@ -108,9 +110,10 @@ def encode_rows(name: str, table: pa.Table) -> tuple[npt.NDArray[np.uint8], int]
         at += len(tag)
         column = table.column(field_name)
         if kind == "double":
-            values = column.cast(pa.float64()).to_numpy(zero_copy_only=False).astype("<f8", copy=False)
+            values = arrowcols.to_numpy(column.cast(pa.float64())).astype("<f8", copy=False)
         else:
-            values = column.cast(pa.int64()).fill_null(0).to_numpy(zero_copy_only=False).astype("<i8", copy=False)
+            zero = arrowcols.scalar(0, pa.int64())
+            values = arrowcols.to_numpy(column.cast(pa.int64()).fill_null(zero)).astype("<i8", copy=False)
         out[:, at : at + 8] = np.ascontiguousarray(values).view(np.uint8).reshape(-1, 8)
         at += 8
     return out, size

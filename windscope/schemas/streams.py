@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import pyarrow as pa
 
+from windscope.schemas import arrowcols
+
 __all__ = [
     "CONTEXT_FIELDS",
     "MAX_ROTORS",
@@ -223,4 +225,4 @@ def stored_schema(stream: str) -> pa.Schema:
 
 def empty_table(stream: str) -> pa.Table:
     """A reader table of ``stream`` with no rows."""
-    return reader_schema(stream).empty_table()
+    return arrowcols.empty_table(reader_schema(stream))

@@ -38,6 +38,7 @@ from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 
 from windscope.errors import WarehouseError
+from windscope.schemas import arrowcols
 from windscope.schemas.mcap import encode_rows, message_class
 
 __all__ = ["CHUNK_SIZE_LIMIT", "RECORD_SIZE_LIMIT", "SITE_FRAME", "RawFile", "read_attachments", "write_archive"]
@@ -126,11 +127,11 @@ def _timestamp(message: LocationFix | PoseInFrame | FrameTransform, stamp: int) 
 
 
 def _location_fixes(gnss: pa.Table, frame: str) -> tuple[npt.NDArray[np.int64], list[bytes]]:
-    fixed = gnss.filter(pa.compute.greater_equal(gnss["fix_type"], 2))
-    times = fixed["utc_ns"].to_numpy()
-    lat, lon, alt = (fixed[name].to_numpy() for name in ("lat", "lon", "alt"))
-    h_acc = fixed["h_acc"].to_numpy(zero_copy_only=False)
-    v_acc = fixed["v_acc"].to_numpy(zero_copy_only=False)
+    fixed = gnss.filter(pa.compute.greater_equal(gnss["fix_type"], arrowcols.scalar(2, pa.int64())))
+    times = arrowcols.to_numpy(fixed["utc_ns"])
+    lat, lon, alt = (arrowcols.to_numpy(fixed[name]) for name in ("lat", "lon", "alt"))
+    h_acc = arrowcols.to_numpy(fixed["h_acc"])
+    v_acc = arrowcols.to_numpy(fixed["v_acc"])
     payloads = []
     for i, stamp in enumerate(times.tolist()):
         message = LocationFix(frame_id=frame, latitude=lat[i], longitude=lon[i], altitude=alt[i])
@@ -145,11 +146,13 @@ def _location_fixes(gnss: pa.Table, frame: str) -> tuple[npt.NDArray[np.int64], 
 
 def _poses(position: pa.Table, attitude: pa.Table) -> tuple[npt.NDArray[np.int64], list[bytes], list[bytes]]:
     """Pose and transform at each position epoch, attitude interpolated to it (yaw unwrapped first)."""
-    times = position["utc_ns"].to_numpy()
-    enu = np.stack([position[name].to_numpy() for name in ("pos_e", "pos_n", "pos_u")], axis=-1)
-    att_t = attitude["utc_ns"].to_numpy().astype(np.float64)
-    angles = [np.interp(times.astype(np.float64), att_t, attitude[name].to_numpy()) for name in ("roll", "pitch")]
-    yaw = np.interp(times.astype(np.float64), att_t, np.unwrap(attitude["yaw"].to_numpy()))
+    times = arrowcols.to_numpy(position["utc_ns"])
+    enu = np.stack([arrowcols.to_numpy(position[name]) for name in ("pos_e", "pos_n", "pos_u")], axis=-1)
+    att_t = arrowcols.to_numpy(attitude["utc_ns"]).astype(np.float64)
+    angles = [
+        np.interp(times.astype(np.float64), att_t, arrowcols.to_numpy(attitude[name])) for name in ("roll", "pitch")
+    ]
+    yaw = np.interp(times.astype(np.float64), att_t, np.unwrap(arrowcols.to_numpy(attitude["yaw"])))
     quaternion = _quaternions(angles[0], angles[1], yaw)
     poses, transforms = [], []
     for i, stamp in enumerate(times.tolist()):
@@ -219,7 +222,7 @@ def _encode_archive(
             topic = f"/stations/{device}/wind" if device in stations and stream == "wind_ref" else f"/{device}/{stream}"
             channel_id = channel(topic, message_class(own), {"device": device, "stream": stream})
             encoded, _ = encode_rows(own, table)
-            messages.add(channel_id, table["utc_ns"].to_numpy(), _rows(encoded))
+            messages.add(channel_id, arrowcols.to_numpy(table["utc_ns"]), _rows(encoded))
         gnss = tables.get("gnss")
         if gnss is not None and gnss.num_rows:
             times, payloads = _location_fixes(gnss, f"{device}_gnss")

@@ -11,7 +11,7 @@ from windscope.errors import WarehouseError
 from windscope.schemas.campaign import CampaignFacts
 from windscope.schemas.streams import SCHEMA_VERSION, STREAMS
 from windscope.store.layout import CATALOG, CLOCKS, FILES, Warehouse
-from windscope.store.tables import open_table, read_table
+from windscope.store.tables import open_table, read_files, read_table
 
 __all__ = [
     "campaign_facts",
@@ -40,7 +40,7 @@ def open_warehouse(warehouse: str | Warehouse, storage_options: dict[str, str] |
             f"{wh.uri}: no windscope warehouse here (no catalog table); create one with "
             f"`windscope ingest CAMPAIGN_DIR --warehouse {wh.uri}`"
         )
-    recorded = pc.unique(dt.to_pyarrow_dataset().to_table(columns=["schema_version"])["schema_version"])
+    recorded = pc.unique(read_files(wh, dt, CATALOG, columns=["schema_version"])["schema_version"])
     for version in sorted(str(v) for v in recorded.to_pylist()):
         problem = schema_incompatibility(version)
         if problem:

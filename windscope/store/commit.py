@@ -42,6 +42,7 @@ from windscope.ingest.detect import read_campaign_file
 from windscope.ingest.report import IngestReport
 from windscope.ingest.timebase import ClockEstimate, DeviceData, pool_drifts, sync_flight
 from windscope.physics import geodetic_to_enu
+from windscope.schemas import arrowcols
 from windscope.schemas.book import BOOK_SCHEMAS, CATALOG, CLOCKS, FILES
 from windscope.schemas.campaign import FlightFacts
 from windscope.schemas.streams import SCHEMA_VERSION, STREAMS, reader_schema, stored_schema
@@ -296,14 +297,16 @@ def pool(pending: Sequence[FlightData], clock_rows: Iterable[Mapping[str, Any]])
 
 def _with_context(table: pa.Table, stream: str, campaign: str, flight: str, source: str) -> pa.Table:
     n = table.num_rows
-    context = [pa.array([value] * n, pa.string()) for value in (campaign, flight, source)]
+    context = [arrowcols.repeated_strings(value, n) for value in (campaign, flight, source)]
     return pa.Table.from_arrays(context + list(table.columns), schema=stored_schema(stream))
 
 
 def _position(gnss: pa.Table, origin: tuple[float, float, float]) -> pa.Table:
-    fixed = gnss.filter(pc.greater_equal(gnss["fix_type"], _FIX_2D))
-    enu = geodetic_to_enu(fixed["lat"].to_numpy(), fixed["lon"].to_numpy(), fixed["alt"].to_numpy(), origin)
-    columns = [fixed["utc_ns"], fixed["device_ns"], pa.array(enu[:, 0]), pa.array(enu[:, 1]), pa.array(enu[:, 2])]
+    fixed = gnss.filter(pc.greater_equal(gnss["fix_type"], arrowcols.scalar(_FIX_2D, pa.int64())))
+    lat, lon, alt = (arrowcols.to_numpy(fixed[name]) for name in ("lat", "lon", "alt"))
+    enu = geodetic_to_enu(lat, lon, alt, origin)
+    east, north, up = (arrowcols.from_numpy(enu[:, axis]) for axis in range(3))
+    columns = [fixed["utc_ns"], fixed["device_ns"], east, north, up]
     columns += [fixed[name] for name in ("vel_e", "vel_n", "vel_u", "h_acc")]
     return pa.Table.from_arrays(columns, schema=reader_schema("position"))
 
@@ -314,7 +317,7 @@ def _first_fix(devices: Mapping[str, Mapping[str, pa.Table]]) -> tuple[float, fl
         gnss = tables.get("gnss")
         if gnss is None:
             continue
-        fixed = gnss.filter(pc.greater_equal(gnss["fix_type"], _FIX_2D))
+        fixed = gnss.filter(pc.greater_equal(gnss["fix_type"], arrowcols.scalar(_FIX_2D, pa.int64())))
         if fixed.num_rows and (best is None or fixed["utc_ns"][0].as_py() < best[0]):
             best = (
                 fixed["utc_ns"][0].as_py(),
@@ -324,7 +327,7 @@ def _first_fix(devices: Mapping[str, Mapping[str, pa.Table]]) -> tuple[float, fl
 
 
 def _on_utc(table: pa.Table, model: ClockModel) -> pa.Table:
-    utc = pa.array(model.to_utc(table["device_ns"].to_numpy()), pa.int64())
+    utc = arrowcols.from_numpy(model.to_utc(arrowcols.to_numpy(table["device_ns"])), pa.int64())
     return table.set_column(0, table.schema.field("utc_ns"), utc)
 
 
@@ -390,14 +393,14 @@ def commit_flight(
     for stream, parts in per_stream.items():
         # One chunk, not one per device: the Delta writer's threads take chunks in their own order, and the data
         # files would then change from run to run.
-        table = pa.concat_tables(parts).combine_chunks() if parts else stored_schema(stream).empty_table()
+        table = pa.concat_tables(parts).combine_chunks() if parts else arrowcols.empty_table(stored_schema(stream))
         if table.num_rows:
             write_partition(warehouse, stream, table, c, f)
             rows[stream] = table.num_rows
         else:
             delete_flights(warehouse, stream, [(c, f)])
     clock_rows = [clock_row(c, f, data.estimates[d], data.own[d]) for d in sorted(data.estimates)]
-    write_partition(warehouse, CLOCKS, pa.Table.from_pylist(clock_rows, schema=BOOK_SCHEMAS[CLOCKS]), c, f)
+    write_partition(warehouse, CLOCKS, arrowcols.rows_table(clock_rows, BOOK_SCHEMAS[CLOCKS]), c, f)
     written: dict[str, int] = {}
     for name in (*rows, CLOCKS):
         dt = open_table(warehouse, name)
@@ -428,14 +431,14 @@ def commit_flight(
         warehouse.path(written_key),
         [data.raw[d] for d in sorted(data.raw)],
         on_utc,
-        position=positions[pose_device] if pose_device else reader_schema("position").empty_table(),
+        position=positions[pose_device] if pose_device else arrowcols.empty_table(reader_schema("position")),
         pose_attitude=on_utc[attitude_device]["attitude"] if attitude_device else None,
         facts=facts,
         stations=frozenset(plan.stations),
     )
     files_rows.append({"campaign": c, "flight": f, "table": "archive", "path": key, "size_bytes": size, "sha256": sha})
     _write_json(warehouse, warehouse.campaign_key(c), campaign_document)
-    write_partition(warehouse, FILES, pa.Table.from_pylist(files_rows, schema=BOOK_SCHEMAS[FILES]), c, f)
+    write_partition(warehouse, FILES, arrowcols.rows_table(files_rows, BOOK_SCHEMAS[FILES]), c, f)
     # Everything but the catalog commit is sealed before it; the seal names the catalog version about to come, so
     # that check tells a commit killed before its own seal from an edit (windscope.store.seal).
     catalog_dt = open_table(warehouse, CATALOG)
@@ -448,7 +451,7 @@ def commit_flight(
     )
     catalog_rows = []
     for device in sorted(data.raw):
-        stamps = [t["utc_ns"].to_numpy() for t in on_utc[device].values() if t.num_rows]
+        stamps = [arrowcols.to_numpy(t["utc_ns"]) for t in on_utc[device].values() if t.num_rows]
         report = data.reports[device]
         catalog_rows.append(
             {
@@ -467,7 +470,7 @@ def commit_flight(
                 "schema_version": SCHEMA_VERSION,
             }
         )
-    catalog_table = pa.Table.from_pylist(catalog_rows, schema=BOOK_SCHEMAS[CATALOG])
+    catalog_table = arrowcols.rows_table(catalog_rows, BOOK_SCHEMAS[CATALOG])
     write_partition(warehouse, CATALOG, catalog_table, c, f, vouches_for=_latest_versions(warehouse, written))
     if committed:
         warehouse.fs.move(warehouse.path(written_key), warehouse.path(key))
@@ -499,7 +502,7 @@ def stored_flight(
     for stream in _DATA_STREAMS:
         table = read_table(warehouse, stream, flights=[(campaign, flight)])
         for device, streams in devices.items():
-            part = table.filter(pc.equal(table["source"], device))
+            part = table.filter(pc.equal(table["source"], arrowcols.scalar(device, pa.string())))
             if part.num_rows:
                 streams[stream] = part.drop_columns(["campaign", "flight", "source"]).cast(reader_schema(stream))
     archive = warehouse.path(warehouse.archive_key(campaign, flight))
@@ -636,7 +639,7 @@ def interrupted_rewrites(
 
 def _archive_sha(wh: Warehouse, flights: Iterable[tuple[str, str]]) -> dict[str, str]:
     files = read_table(wh, FILES, flights=flights)
-    archives = files.filter(pc.equal(files["table"], "archive"))
+    archives = files.filter(pc.equal(files["table"], arrowcols.scalar("archive", pa.string())))
     return dict(zip(archives["path"].to_pylist(), archives["sha256"].to_pylist(), strict=True))
 
 

@@ -26,6 +26,7 @@ from windscope.ingest.detect import read_any
 from windscope.ingest.mapped_source import bundle_bytes, data_file, mapping_for
 from windscope.ingest.report import ReadResult
 from windscope.ingest.rosbag import bag_bytes, is_bag_folder
+from windscope.schemas import arrowcols
 from windscope.schemas.campaign import LOOSE_SOURCE, CampaignFacts
 from windscope.schemas.manifest import MANIFEST_NAME, ClockOverride, TopicMapping, Vehicle, load_campaign
 from windscope.store.layout import attachment_name
@@ -203,7 +204,7 @@ def manifest_plans(manifest: Path, campaign_name: str | None) -> list[FlightPlan
 def _span(result: ReadResult) -> tuple[int, int] | None:
     if result.clock is None:
         return None
-    stamps = [t["device_ns"].to_numpy() for t in result.streams.values() if t.num_rows]
+    stamps = [arrowcols.to_numpy(t["device_ns"]) for t in result.streams.values() if t.num_rows]
     if not stamps:
         return None
     ends = result.clock.to_utc(np.array([min(int(s[0]) for s in stamps), max(int(s[-1]) for s in stamps)]))

@@ -6,6 +6,11 @@ Delta has no unsigned integers, so ``uint8`` columns (instance, fix_type, num_sv
 
 Writes replace one (campaign, flight) partition at a time (``mode="overwrite"`` with a partition predicate), so
 writing a flight again, after a crash or with new files, leaves exactly one copy of its rows.
+
+Reads take the table's live data files from its log and read each with :mod:`pyarrow.parquet`, adding the
+partition values the log holds, in the log's order (what deltalake's pyarrow dataset does): ``pyarrow.dataset``
+imports pandas when it is installed, tens of MB of an ingest's peak RSS (benchmarks/RESULTS.md). That is only right for
+tables without deletion vectors or column mapping, which windscope never writes; a table that has them is refused.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from deltalake import CommitProperties, DeltaTable, write_deltalake
 from deltalake.exceptions import TableNotFoundError
 
 from windscope.errors import WarehouseError
+from windscope.schemas import arrowcols
 from windscope.schemas.book import BOOK_SCHEMAS, CATALOG, LATER_COLUMNS
 from windscope.schemas.streams import stored_schema
 from windscope.store.layout import PARTITION_COLUMNS, Warehouse
@@ -40,6 +46,7 @@ __all__ = [
     "open_table",
     "partition_files",
     "partition_of",
+    "read_files",
     "read_table",
     "table_schema",
     "unlogged_files",
@@ -187,13 +194,17 @@ def partition_files(dt: DeltaTable, campaign: str | None = None, flight: str | N
     ``path`` is the file's path relative to the table folder as it is on disk: the Delta log percent-encodes it
     (a campaign ``a b`` lives in ``campaign=a%20b/`` and is logged as ``campaign=a%2520b/``), so it is decoded once.
     """
-    actions = pa.table(dt.get_add_actions(flatten=True))
+    actions = pa.RecordBatchReader.from_stream(dt.get_add_actions(flatten=True)).read_all()
     actions = actions.select(["path", "size_bytes", "num_records", "partition.campaign", "partition.flight"])
     actions = actions.rename_columns(["path", "size_bytes", "num_records", "campaign", "flight"])
-    on_disk = pa.array([unquote(path) for path in actions["path"].to_pylist()], pa.string())
+    on_disk = arrowcols.strings(unquote(path) for path in actions["path"].to_pylist())
     actions = actions.set_column(0, "path", on_disk)
     if campaign is not None:
-        actions = actions.filter(pc.and_(pc.equal(actions["campaign"], campaign), pc.equal(actions["flight"], flight)))
+        in_flight = pc.and_(
+            pc.equal(actions["campaign"], arrowcols.scalar(campaign, pa.string())),
+            pc.equal(actions["flight"], arrowcols.scalar(flight, pa.string())),
+        )
+        actions = actions.filter(in_flight)
     return actions
 
 
@@ -227,17 +238,80 @@ def read_table(
                 "the table versions"
             ) from None
     if dt is None:
-        return schema.empty_table()
+        return arrowcols.empty_table(schema)
     wanted = None if flights is None else sorted(set(flights))
     if wanted is not None and not wanted:
-        return schema.empty_table()
-    dataset = dt.to_pyarrow_dataset()
-    expression = None
-    if wanted is not None:
-        for campaign, flight in wanted:
-            term = (pc.field("campaign") == campaign) & (pc.field("flight") == flight)
-            expression = term if expression is None else expression | term
-    return conform(dataset.to_table(filter=expression), name)
+        return arrowcols.empty_table(schema)
+    return read_files(warehouse, dt, name, flights=wanted)
+
+
+def _refuse_unread_features(uri: str, dt: DeltaTable) -> None:
+    """Refuse a table whose rows its data files alone do not give (see the module's docstring)."""
+    protocol, metadata = dt.protocol(), dt.metadata()
+    features = sorted(set(protocol.reader_features or ()) & {"columnMapping", "deletionVectors"})
+    if metadata.configuration.get("delta.columnMapping.mode", "none") != "none" and "columnMapping" not in features:
+        features.append("columnMapping")
+    if features:
+        raise WarehouseError(
+            f"{uri}: the Delta table uses {' and '.join(features)}, which windscope never writes and does not read; "
+            "another tool changed it: read it with that tool, or ingest the raw files into a new warehouse"
+        )
+    if list(metadata.partition_columns) != list(PARTITION_COLUMNS):
+        raise WarehouseError(
+            f"{uri}: the Delta table is partitioned by {metadata.partition_columns}, not by "
+            f"{list(PARTITION_COLUMNS)} as windscope writes it; another tool rewrote it: read it with that tool, or "
+            "ingest the raw files into a new warehouse"
+        )
+
+
+def read_files(
+    warehouse: Warehouse,
+    dt: DeltaTable,
+    name: str,
+    *,
+    flights: Iterable[tuple[str, str]] | None = None,
+    columns: list[str] | None = None,
+) -> pa.Table:
+    """The rows of a table as ``dt`` (one version of it) holds them, read file by file in the log's order.
+
+    Args:
+        warehouse: the warehouse.
+        dt: the table, at the version to read.
+        name: the table's name (:func:`table_schema`).
+        flights: keep only these flights (None: all).
+        columns: only these columns, in this order (None: every column of the schema, :func:`conform`).
+
+    Raises:
+        WarehouseError: the table has deletion vectors or column mapping, or other partition columns.
+    """
+    _refuse_unread_features(warehouse.table_uri(name), dt)
+    schema = table_schema(name)
+    wanted = None if flights is None else set(flights)
+    files = partition_files(dt).to_pylist()
+    parts = []
+    for entry in files:
+        if wanted is not None and (entry["campaign"], entry["flight"]) not in wanted:
+            continue
+        with warehouse.fs.open_input_file(f"{warehouse.table_path(name)}/{entry['path']}") as handle:
+            stored = pq.ParquetFile(handle)
+            data_columns = None if columns is None else [c for c in columns if c in stored.schema_arrow.names]
+            rows = stored.read(columns=data_columns)
+        for column in PARTITION_COLUMNS:
+            if columns is None or column in columns:
+                rows = rows.append_column(column, arrowcols.repeated_strings(entry[column], rows.num_rows))
+        parts.append(_conform_columns(rows, name, columns))
+    if not parts:
+        empty = arrowcols.empty_table(schema)
+        return empty if columns is None else empty.select(columns)
+    return pa.concat_tables(parts)
+
+
+def _conform_columns(table: pa.Table, name: str, columns: list[str] | None) -> pa.Table:
+    if columns is None:
+        return conform(table, name)
+    schema = table_schema(name)
+    picked = pa.schema([schema.field(c) for c in columns], metadata=schema.metadata)
+    return table.select(columns).cast(picked)
 
 
 def conform(table: pa.Table, name: str) -> pa.Table:
