@@ -10,8 +10,10 @@ listing only its largest flight (most raw bytes). ``--before DIR`` measures the 
 with this tree's, side by side.
 
 Each is measured in two environments. *dev*: this virtual environment as it is, pandas included (a ``dev`` extra,
-for the tests): pyarrow imports pandas the first time it converts a Python list, to see whether it was handed pandas
-objects, although windscope never uses pandas. *runtime*: windscope's own dependencies, as ``pip install windscope``
+for the tests): pyarrow imports pandas the first time it is handed anything but Arrow data (or converts Arrow data
+to numpy), and ``pyarrow.dataset`` imports it outright; windscope never uses pandas, and since issue 12 item 7 its
+ingest builds Arrow data from buffers (:mod:`windscope.schemas.arrowcols`), so an ingest imports it in neither
+environment (a figure says whether it did). *runtime*: windscope's own dependencies, as ``pip install windscope``
 gives them: the child makes ``import pandas`` fail as it fails where pandas is not installed
 (``ModuleNotFoundError``, which pyarrow and polars expect), before anything is imported.
 
@@ -58,6 +60,7 @@ TARGET_MB = 250.0
 
 #: The environments measured: this virtual environment as it is, and one where pandas is not installed.
 ENVIRONMENTS = ("dev", "runtime")
+ENVIRONMENT_NOTES = {"dev": "pandas installed", "runtime": "no pandas"}
 
 # The child reads its RSS itself rather than through common: that module's imports (argparse, statistics, subprocess,
 # importlib.metadata...) cost about 7 MB that an ingest does not.
@@ -247,8 +250,9 @@ def main() -> None:
     measured = {key: _summarise(*value) for key, value in runs.items()}
     figures: list[Figure] = []
     for (label, environment), m in measured.items():
-        where = f"{label}, {environment} ({'pandas imported' if m.pandas_imported else 'no pandas'})"
+        where = f"{label}, {environment} ({ENVIRONMENT_NOTES[environment]})"
         figures += [
+            judged(f"{where}: did the ingest import pandas? (1 yes, 0 no)", float(m.pandas_imported), ""),
             judged(
                 f"{where}: ingest of the {name}, peak RSS of the process",
                 m.campaign_peak_mb,
@@ -303,7 +307,8 @@ def main() -> None:
         "the ingest, imports included (the ingest starts no processes); growth: VmHWM minus VmRSS after "
         "`import windscope.store.ingest`. CPU: the process's, all threads.",
         "- Environments: *dev* is this virtual environment as it is (pandas installed, as a `dev` extra for the "
-        "tests; pyarrow imports it the first time it converts a Python list, although windscope never uses it); "
+        "tests; pyarrow imports it the first time it is handed anything but Arrow data, or converts Arrow data to "
+        "numpy, and `pyarrow.dataset` imports it outright; a figure says whether the ingest imported it); "
         "*runtime* has windscope's own dependencies only: `import pandas` fails in the child as where pandas is "
         "not installed (`ModuleNotFoundError`).",
         "- Library residency: one byte per MiB of pyarrow's libarrow read through a fresh mapping in a fresh process; "
@@ -315,6 +320,7 @@ def main() -> None:
         "read; this tree's code, alternately, after one warm-up pass (files in the page cache). ULog and mapped CSV "
         "readers open the path themselves in both cases.",
         f"- Command: `.venv/bin/python benchmarks/bench_ingest_memory.py{' --quick' if args.quick else ''}"
+        f"{f' --campaign {args.campaign}' if args.campaign else ''} --repeats {args.repeats}"
         f"{f' --before {args.before}' if args.before else ''}`.",
     ]
     publish(args, "Streaming ingest: peak memory, and raw files read once", figures, "\n".join(details), load_at_start)

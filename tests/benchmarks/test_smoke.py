@@ -57,11 +57,12 @@ def test_ingest_on_an_existing_campaign(tmp_path: Path, quick_campaign: Path) ->
 def test_ingest_memory_on_an_existing_campaign(tmp_path: Path, quick_campaign: Path) -> None:
     _run("bench_ingest_memory.py", "--quick", "--campaign", quick_campaign, "--json", tmp_path / "f.json")
     figures = _figures(tmp_path / "f.json")
-    # Both environments are measured: this venv (pandas is a dev extra, and pyarrow imports it) and one without it.
-    for where in ("dev (pandas imported)", "runtime (no pandas)"):
+    # Both environments are measured: this venv (pandas is a dev extra) and one without it.
+    for where in ("dev (pandas installed)", "runtime (no pandas)"):
         peak = figures[f"after (this tree), {where}: ingest of the campaign {quick_campaign}, peak RSS of the process"]
         assert peak["target"] == "<= 250 MB"
         assert peak["verdict"] == "not judged (--quick input)"
+        assert figures[f"after (this tree), {where}: did the ingest import pandas? (1 yes, 0 no)"]["value"] == 0
     assert figures["reading the raw files: CPU, bytes / path"]["value"] > 0  # type: ignore[operator]
 
 
