@@ -8,6 +8,7 @@ and saved beside the weights (``normaliser.json``), so a model folder maps raw v
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -17,7 +18,7 @@ import numpy.typing as npt
 
 from windscope.models.config import ModelConfig, ModelConfigError
 
-__all__ = ["Normaliser", "encode_inputs", "encode_rows", "encoded_names"]
+__all__ = ["Normaliser", "encode_inputs", "encode_rows", "encoded_names", "scale_rows_into"]
 
 Array = npt.NDArray[np.float64]
 # A column whose training spread is below this is constant; it is centred but not scaled (no division by ~0).
@@ -56,6 +57,35 @@ def encode_rows(rows: npt.NDArray[np.float64], config: ModelConfig) -> Array:
         out[..., at] = np.cos(out[..., at])
         out[..., at + 1] = np.sin(out[..., at + 1])
     return out
+
+
+def scale_rows_into(
+    rows: npt.NDArray[np.float64], config: ModelConfig, normaliser: Normaliser, out: npt.NDArray[np.floating[Any]]
+) -> None:
+    """Write the scaled input features of ``rows`` (examples, ..., ``config.columns``) into ``out`` (examples, ...,
+    encoded features; float32 or float64, C-contiguous).
+
+    The values of ``normaliser.inputs(encode_rows(rows, config))`` rounded to ``out``'s dtype, bit for bit (the
+    same float64 cosine, sine, subtraction and division per element), with fewer passes and loops: each example's
+    rows are one line of ``rows`` (a window: 10 x 16 values) gathered in one ``take``, the mean and the spread are
+    repeated along such a line, so that numpy's loops run over whole examples rather than 17 features at a time,
+    and the division writes ``out`` directly (numpy rounds each float64 quotient), with no float32 copy. The
+    float64 division and numpy's (scalar) cosine and sine are most of what is left: faster forms of either (a
+    reciprocal, torch's vectorised cosine) would change the last bits.
+    """
+    count, features = rows.shape[0], len(normaliser.input_mean)
+    per_example = math.prod(rows.shape[1:-1])  # rows per example: the window's, or 1
+    source = [j for j, name in enumerate(config.inputs) for _ in range(2 if name == "yaw" else 1)]
+    lines = (np.arange(per_example)[:, None] * rows.shape[-1] + np.asarray(source)).ravel()
+    encoded = np.take(rows.reshape(count, -1), lines, axis=1)
+    if "yaw" in config.inputs:
+        at = source.index(config.inputs.index("yaw"))
+        by_feature = encoded.reshape(count, per_example, features)
+        np.cos(by_feature[..., at], out=by_feature[..., at])
+        np.sin(by_feature[..., at + 1], out=by_feature[..., at + 1])
+    np.subtract(encoded, np.tile(normaliser.input_mean, per_example), out=encoded)
+    # One line per example of ``out`` too: a ValueError, not a silent copy, for an ``out`` not C-contiguous.
+    np.divide(encoded, np.tile(normaliser.input_std, per_example), out=out.reshape(count, -1, copy=False))
 
 
 @dataclass(frozen=True)

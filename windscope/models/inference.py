@@ -246,8 +246,9 @@ def _lstm_network(x: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
 
 
 def _dense_network(x: torch.Tensor, weights: list[torch.Tensor]) -> torch.Tensor:
-    h = torch.tanh(weights[1] + _product(x.reshape(x.shape[0], -1), weights[0]))
-    h = torch.tanh(weights[3] + _product(h, weights[2]))
+    # The bias added to the product in place (the module's values: b + xW), then tanh in place: no temporaries.
+    h = _product(x.reshape(x.shape[0], -1), weights[0]).add_(weights[1]).tanh_()
+    h = _product(h, weights[2]).add_(weights[3]).tanh_()
     return torch.addmm(weights[5], h, weights[4])
 
 

@@ -31,7 +31,7 @@ import torch
 from torch import nn
 
 from windscope.models.config import ModelConfig
-from windscope.models.encoding import Normaliser, encode_inputs, encoded_names
+from windscope.models.encoding import Normaliser, encode_inputs, encoded_names, scale_rows_into
 
 __all__ = ["WEIGHTS", "DenseNet", "EpochRecord", "NetworkEstimator", "RecurrentNet", "build_network", "fit_network"]
 
@@ -158,18 +158,25 @@ class NetworkEstimator:
             encode_inputs(raw, self.config)  # raises the shape error
         forward = network_forward(self.net, self.precision)
         result = np.empty((raw.shape[0], 2))
+        shape = (self.config.window, len(self.normaliser.names))
+        output_mean, output_std = self.normaliser.output_mean, self.normaliser.output_std
 
         def run(start: int, stop: int) -> None:
-            x = self.scaled_inputs(raw[start:stop])
-            # A window's sum is finite exactly when all its (z-scored, small) inputs are: one reduction, no mask.
-            finite = torch.isfinite(x.sum(dim=(1, 2)))
-            complete = bool(finite.all())
+            # Scaled straight into the float32 input: scaled_inputs' values without its float64 to float32 copy.
+            x = torch.empty(stop - start, *shape)
+            scale_rows_into(raw[start:stop], self.config, self.normaliser, x.numpy())
+            # The chunk's sum is finite when all its (z-scored, small) inputs are: one reduction, and the per-window
+            # test (a window's sum) only for a chunk that fails it.
+            complete = bool(torch.isfinite(x.sum()))
             if not complete:
+                finite = torch.isfinite(x.sum(dim=(1, 2)))
                 x[~finite] = 0.0  # computed and then discarded: a gap in one window must not touch the others
-            out = self.normaliser.restore(forward(x).double().numpy())
+            # Normaliser.restore's arithmetic (float64) written into the result's rows.
+            out = result[start:stop]
+            np.multiply(forward(x).numpy(), output_std, out=out)
+            out += output_mean
             if not complete:
                 out[~finite.numpy()] = np.nan
-            result[start:stop] = out
 
         chunk = chunk_size(self.config.kind, self.precision)
         run_chunks(raw.shape[0], chunk, run, self.workers or available_cores())
