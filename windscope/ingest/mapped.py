@@ -79,7 +79,6 @@ from __future__ import annotations
 
 import datetime
 import math
-import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -101,7 +100,7 @@ from windscope.ingest.common import (
     ends_with_newline,
     read_source,
 )
-from windscope.ingest.mapped_source import is_bundle, unbundle
+from windscope.ingest.mapped_source import inside, is_bundle, load_mapping, parse_mapping, unbundle
 from windscope.ingest.report import IngestReport, ReadResult
 from windscope.ingest.tables import drop_out_of_range, stream_table
 from windscope.ingest.timestamps import ACCEPTED_FORMS, parse_stamps, quote, utc_from_local, zone_problem
@@ -202,31 +201,6 @@ def _find_mapping(path: Path) -> Path:
     if sibling.is_file():
         return sibling
     raise ManifestError(path, "file", f"no mapping file: expected {sibling.name} next to the CSV")
-
-
-def _inside(mapping: Path, relative: str, key: str) -> Path:
-    folder = mapping.parent.resolve()
-    target = (folder / relative).resolve()
-    if not target.is_relative_to(folder):
-        raise ManifestError(mapping, key, f"'{relative}' is outside the mapping file's folder {folder}")
-    if not target.is_file():
-        raise ManifestError(mapping, key, f"'{relative}' does not exist next to the mapping file")
-    return target
-
-
-def _load(mapping: Path) -> dict[str, Any]:
-    try:
-        text = mapping.read_bytes()
-    except OSError as err:
-        raise ManifestError(mapping, "(file)", f"cannot be read ({err.strerror or err})") from None
-    return _parse(mapping, text)
-
-
-def _parse(mapping: Path, text: bytes) -> dict[str, Any]:
-    try:
-        return tomllib.loads(text.decode("utf-8"))
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-        raise ManifestError(mapping, "(file)", f"not valid TOML: {err}") from err
 
 
 def _canonical_unit(stream: str, field: str) -> str:
@@ -737,16 +711,16 @@ def read(path: str | Path | RawSource, *, strict: bool = False, timezone: str = 
     bundle = unbundle(path.data, given) if isinstance(path, RawSource) and is_bundle(path.data) else None
     if bundle is None:
         mapping = _find_mapping(given)
-        config = _load(mapping)
+        config = load_mapping(mapping)
     else:
         mapping = given if given.name.endswith(".toml") else given.with_name(bundle.mapping_name)
-        config = _parse(mapping, bundle.mapping)
+        config = parse_mapping(mapping, bundle.mapping)
     stream = config.get("stream")
     if stream not in STREAMS:
         raise ManifestError(mapping, "stream", f"unknown stream {stream!r} (streams: {', '.join(STREAMS)})")
     if not isinstance(config.get("file"), str):
         raise ManifestError(mapping, "file", "the CSV file name is missing")
-    csv = _inside(mapping, config["file"], "file") if bundle is None else mapping.parent / bundle.csv_name
+    csv = inside(mapping, config["file"], "file") if bundle is None else mapping.parent / bundle.csv_name
     frame = config.get("frame", {})
     global_frame, body_frame = str(frame.get("global", "ENU")), str(frame.get("body", "FLU"))
     if global_frame not in {"ENU", "NED"}:

@@ -18,6 +18,7 @@ import tarfile
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from windscope.errors import FormatError, ManifestError
 from windscope.ingest.common import MAPPING_SUFFIX
@@ -27,9 +28,12 @@ __all__ = [
     "Bundle",
     "bundle_bytes",
     "data_file",
+    "inside",
     "is_bundle",
     "is_mapping_text",
+    "load_mapping",
     "mapping_for",
+    "parse_mapping",
     "unbundle",
 ]
 
@@ -68,26 +72,52 @@ def mapping_for(path: Path) -> Path | None:
     return path if is_mapping_text(path.read_bytes(), size) else None
 
 
+def parse_mapping(mapping: Path, text: bytes) -> dict[str, Any]:
+    """A mapping file's TOML (``text``, its bytes).
+
+    Raises:
+        ManifestError: not UTF-8 TOML.
+    """
+    try:
+        return tomllib.loads(text.decode("utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ManifestError(mapping, "(file)", f"not valid TOML: {err}") from err
+
+
+def load_mapping(mapping: Path) -> dict[str, Any]:
+    """A mapping file read and parsed (:func:`parse_mapping`); an unreadable file is a ManifestError too."""
+    try:
+        text = mapping.read_bytes()
+    except OSError as err:
+        raise ManifestError(mapping, "(file)", f"cannot be read ({err.strerror or err})") from None
+    return parse_mapping(mapping, text)
+
+
+def inside(mapping: Path, relative: str, key: str) -> Path:
+    """The file ``relative`` (a mapping's ``key``) names, resolved inside the mapping's folder.
+
+    Raises:
+        ManifestError: it is outside that folder, or missing.
+    """
+    folder = mapping.parent.resolve()
+    target = (folder / relative).resolve()
+    if not target.is_relative_to(folder):
+        raise ManifestError(mapping, key, f"'{relative}' is outside the mapping file's folder {folder}")
+    if not target.is_file():
+        raise ManifestError(mapping, key, f"'{relative}' does not exist next to the mapping file")
+    return target
+
+
 def data_file(mapping: Path) -> Path:
     """The CSV a mapping names (its ``file``), resolved inside the mapping's folder.
 
     Raises:
         ManifestError: the mapping is not TOML, has no ``file``, or names a file outside its folder or missing.
     """
-    try:
-        config = tomllib.loads(mapping.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-        raise ManifestError(mapping, "(file)", f"not valid TOML: {err}") from err
-    relative = config.get("file")
+    relative = load_mapping(mapping).get("file")
     if not isinstance(relative, str):
         raise ManifestError(mapping, "file", "the CSV file name is missing")
-    folder = mapping.parent.resolve()
-    target = (folder / relative).resolve()
-    if not target.is_relative_to(folder):
-        raise ManifestError(mapping, "file", f"'{relative}' is outside the mapping file's folder {folder}")
-    if not target.is_file():
-        raise ManifestError(mapping, "file", f"'{relative}' does not exist next to the mapping file")
-    return target
+    return inside(mapping, relative, "file")
 
 
 def bundle_bytes(mapping: Path) -> bytes:

@@ -419,15 +419,11 @@ def list_models(warehouse: str | os.PathLike[str]) -> list[dict[str, Any]]:
 
 def _damaged_row(folder: Path, first: SumProblem) -> dict[str, Any]:
     """A :func:`list_models` row of a folder that differs from its ``SHA256SUMS``."""
-    row: dict[str, Any] = dict.fromkeys(
-        ("kind", "scope", "rpm", "target", "validation_rmse", "test_rmse_reference", "test_rmse_truth"), None
-    )
+    unread = ("kind", "scope", "rpm", "target", "validation_rmse", "test_rmse_reference", "test_rmse_truth")
     return {
-        **row,
+        **dict.fromkeys((*unread, "test_coverage_2sigma_truth", "calibrated"), None),
         "model": folder.name,
         "path": str(folder),
-        "test_coverage_2sigma_truth": None,
-        "calibrated": None,
         "files": "damaged",
         "problem": f"{first.path}: {first.what}",
     }

@@ -64,10 +64,9 @@ def load_raw(path: Path) -> RawBytes:
     A ROS 2 bag folder is one tar of its files (:func:`bag_bytes`), and a mapped CSV one tar of its mapping and its
     CSV (:func:`~windscope.ingest.mapped_source.bundle_bytes`), whichever of the two ``path`` is.
     """
-    mapping = None if path.is_dir() else mapping_for(path)
     if path.is_dir():
         data = bag_bytes(path)
-    elif mapping is not None:
+    elif (mapping := mapping_for(path)) is not None:
         data = bundle_bytes(mapping)
     else:
         data = path.read_bytes()
